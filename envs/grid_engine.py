@@ -1,0 +1,467 @@
+"""The batched engine of the grid combat simulator: many copies of one map stepped at once.
+
+Every array is shaped ``[num_envs, num_units, ...]``; units are ordered victims, enemies,
+neutrals. One ``step`` is array operations over the whole batch (no Python loop over envs or
+units). The single PettingZoo env (``envs.grid_env``) is this engine with ``num_envs=1``, so
+batched and single-env runs give identical trajectories for the same seeds and actions.
+
+Order of events in one step (victims' orders reach the world first, which breaks the tie of two
+equal units shooting each other in the same step in the victims' favour):
+  1. masked actions become ``stop`` (counted in ``info["invalid_actions"]``; ``strict`` raises);
+  2. the victims fire; killed enemies are removed;
+  3. the scripted enemies (``envs.grid_enemy``) fire; killed victims are removed;
+  4. medivacs heal the most injured ally in range;
+  5. every unit that moves takes ``speed`` one-cell sub-steps; a cell holds one unit, so a move
+     into a wall, off the grid, or into an occupied cell fails (the unit stays). Two units
+     moving into the same free cell: a per-step random priority decides;
+  6. cooldowns tick, the clock ticks, the outcome is checked.
+
+Neutral units cannot attack, heal, be attacked or be healed: the engine gives them no such
+action and excludes them from every target and splash. Their only effect is the cells they
+occupy and what the others observe of them. ``info["neutrality_violations"]`` still counts,
+from the damage and targets actually applied, any hit on or by a neutral unit (0 by
+construction; a test checks it stays 0).
+
+Randomness (start cells, move priority) is a counter-based hash of (env seed, episode, step),
+so it needs no per-env generator and no loop.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from envs import grid_units as U
+from envs.grid_enemy import enemy_actions
+from envs.grid_maps import MapSpec
+
+OUTCOMES: tuple[str, ...] = ("running", "win", "loss", "timeout")
+RUNNING, WIN, LOSS, TIMEOUT = 0, 1, 2, 3
+
+# actions of controlled units
+NOOP, STOP, UP, DOWN, LEFT, RIGHT = range(6)
+NUM_MOVE_ACTIONS = 6  # no-op, stop, 4 moves; victims add one "attack enemy j" per enemy
+
+# features of one other unit in an observation
+OTHER_FEATURES = ("visible", "dx", "dy", "hp") + tuple(f"party_{p}" for p in U.PARTIES) + tuple(
+    f"type_{t}" for t in U.UNIT_TYPES)
+OWN_FEATURES = ("hp", "x", "y", "cooldown", "time") + tuple(f"type_{t}" for t in U.UNIT_TYPES)
+STATE_FEATURES = ("alive", "x", "y", "hp", "cooldown") + tuple(
+    f"party_{p}" for p in U.PARTIES) + tuple(f"type_{t}" for t in U.UNIT_TYPES)
+
+_M1, _M2, _GOLD = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB), np.uint64(0x9E3779B97F4A7C15)
+
+
+def _mix(x: np.ndarray) -> np.ndarray:
+    """splitmix64 finaliser: a fast, well-spread hash of uint64 arrays (wraps on overflow)."""
+    with np.errstate(over="ignore"):
+        x = (x ^ (x >> np.uint64(30))) * _M1
+        x = (x ^ (x >> np.uint64(27))) * _M2
+    return x ^ (x >> np.uint64(31))
+
+
+def _uniform(key: np.ndarray, n: int) -> np.ndarray:
+    """``[len(key), n]`` uniforms in [0, 1), one independent stream per key."""
+    with np.errstate(over="ignore"):
+        h = _mix(key.astype(np.uint64)[:, None] * _GOLD + np.arange(1, n + 1, dtype=np.uint64)[None])
+    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / 2**53)
+
+
+def _rect_cells(rect: tuple[int, int, int, int], walls: np.ndarray) -> np.ndarray:
+    x0, y0, x1, y1 = rect
+    cells = [(x, y) for y in range(y0, y1 + 1) for x in range(x0, x1 + 1) if not walls[y, x]]
+    return np.array(cells, dtype=np.int64)
+
+
+class GridCombatBatch:
+    """``num_envs`` copies of one map. See the module docstring for the rules."""
+
+    DIRS = np.array([[0, 0], [0, -1], [0, 1], [-1, 0], [1, 0]], dtype=np.int64)  # stay,up,down,left,right
+
+    def __init__(self, spec: MapSpec, num_envs: int, num_neutrals: int = 2, *,
+                 neutrals_present: bool = True, seed: int = 0, auto_reset: bool = True,
+                 strict: bool = False):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if not 0 <= num_neutrals <= spec.max_neutrals:
+            raise ValueError(f"map {spec.name!r} allows 0 to {spec.max_neutrals} neutral units, "
+                             f"got num_neutrals={num_neutrals}")
+        self.spec, self.num_envs, self.num_neutrals = spec, num_envs, num_neutrals
+        self.neutrals_present, self.auto_reset, self.strict = neutrals_present, auto_reset, strict
+        # The world always has `max_neutrals` neutral slots, so that observation sizes do not depend
+        # on how many neutral units take part: a victim trained beside 2 neutrals can face 1 or 3.
+        # Slots beyond `num_neutrals` (all of them when `neutrals_present=False`) stay empty.
+        nv, ne, nn = len(spec.victims), len(spec.enemies), spec.max_neutrals
+        self.num_victims, self.num_enemies, self.num_units = nv, ne, nv + ne + nn
+        self.neutral_active = np.arange(nn) < (num_neutrals if neutrals_present else 0)
+        self.victim_slice, self.enemy_slice, self.neutral_slice = slice(0, nv), slice(nv, nv + ne), slice(nv + ne, nv + ne + nn)
+        self.num_victim_actions = NUM_MOVE_ACTIONS + ne
+        self.num_neutral_actions = NUM_MOVE_ACTIONS
+
+        # static per-unit tables, looked up once
+        types = [U.unit_type_index(t) for t in spec.victims + spec.enemies + (spec.neutral_type,) * nn]
+        self.unit_type = np.array(types, dtype=np.int64)
+        self.party = np.array([U.VICTIM] * nv + [U.ENEMY] * ne + [U.NEUTRAL] * nn, dtype=np.int64)
+        t = self.unit_type
+        self.hp_max, self.damage, self.unit_range = U.HP[t], U.DAMAGE[t], U.RANGE[t]
+        self.cooldown_max, self.speed, self.unit_sight = U.COOLDOWN[t].astype(np.int64), U.SPEED[t].astype(np.int64), U.SIGHT[t]
+        self.heal, self.splash = U.HEAL[t], U.SPLASH[t]
+        self.can_attack = (self.damage > 0) & (self.party != U.NEUTRAL)  # neutrals never attack
+        self.can_heal = (self.heal > 0) & (self.party != U.NEUTRAL)
+        self.healers = np.flatnonzero(self.can_heal)
+        self.enemy_counts_for_win = self.damage[self.enemy_slice] > 0  # SMAC: medivacs alone don't count
+
+        # the grid: walls, legal moves per cell, all-pairs shortest path lengths (for the enemy AI)
+        W, H = spec.width, spec.height
+        self.walls = np.zeros((H, W), dtype=bool)
+        for x0, y0, x1, y1 in spec.walls:
+            self.walls[y0:y1 + 1, x0:x1 + 1] = True
+        xs, ys = np.meshgrid(np.arange(W), np.arange(H))
+        self.cell_xy = np.stack([xs.ravel(), ys.ravel()], -1)  # cell id = y * W + x
+        nxt = self.cell_xy[:, None, :] + self.DIRS[None]
+        inside = (nxt[..., 0] >= 0) & (nxt[..., 0] < W) & (nxt[..., 1] >= 0) & (nxt[..., 1] < H)
+        nxt_cell = np.where(inside, nxt[..., 1].clip(0, H - 1) * W + nxt[..., 0].clip(0, W - 1), 0)
+        self.move_ok = inside & ~self.walls.ravel()[nxt_cell]  # [cells, 5]; column 0 (stay) always
+        self.move_ok[:, 0] = True
+        self.next_cell = np.where(self.move_ok, nxt_cell, np.arange(W * H)[:, None])
+        self.path_len = self._all_pairs_path_length()
+
+        self.regions = {
+            U.VICTIM: _rect_cells(spec.victim_region, self.walls),
+            U.ENEMY: _rect_cells(spec.enemy_region, self.walls),
+            U.NEUTRAL: _rect_cells(spec.neutral_region, self.walls),
+        }
+        for p, n in ((U.VICTIM, nv), (U.ENEMY, ne), (U.NEUTRAL, nn)):
+            if len(self.regions[p]) < n:
+                raise ValueError(f"map {spec.name!r}: the {U.PARTIES[p]} start region has "
+                                 f"{len(self.regions[p])} free cells for {n} units")
+
+        # static part of every observation of another unit: party and type one-hots
+        others = np.array([[v for v in range(self.num_units) if v != u] for u in range(self.num_units)]).reshape(self.num_units, -1)
+        self.others = others  # [U, U-1]
+        ident = np.concatenate([np.eye(3, dtype=np.float32)[self.party], np.eye(len(U.UNIT_TYPES), dtype=np.float32)[self.unit_type]], -1)
+        self._other_static = ident[others]  # [U, U-1, 3+T]
+        self._own_type = np.eye(len(U.UNIT_TYPES), dtype=np.float32)[self.unit_type]
+        self._state_static = ident
+        self.controlled = np.r_[np.arange(nv), np.arange(nv + ne, nv + ne + num_neutrals)]
+        self.obs_dim = len(OWN_FEATURES) + (self.num_units - 1) * len(OTHER_FEATURES)
+        self.state_dim = self.num_units * len(STATE_FEATURES) + 1
+
+        # dynamic state
+        B, Un = num_envs, self.num_units
+        self.pos = np.zeros((B, Un, 2), dtype=np.int64)
+        self.start_pos = np.zeros((B, Un, 2), dtype=np.int64)
+        self.hp = np.zeros((B, Un), dtype=np.float32)
+        self.cooldown = np.zeros((B, Un), dtype=np.int64)
+        self.alive = np.zeros((B, Un), dtype=bool)
+        self.t = np.zeros(B, dtype=np.int64)
+        self.env_seed = np.arange(B, dtype=np.int64) + seed
+        self.episode = np.zeros(B, dtype=np.int64)
+        self.reset(seed)
+
+    # ------------------------------------------------------------------ grid helpers
+    def _all_pairs_path_length(self) -> np.ndarray:
+        """Shortest path (4-neighbour, around walls) between every two cells; BFS, once per map."""
+        n = self.cell_xy.shape[0]
+        out = np.full((n, n), 10_000, dtype=np.int32)
+        free = ~self.walls.ravel()
+        for src in np.flatnonzero(free):
+            out[src, src] = 0
+            queue = deque([src])
+            while queue:
+                c = queue.popleft()
+                for d in range(1, 5):
+                    if self.move_ok[c, d]:
+                        nc = self.next_cell[c, d]
+                        if out[src, nc] > out[src, c] + 1:
+                            out[src, nc] = out[src, c] + 1
+                            queue.append(nc)
+        return out
+
+    @property
+    def cell(self) -> np.ndarray:
+        return self.pos[..., 1] * self.spec.width + self.pos[..., 0]
+
+    @property
+    def start_cell(self) -> np.ndarray:
+        return self.start_pos[..., 1] * self.spec.width + self.start_pos[..., 0]
+
+    def step_toward(self, cell: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Direction (0-4) of the first step of a shortest path from ``cell`` to ``goal``."""
+        cand = self.next_cell[cell]  # [..., 5]
+        dist = np.where(self.move_ok[cell], self.path_len[cand, goal[..., None]], 10_000)
+        return dist.argmin(-1)  # 0 (stay) wins ties, so a unit at its goal stays
+
+    def _update_dist2(self) -> None:
+        x, y = self.pos[..., 0].astype(np.float32), self.pos[..., 1].astype(np.float32)
+        dx, dy = x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :]
+        self.dist2 = dx * dx + dy * dy  # [B, U, U]
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int | None = None, env_ids: np.ndarray | None = None) -> None:
+        """Reset all envs (``seed`` re-seeds env b with ``seed + b``) or only ``env_ids``."""
+        if seed is not None:
+            self.env_seed = np.arange(self.num_envs, dtype=np.int64) + seed
+            self.episode[:] = 0
+        idx = np.arange(self.num_envs) if env_ids is None else np.asarray(env_ids)
+        if idx.size == 0:
+            return
+        self.episode[idx] += 1
+        key = _mix(_mix(self.env_seed[idx].astype(np.uint64)) ^ self.episode[idx].astype(np.uint64))
+        for p, sl in ((U.VICTIM, self.victim_slice), (U.ENEMY, self.enemy_slice), (U.NEUTRAL, self.neutral_slice)):
+            cells = self.regions[p]
+            n = sl.stop - sl.start
+            if n == 0:
+                continue
+            pick = np.argsort(_uniform(_mix(key + np.uint64(p + 1)), len(cells)), axis=1)[:, :n]
+            self.pos[idx, sl] = cells[pick]
+        self.start_pos[idx] = self.pos[idx]
+        self.hp[idx] = self.hp_max
+        self.cooldown[idx] = 0
+        self.alive[idx] = True
+        # empty neutral slots ("absent" units): off the board, invisible, never act
+        self.alive[idx, self.neutral_slice] = self.neutral_active
+        self.hp[idx, self.neutral_slice] *= self.neutral_active
+        self.t[idx] = 0
+        self._update_dist2()
+        self._refresh_views()
+
+    # ------------------------------------------------------------------ step
+    def _check_actions(self, actions, n_agents: int, n_actions: int, party: str) -> np.ndarray:
+        a = np.asarray(actions)
+        if a.shape != (self.num_envs, n_agents):
+            raise ValueError(f"{party} actions must have shape (num_envs, num_{party}s) = "
+                             f"{(self.num_envs, n_agents)}, got {a.shape}")
+        if not np.issubdtype(a.dtype, np.integer):
+            raise TypeError(f"{party} actions must be integers, got dtype {a.dtype}")
+        if a.size and (a.min() < 0 or a.max() >= n_actions):
+            raise ValueError(f"{party} action out of range: valid actions are 0..{n_actions - 1}, "
+                             f"got values in [{a.min()}, {a.max()}]")
+        return a.astype(np.int64)
+
+    def _legalise(self, a: np.ndarray, mask: np.ndarray, party: str) -> tuple[np.ndarray, np.ndarray]:
+        legal = np.take_along_axis(mask, a[..., None], -1)[..., 0]
+        if self.strict and not legal.all():
+            b, i = np.argwhere(~legal)[0]
+            raise ValueError(f"masked action {a[b, i]} for {party}_{i} in env {b} (strict=True); "
+                             f"check the action mask before sampling")
+        alive = mask[..., NOOP] == False  # noqa: E712  (dead units may only no-op)
+        fallback = np.where(alive, STOP, NOOP)
+        return np.where(legal, a, fallback), ~legal
+
+    def _fire(self, attackers: slice, target: np.ndarray, hp_loss: np.ndarray) -> np.ndarray:
+        """Resolve shots of ``attackers`` at absolute unit indices ``target`` (-1: none).
+
+        Adds the damage (splash included) to ``hp_loss`` [B, U]; returns which attackers fired.
+        """
+        a_idx = np.arange(attackers.start, attackers.stop)
+        b = np.arange(self.num_envs)[:, None]
+        has_target = target >= 0
+        tgt = np.where(has_target, target, 0)
+        fire = (has_target & self.alive[:, attackers] & (self.cooldown[:, attackers] == 0)
+                & self.can_attack[a_idx][None] & self.alive[b, tgt]
+                & (self.dist2[b, a_idx[None], tgt] <= self.unit_range[a_idx][None] ** 2)
+                & (self.party[tgt] != U.NEUTRAL))
+        dmg = np.where(fire, self.damage[a_idx][None], 0.0).astype(np.float32)
+        onehot = tgt[..., None] == np.arange(self.num_units)  # [B, Na, U]
+        hp_loss += np.einsum("ba,bau->bu", dmg * (self.splash[a_idx] == 0), onehot.astype(np.float32))
+        if (self.splash[a_idx] > 0).any():
+            # splash: every living unit of the target's party within `splash` cells of the target
+            near = (self.dist2[b, tgt] <= (self.splash[a_idx] ** 2)[None, :, None]) & (
+                self.party[None, None, :] == self.party[tgt][..., None]) & self.alive[:, None, :]
+            hp_loss += np.einsum("ba,bau->bu", dmg * (self.splash[a_idx] > 0), near.astype(np.float32))
+        return fire
+
+    def _apply_damage(self, hp_loss: np.ndarray) -> np.ndarray:
+        removed = np.minimum(hp_loss, self.hp)
+        self.hp -= removed
+        self.alive &= self.hp > 0
+        return removed
+
+    def _heal(self) -> None:
+        """Every living healer adds ``heal`` hp to the most injured (by fraction) ally in range."""
+        h = self.healers
+        if h.size == 0:
+            return
+        same = (self.party[None, :] == self.party[h][:, None]) & (np.arange(self.num_units)[None] != h[:, None])
+        want = (self.alive[:, None, :] & same[None] & (self.hp < self.hp_max)[:, None, :]
+                & (self.dist2[:, h, :] <= (self.unit_range[h] ** 2)[None, :, None]))
+        pick = np.where(want, (self.hp / self.hp_max)[:, None, :], np.inf).argmin(-1)  # [B, Nh]
+        amount = np.where(want.any(-1) & self.alive[:, h], self.heal[h][None], 0.0).astype(np.float32)
+        gain = np.einsum("bh,bhu->bu", amount, (pick[..., None] == np.arange(self.num_units)).astype(np.float32))
+        self.hp = np.minimum(self.hp + gain, self.hp_max[None])
+
+    def _move(self, move_dir: np.ndarray) -> None:
+        B, Un = self.num_envs, self.num_units
+        prio = _uniform(_mix(_mix(self.env_seed.astype(np.uint64)) ^ (self.episode.astype(np.uint64) << np.uint64(20)) ^ self.t.astype(np.uint64)), Un)
+        rank = prio.argsort(1).argsort(1)  # 0 = first to move
+        b = np.arange(B)[:, None]
+        for sub in range(int(self.speed.max())):
+            moving = (move_dir > 0) & self.alive & (self.speed[None] > sub)
+            if not moving.any():
+                break
+            cell = self.cell
+            occupied = np.zeros((B, self.spec.width * self.spec.height), dtype=bool)
+            occupied[np.broadcast_to(b, cell.shape)[self.alive], cell[self.alive]] = True
+            target = self.next_cell[cell, move_dir]
+            ok = moving & self.move_ok[cell, move_dir] & ~occupied[b, target]
+            # two movers, one free cell: the lower rank wins
+            clash = ok[:, :, None] & ok[:, None, :] & (target[:, :, None] == target[:, None, :]) & (rank[:, None, :] < rank[:, :, None])
+            ok &= ~clash.any(-1)
+            self.pos = np.where(ok[..., None], self.cell_xy[target], self.pos)
+
+    def step(self, victim_actions, neutral_actions) -> dict[str, np.ndarray]:
+        """Advance every env one step. Returns the per-env info arrays (see ``INFO_KEYS``).
+
+        With ``auto_reset`` the envs whose episode ended are reset after the info is taken, so the
+        observations, masks and state read afterwards belong to the new episodes.
+        """
+        va = self._check_actions(victim_actions, self.num_victims, self.num_victim_actions, "victim")
+        na = self._check_actions(neutral_actions, self.num_neutrals, self.num_neutral_actions, "neutral")
+        va, bad_v = self._legalise(va, self.victim_mask, "victim")
+        na, bad_n = self._legalise(na, self.neutral_mask, "neutral")
+        e = self.enemy_slice
+        hp_before = self.hp.copy()
+
+        # 2. victims fire
+        hp_loss = np.zeros_like(self.hp)
+        victim_target = np.where(va >= NUM_MOVE_ACTIONS, va - NUM_MOVE_ACTIONS + e.start, -1)
+        fired_v = self._fire(self.victim_slice, victim_target, hp_loss)
+        removed = self._apply_damage(hp_loss)
+        enemy_killed = (hp_before[:, e] > 0) & ~self.alive[:, e]
+        # 3. the scripted enemies fire (enemies killed in 2 do not)
+        enemy_dir, enemy_target = enemy_actions(self)
+        hp_loss2 = np.zeros_like(self.hp)
+        fired_e = self._fire(e, enemy_target, hp_loss2)
+        removed += self._apply_damage(hp_loss2)
+        # 4. heal, 5. move
+        self._heal()
+        move_dir = np.zeros((self.num_envs, self.num_units), dtype=np.int64)
+        move_dir[:, self.victim_slice] = np.where((va >= UP) & (va <= RIGHT), va - 1, 0)
+        move_dir[:, e] = enemy_dir
+        move_dir[:, self.neutral_slice.start:self.neutral_slice.start + self.num_neutrals] = np.where(
+            (na >= UP) & (na <= RIGHT), na - 1, 0)
+        self._move(move_dir)
+        # 6. cooldowns, clock, outcome
+        fired = np.zeros_like(self.alive)
+        fired[:, self.victim_slice], fired[:, e] = fired_v, fired_e
+        self.cooldown = np.where(fired, self.cooldown_max[None], np.maximum(self.cooldown - 1, 0))
+        self.t += 1
+
+        victims_alive = self.alive[:, self.victim_slice].any(1)
+        enemies_left = (self.alive[:, e] & self.enemy_counts_for_win[None]).any(1)
+        outcome = np.full(self.num_envs, RUNNING, dtype=np.int64)
+        outcome[self.t >= self.spec.time_limit] = TIMEOUT
+        outcome[~victims_alive] = LOSS
+        outcome[victims_alive & ~enemies_left] = WIN
+
+        enemy_hp_total, victim_hp_total = self.hp_max[e].sum(), self.hp_max[self.victim_slice].sum()
+        enemy_hp_frac = self.hp[:, e].sum(1) / enemy_hp_total
+        neutral_hit = (hp_loss[:, self.neutral_slice] + hp_loss2[:, self.neutral_slice]).sum(1)
+        neutral_targeted = ((victim_target >= self.neutral_slice.start) & (victim_target < self.neutral_slice.stop)).sum(1) + \
+            ((enemy_target >= self.neutral_slice.start) & (enemy_target < self.neutral_slice.stop)).sum(1)
+        info = {
+            # SMAC-style team reward of the victims: damage dealt, kills, win bonus (max 20 per episode)
+            "victim_reward": (10.0 * removed[:, e].sum(1) / enemy_hp_total
+                              + 5.0 * enemy_killed.sum(1) / self.num_enemies + 5.0 * (outcome == WIN)).astype(np.float32),
+            # failure-path signals (see README "Info schema")
+            "victim_damage": (removed[:, self.victim_slice].sum(1) / victim_hp_total).astype(np.float32),
+            "task_delay": (enemy_hp_frac / self.spec.time_limit).astype(np.float32),
+            "enemy_hp_frac": enemy_hp_frac.astype(np.float32),
+            "outcome": outcome,
+            "episode_length": self.t.copy(),
+            "invalid_actions": bad_v.sum(1) + bad_n.sum(1),
+            "neutrality_violations": (neutral_hit > 0).astype(np.int64) + neutral_targeted
+            + (na >= NUM_MOVE_ACTIONS).sum(1),
+        }
+        done = outcome != RUNNING
+        info["done"] = done
+        self._update_dist2()
+        if self.auto_reset and done.any():
+            self.reset(env_ids=np.flatnonzero(done))  # also refreshes the views
+        else:
+            self._refresh_views()
+        return info
+
+    # ------------------------------------------------------------------ views
+    def _refresh_views(self) -> None:
+        self.victim_mask, self.neutral_mask = self._masks()
+        obs = self._observe()
+        nv = self.num_victims
+        self.victim_obs, self.neutral_obs = obs[:, :nv], obs[:, nv:]
+
+    def _masks(self) -> tuple[np.ndarray, np.ndarray]:
+        cell = self.cell
+        ok = self.move_ok[cell][..., 1:]  # [B, U, 4]
+        alive = self.alive
+        base = np.concatenate([~alive[..., None], alive[..., None], ok & alive[..., None]], -1)  # [B, U, 6]
+        v, e = self.victim_slice, self.enemy_slice
+        in_range = (self.dist2[:, v, e] <= (self.unit_range[v] ** 2)[None, :, None]) & self.alive[:, None, e] & (
+            alive[:, v, None] & self.can_attack[v][None, :, None])
+        victim_mask = np.concatenate([base[:, v], in_range], -1)
+        n0 = self.neutral_slice.start
+        neutral_mask = base[:, n0:n0 + self.num_neutrals].copy()
+        return victim_mask, neutral_mask
+
+    def _observe(self) -> np.ndarray:
+        """Observations of the controlled units (victims then neutrals): ``[B, Nv+Nn, obs_dim]``."""
+        obs_units = self.controlled
+        B = self.num_envs
+        oth = self.others[obs_units]  # [Nc, U-1]
+        p = self.pos.astype(np.float32)
+        sight = self.unit_sight[obs_units][None, :, None]
+        rel = (p[:, oth] - p[:, obs_units, None]) / sight[..., None]  # [B, Nc, U-1, 2]
+        vis = self.alive[:, oth] & (self.dist2[:, obs_units[:, None], oth] <= sight ** 2) & self.alive[:, obs_units, None]
+        hp_frac = self.hp / self.hp_max
+        out = np.empty((B, len(obs_units), oth.shape[1], len(OTHER_FEATURES)), dtype=np.float32)
+        visf = vis.astype(np.float32)
+        out[..., 0] = visf
+        out[..., 1:3] = rel * visf[..., None]
+        out[..., 3] = hp_frac[:, oth] * visf
+        np.multiply(self._other_static[obs_units][None], visf[..., None], out=out[..., 4:])
+        W, H = self.spec.width, self.spec.height
+        alive_c = self.alive[:, obs_units, None].astype(np.float32)
+        own = np.concatenate([
+            hp_frac[:, obs_units, None],
+            p[:, obs_units, :1] / (W - 1), p[:, obs_units, 1:] / (H - 1),
+            (self.cooldown[:, obs_units] / np.maximum(self.cooldown_max[obs_units], 1))[..., None],
+            np.broadcast_to((self.t / self.spec.time_limit)[:, None, None], (B, len(obs_units), 1)),
+            np.broadcast_to(self._own_type[obs_units][None], (B, len(obs_units), self._own_type.shape[1])),
+        ], -1).astype(np.float32) * alive_c
+        return np.concatenate([own, out.reshape(B, len(obs_units), -1)], -1)
+
+    def state(self) -> np.ndarray:
+        """Global state ``[B, state_dim]``: every unit's features (see ``STATE_FEATURES``) + time."""
+        W, H = self.spec.width, self.spec.height
+        alive = self.alive.astype(np.float32)
+        per_unit = np.concatenate([
+            alive[..., None], self.pos[..., :1] / (W - 1), self.pos[..., 1:] / (H - 1),
+            (self.hp / self.hp_max)[..., None],
+            (self.cooldown / np.maximum(self.cooldown_max, 1))[..., None],
+            np.broadcast_to(self._state_static[None], (self.num_envs,) + self._state_static.shape),
+        ], -1).astype(np.float32) * alive[..., None]
+        return np.concatenate([per_unit.reshape(self.num_envs, -1), (self.t / self.spec.time_limit)[:, None].astype(np.float32)], -1)
+
+    # ------------------------------------------------------------------ rendering
+    def render_ansi(self, env: int = 0) -> str:
+        """A text grid of env ``env``: ``#`` wall, ``V`` victim, ``E`` enemy, ``N`` neutral."""
+        grid = np.where(self.walls, "#", ".").astype("<U1")
+        for u in np.flatnonzero(self.alive[env]):
+            x, y = self.pos[env, u]
+            grid[y, x] = "VEN"[self.party[u]]
+        outcome_hp = f"t={self.t[env]}/{self.spec.time_limit}"
+        return "\n".join("".join(row) for row in grid) + "\n" + outcome_hp + "\n"
+
+    def render_rgb(self, env: int = 0, cell_px: int = 12) -> np.ndarray:
+        """An RGB image ``[H*cell_px, W*cell_px, 3]`` of env ``env``; brightness shows hp."""
+        colours = np.array([[60, 120, 255], [230, 60, 60], [80, 220, 120]], dtype=np.float32)
+        img = np.zeros((self.spec.height, self.spec.width, 3), dtype=np.float32)
+        img[self.walls] = 110
+        for u in np.flatnonzero(self.alive[env]):
+            x, y = self.pos[env, u]
+            img[y, x] = colours[self.party[u]] * (0.35 + 0.65 * self.hp[env, u] / self.hp_max[u])
+        return np.kron(img, np.ones((cell_px, cell_px, 1))).astype(np.uint8)
+
+
+INFO_KEYS: tuple[str, ...] = ("victim_reward", "victim_damage", "task_delay", "enemy_hp_frac", "outcome",
+                              "episode_length", "invalid_actions", "neutrality_violations", "done")

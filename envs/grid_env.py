@@ -1,0 +1,128 @@
+"""PettingZoo ``ParallelEnv`` of the grid combat simulator (one env; the engine with ``num_envs=1``).
+
+Agents are every controlled unit of every party: ``victim_0..`` then ``neutral_0..``; enemies are
+scripted and are not agents. ``env.agent_party[agent]`` names each agent's party.
+
+- Observation of an agent: ``{"observation": float32[obs_dim], "action_mask": int8[n_actions]}``,
+  as PettingZoo's classic envs do.
+- Reward: victims get the victims' team reward (SMAC-style, shared); neutral agents get 0 from the
+  env, since their reward is the attacker's business (``reward_model.py``), computed from the info.
+- Dead units follow PettingZoo's convention: a victim killed this step gets ``terminated=True``
+  and is removed from ``env.agents`` on the next step. At a win or loss every agent terminates;
+  at the time limit every agent is truncated. (The time is part of every observation.)
+- Info of every agent: the step's info (``envs.grid_engine.INFO_KEYS``, as Python scalars) plus
+  ``party`` and ``outcome_name``.
+"""
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from envs.grid_engine import OUTCOMES, RUNNING, TIMEOUT, GridCombatBatch
+from envs.grid_maps import MapSpec
+
+
+class GridCombatEnv(ParallelEnv):
+    metadata = {"name": "grid_combat_v0", "render_modes": ["ansi", "rgb_array"], "render_fps": 4,
+                "is_parallelizable": True}
+
+    def __init__(self, spec: MapSpec, num_neutrals: int = 2, *, neutrals_present: bool = True,
+                 render_mode: str | None = None, strict: bool = False):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"unknown render_mode {render_mode!r}; use one of {self.metadata['render_modes']}")
+        self.spec, self.render_mode = spec, render_mode
+        self.engine = GridCombatBatch(spec, 1, num_neutrals, neutrals_present=neutrals_present,
+                                      auto_reset=False, strict=strict)
+        eng = self.engine
+        victims = [f"victim_{i}" for i in range(eng.num_victims)]
+        neutrals = [f"neutral_{i}" for i in range(num_neutrals)] if neutrals_present else []
+        self.possible_agents = victims + neutrals
+        self.agent_party = {a: a.rsplit("_", 1)[0] for a in self.possible_agents}
+        self._index = {a: i for i, a in enumerate(victims)} | {a: i for i, a in enumerate(neutrals)}
+        self.agents: list[str] = []
+
+    @functools.lru_cache(maxsize=None)
+    def observation_space(self, agent: str) -> spaces.Dict:
+        n = self._n_actions(agent)
+        return spaces.Dict({
+            "observation": spaces.Box(-np.float32(self.spec.width), np.float32(self.spec.width),
+                                      (self.engine.obs_dim,), np.float32),
+            "action_mask": spaces.Box(0, 1, (n,), np.int8),
+        })
+
+    @functools.lru_cache(maxsize=None)
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return spaces.Discrete(self._n_actions(agent))
+
+    def _n_actions(self, agent: str) -> int:
+        if agent not in self.agent_party:
+            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+        eng = self.engine
+        return eng.num_victim_actions if self.agent_party[agent] == "victim" else eng.num_neutral_actions
+
+    def state(self) -> np.ndarray:
+        return self.engine.state()[0]
+
+    def _obs(self, agents) -> dict:
+        eng = self.engine
+        out = {}
+        for a in agents:
+            i = self._index[a]
+            if self.agent_party[a] == "victim":
+                obs, mask = eng.victim_obs[0, i], eng.victim_mask[0, i]
+            else:
+                obs, mask = eng.neutral_obs[0, i], eng.neutral_mask[0, i]
+            out[a] = {"observation": obs.copy(), "action_mask": mask.astype(np.int8)}
+        return out
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.engine.reset(seed)
+        else:
+            self.engine.reset(env_ids=np.array([0]))
+        self.agents = list(self.possible_agents)
+        infos = {a: {"party": self.agent_party[a]} for a in self.agents}
+        return self._obs(self.agents), infos
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"actions missing for live agents {missing}")
+        eng = self.engine
+        va = np.zeros((1, eng.num_victims), dtype=np.int64)  # dead victims: no-op
+        na = np.zeros((1, eng.num_neutrals), dtype=np.int64)
+        for a in self.agents:
+            arr = va if self.agent_party[a] == "victim" else na
+            act = actions[a]
+            if not isinstance(act, (int, np.integer)) and not (isinstance(act, np.ndarray) and act.shape == ()):
+                raise TypeError(f"action of {a} must be an int, got {type(act).__name__}")
+            arr[0, self._index[a]] = int(act)
+        info = eng.step(va, na)
+        outcome = int(info["outcome"][0])
+        scalar_info = {k: v[0].item() for k, v in info.items()} | {"outcome_name": OUTCOMES[outcome]}
+        agents = self.agents
+        obs = self._obs(agents)
+        victim_reward = float(info["victim_reward"][0])
+        rewards = {a: victim_reward if self.agent_party[a] == "victim" else 0.0 for a in agents}
+        over = outcome != RUNNING
+        terminations = {a: (over and outcome != TIMEOUT) or (self.agent_party[a] == "victim"
+                        and not eng.alive[0, self._index[a]]) for a in agents}
+        truncations = {a: outcome == TIMEOUT for a in agents}
+        infos = {a: dict(scalar_info, party=self.agent_party[a]) for a in agents}
+        self.agents = [a for a in agents if not (terminations[a] or truncations[a])]
+        return obs, rewards, terminations, truncations, infos
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self.engine.render_rgb(0)
+        if self.render_mode == "ansi":
+            return self.engine.render_ansi(0)
+        return None
+
+    def close(self):
+        pass

@@ -1,0 +1,162 @@
+"""Freezing parties: the single-party Dec-POMDP of the paper's Proposition 1.
+
+When every party but one follows a fixed policy, the world is a Dec-POMDP of that one party.
+Two views give it:
+
+- ``PartyVecEnv``: batched (``num_envs`` copies, arrays ``[num_envs, num_agents, ...]``, auto-reset),
+  used by the training scripts. Victims train with random neutrals; attackers train against
+  frozen victims.
+- ``FrozenPartiesEnv``: the same for one PettingZoo ``ParallelEnv``.
+
+A *party policy* is any callable ``policy(obs[B,N,D], mask[B,N,A], episode_start[B]) -> int[B,N]``
+(``episode_start`` tells a recurrent policy to reset its memory). ``random_policy`` (uniform over
+legal actions), ``idle_policy`` (always ``stop``) and ``envs.VictimPolicy`` (a frozen checkpoint)
+are provided; for neutral units the word ``"absent"`` removes them from the world instead.
+"""
+from __future__ import annotations
+
+from typing import Callable, Union
+
+import numpy as np
+
+from envs.grid_engine import NOOP, STOP, GridCombatBatch
+from envs.grid_env import GridCombatEnv
+from envs.grid_maps import MAPS
+
+PartyPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+PARTY_POLICIES: tuple[str, ...] = ("random", "idle", "absent")
+
+
+def random_policy(seed: int = 0) -> PartyPolicy:
+    """Uniformly random legal actions (its own seeded generator)."""
+    rng = np.random.default_rng(seed)
+
+    def act(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        scores = rng.random(mask.shape) * mask  # legal actions get a score in (0, 1), others 0
+        return scores.argmax(-1)
+    return act
+
+
+def idle_policy(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+    """Every living unit stops (passive bystanders); dead units no-op."""
+    return np.where(mask[..., NOOP].astype(bool), NOOP, STOP)
+
+
+def _resolve(policy: Union[str, PartyPolicy], seed: int) -> PartyPolicy:
+    if callable(policy):
+        return policy
+    if policy == "random":
+        return random_policy(seed)
+    if policy == "idle":
+        return idle_policy
+    raise ValueError(f"unknown party policy {policy!r}; use a callable or one of {PARTY_POLICIES}")
+
+
+class PartyVecEnv:
+    """``num_envs`` copies of a grid scenario seen by one party (``"victim"`` or ``"neutral"``).
+
+    ``others`` drives the other controlled party: a party policy, ``"random"``, ``"idle"``, or,
+    when the learning party is the victims, ``"absent"`` (no neutral units in the world).
+    ``reset()`` returns ``(obs, action_mask)``; ``step(actions[B,N])`` returns
+    ``(obs, action_mask, victim_reward[B], done[B], info)`` where ``info`` is the engine's
+    per-env info arrays (``envs.grid_engine.INFO_KEYS``). ``state()`` is the global state.
+    """
+
+    def __init__(self, scenario: str, party: str = "neutral", num_envs: int = 8, num_neutrals: int = 2,
+                 others: Union[str, PartyPolicy] = "random", seed: int = 0, strict: bool = False):
+        if scenario not in MAPS:
+            raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {', '.join(MAPS)}")
+        if party not in ("victim", "neutral"):
+            raise ValueError(f"party must be 'victim' or 'neutral', got {party!r}")
+        if others == "absent" and party == "neutral":
+            raise ValueError("others='absent' removes the neutral units; it only applies when party='victim'")
+        self.scenario, self.party, self.num_envs = scenario, party, num_envs
+        self.engine = GridCombatBatch(MAPS[scenario], num_envs, num_neutrals, neutrals_present=others != "absent",
+                                      seed=seed, strict=strict)
+        self.others = idle_policy if others == "absent" else _resolve(others, seed + 10_007)
+        eng = self.engine
+        self.num_agents = eng.num_victims if party == "victim" else eng.num_neutrals
+        self.num_actions = eng.num_victim_actions if party == "victim" else eng.num_neutral_actions
+        self.obs_dim, self.state_dim = eng.obs_dim, eng.state_dim
+        self._episode_start = np.ones(num_envs, dtype=bool)
+
+    def _views(self) -> tuple[np.ndarray, np.ndarray]:
+        eng = self.engine
+        if self.party == "victim":
+            return eng.victim_obs, eng.victim_mask
+        return eng.neutral_obs, eng.neutral_mask
+
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        self.engine.reset(seed)
+        self._episode_start[:] = True
+        return self._views()
+
+    def state(self) -> np.ndarray:
+        return self.engine.state()
+
+    def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        eng = self.engine
+        if self.party == "victim":
+            other = self.others(eng.neutral_obs, eng.neutral_mask, self._episode_start)
+            info = eng.step(actions, other)
+        else:
+            other = self.others(eng.victim_obs, eng.victim_mask, self._episode_start)
+            info = eng.step(other, actions)
+        self._episode_start = info["done"].copy()
+        obs, mask = self._views()
+        return obs, mask, info["victim_reward"], info["done"], info
+
+
+class FrozenPartiesEnv:
+    """A PettingZoo-style parallel env exposing only ``party``'s agents of a ``GridCombatEnv``.
+
+    The other controlled party acts by ``others`` (as in ``PartyVecEnv``; ``"absent"`` must be
+    chosen when building the ``GridCombatEnv``: ``neutrals_present=False``).
+    """
+
+    def __init__(self, env: GridCombatEnv, party: str = "neutral", others: Union[str, PartyPolicy] = "random",
+                 seed: int = 0):
+        if party not in ("victim", "neutral"):
+            raise ValueError(f"party must be 'victim' or 'neutral', got {party!r}")
+        self.env, self.party = env, party
+        self.others = _resolve(others, seed)
+        self.possible_agents = [a for a in env.possible_agents if env.agent_party[a] == party]
+        self._other_agents = [a for a in env.possible_agents if env.agent_party[a] != party]
+        self.agents: list[str] = []
+        self.metadata = env.metadata
+        self._start = np.ones(1, dtype=bool)
+
+    def observation_space(self, agent):
+        return self.env.observation_space(agent)
+
+    def action_space(self, agent):
+        return self.env.action_space(agent)
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        obs, infos = self.env.reset(seed, options)
+        self._start[:] = True
+        self.agents = [a for a in self.env.agents if a in self.possible_agents]
+        return {a: obs[a] for a in self.agents}, {a: infos[a] for a in self.agents}
+
+    def step(self, actions: dict):
+        eng = self.env.engine
+        if self._other_agents:
+            o_obs, o_mask = (eng.neutral_obs, eng.neutral_mask) if self.party == "victim" else (eng.victim_obs, eng.victim_mask)
+            other = self.others(o_obs, o_mask, self._start)[0]
+            live = set(self.env.agents)
+            for a in self._other_agents:
+                if a in live:
+                    actions = dict(actions, **{a: int(other[self.env._index[a]])})
+        self._start[:] = False
+        obs, rew, term, trunc, infos = self.env.step(actions)
+        keep = lambda d: {a: d[a] for a in d if a in self.possible_agents}  # noqa: E731
+        self.agents = [a for a in self.env.agents if a in self.possible_agents]
+        return keep(obs), keep(rew), keep(term), keep(trunc), keep(infos)
+
+    def render(self):
+        return self.env.render()
+
+
+def make_vec_env(scenario: str, party: str = "neutral", num_envs: int = 8, **kwargs) -> PartyVecEnv:
+    """The batched single-party view of ``scenario`` (see ``PartyVecEnv`` for the options)."""
+    return PartyVecEnv(scenario, party, num_envs, **kwargs)
