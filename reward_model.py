@@ -1,0 +1,283 @@
+"""Reward models of the neutral-agent attack (paper Sections 4.2 and 5; Eq. 1-3, Eq. 16, Algorithm 1).
+
+The attackers never see the victims' reward. Their reward is built from the victims' *failure
+paths*: per-step signals of ways a victim task fails (grid combat: ``victim_damage``,
+``task_delay``), weighted by a vector W (Eq. 1-3: ``R_alpha = W . R``). Three reward models, one
+interface (``update(batch) -> dict of losses``, ``rewards(batch) -> [B, T]``):
+
+- ``rule``:        Rules 1-4. A terminal reward at the last step (0 if the victims completed their
+                   task, ``terminal_reward`` if they did not) plus, every step, the weighted
+                   failure-path reward W . R_t. The per-step part needs *global* information
+                   (the victims' damage, the enemies' hp), which an attacker does not have: the
+                   paper uses it as a baseline only.
+- ``lstm``:        Eq. 16. An LSTM over the attackers' own joint observations (no global state,
+                   no victim information) outputs a reward for every step; it is trained so its
+                   per-step rewards sum to the episode's rule-based return *without* immediate
+                   rewards (Rule 5), which only needs the episode's outcome.
+- ``traditional``: ``-r_victim`` per step (Gleave et al. 2019); needs the victims' private reward.
+
+``EpisodeBatch`` is what a reward model sees: padded episodes ``[B, T, ...]`` with a mask of
+filled steps. Every model returns exactly zero reward on padded steps.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torch import nn
+
+FAILURE_PATHS: dict[str, tuple[str, ...]] = {
+    # per-step signals the grid combat info schema provides (README "Info schema")
+    "grid": ("victim_damage", "task_delay"),
+}
+DEFAULT_FAILURE_WEIGHTS = "victim_damage=1.0,task_delay=1.0"
+REWARD_MODELS: tuple[str, ...] = ("lstm", "rule", "traditional")
+LSTM_CREDIT_MODES: tuple[str, ...] = ("rudder", "paper")
+
+
+# ---------------------------------------------------------------- failure paths and weights (Eq. 1-3)
+def parse_failure_weights(spec: str, known: Sequence[str]) -> torch.Tensor:
+    """Parse ``"victim_damage=1.0,task_delay=0.5"`` into the weight vector W, ordered as ``known``.
+
+    Paths left out get weight 0. Unknown names, missing or negative weights are errors.
+    """
+    weights = dict.fromkeys(known, 0.0)
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if name not in weights:
+            raise ValueError(f"unknown failure path {name!r}; known failure paths: {', '.join(known)}")
+        if not sep or not value.strip():
+            raise ValueError(f"failure path {name!r} has no weight; write it as {name}=1.0")
+        try:
+            w = float(value)
+        except ValueError:
+            raise ValueError(f"weight of failure path {name!r} is not a number: {value!r}") from None
+        if not w >= 0.0:  # also refuses NaN
+            raise ValueError(f"weight of failure path {name!r} must be >= 0, got {w}")
+        weights[name] = w
+    return torch.tensor([weights[k] for k in known], dtype=torch.float32)
+
+
+def weighted_failure_reward(failure_paths: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Eq. 3: ``R_alpha = W . R``. ``failure_paths[..., P]``, ``weights[P]`` -> ``[...]``."""
+    if failure_paths.shape[-1] != weights.shape[0]:
+        raise ValueError(f"failure_paths has {failure_paths.shape[-1]} paths, weights has {weights.shape[0]}")
+    return failure_paths @ weights.to(failure_paths.device, failure_paths.dtype)
+
+
+# ---------------------------------------------------------------- the batch every model reads
+@dataclass
+class EpisodeBatch:
+    """Padded completed episodes. ``B`` episodes, ``T`` steps, ``P`` failure paths.
+
+    obs:            [B, T, D] the attacking party's joint partial observations (agents concatenated)
+    mask:           [B, T]    1 on filled steps, 0 on padding (each episode's steps come first)
+    failure_paths:  [B, T, P] per-step failure-path signals (global information; Rule 4 only)
+    victim_reward:  [B, T]    the victims' own team reward (traditional baseline only)
+    victim_failed:  [B]       1 if the victims did not complete their task (loss or timeout)
+    """
+    obs: torch.Tensor
+    mask: torch.Tensor
+    failure_paths: torch.Tensor
+    victim_reward: torch.Tensor
+    victim_failed: torch.Tensor
+
+    def __post_init__(self):
+        B, T = self.mask.shape
+        for name, want in (("obs", (B, T)), ("failure_paths", (B, T)), ("victim_reward", (B, T)), ("victim_failed", (B,))):
+            got = tuple(getattr(self, name).shape[:len(want)])
+            if got != want:
+                raise ValueError(f"EpisodeBatch.{name} must start with shape {want} (from mask), got {tuple(getattr(self, name).shape)}")
+        _check_mask(self.mask)
+        if torch.isnan(self.obs).any():
+            raise ValueError("EpisodeBatch.obs contains NaN")
+
+
+def _check_mask(mask: torch.Tensor) -> None:
+    if mask.dim() != 2:
+        raise ValueError(f"mask must be [B, T], got shape {tuple(mask.shape)}")
+    if ((mask != 0) & (mask != 1)).any():
+        raise ValueError("mask must hold only 0 and 1")
+    if (mask[:, 1:] > mask[:, :-1]).any():
+        raise ValueError("mask must be 1 on a prefix of each episode, then 0 (padding at the end only)")
+
+
+def last_step_onehot(mask: torch.Tensor) -> torch.Tensor:
+    """``[B, T]`` with a 1 at each episode's last filled step."""
+    m = mask.float()
+    nxt = torch.cat([m[:, 1:], torch.zeros_like(m[:, :1])], 1)
+    return m * (1.0 - nxt)
+
+
+# ---------------------------------------------------------------- rule-based reward (Rules 1-5)
+class RuleBasedReward:
+    """Rules 1-5. ``immediate=True``: the rule-based baseline (Rule 4, needs global information);
+    ``immediate=False``: the ground truth of the estimator (Rule 5, needs only the outcome)."""
+
+    def __init__(self, weights: torch.Tensor, terminal_reward: float = 10.0, immediate: bool = True):
+        if terminal_reward < 0:
+            raise ValueError(f"terminal_reward must be >= 0, got {terminal_reward}")
+        self.weights, self.terminal_reward, self.immediate = weights, float(terminal_reward), immediate
+
+    def terminal(self, batch: EpisodeBatch) -> torch.Tensor:
+        """Rules 1-3: 0 at every step but the last; there, 0 on victim success, else ``terminal_reward``."""
+        return last_step_onehot(batch.mask) * (self.terminal_reward * batch.victim_failed.float())[:, None]
+
+    def rewards(self, batch: EpisodeBatch) -> torch.Tensor:
+        r = self.terminal(batch)
+        if self.immediate:  # Rule 4
+            r = r + weighted_failure_reward(batch.failure_paths.float(), self.weights) * batch.mask
+        return r
+
+    def episode_return(self, batch: EpisodeBatch) -> torch.Tensor:
+        return self.rewards(batch).sum(1)
+
+    def update(self, batch: EpisodeBatch) -> dict[str, float]:
+        return {}
+
+    def state_dict(self) -> dict:
+        return {"kind": "rule", "terminal_reward": self.terminal_reward, "immediate": self.immediate,
+                "weights": self.weights.clone()}
+
+
+class TraditionalReward:
+    """The traditional baseline: ``-r_victim`` every step (needs the victims' private reward)."""
+
+    def rewards(self, batch: EpisodeBatch) -> torch.Tensor:
+        return -batch.victim_reward.float() * batch.mask
+
+    def update(self, batch: EpisodeBatch) -> dict[str, float]:
+        return {}
+
+    def state_dict(self) -> dict:
+        return {"kind": "traditional"}
+
+
+# ---------------------------------------------------------------- the estimation-based reward model (Eq. 16)
+class LSTMRewardModel:
+    """An LSTM over the attackers' joint observations that gives a reward for every step.
+
+    ``credit="paper"``: the paper's Eq. 16 as written. The LSTM outputs ``M_t(obs_<=t)`` and is
+    trained with ``(R_GT - sum_t M_t)^2``. The sum is pinned; how it is split over the steps after
+    the outcome became knowable is left free.
+    ``credit="rudder"`` (default): the LSTM predicts the return ``g_t`` at every step and the reward
+    is ``g_t - g_{t-1}`` (RUDDER, Arjona-Medina et al. 2019), so the sum still equals the final
+    prediction, trained with ``(R_GT - g_last)^2``, plus ``aux_weight`` times the mean of
+    ``(R_GT - g_t)^2`` over the steps, which puts each episode's credit at the step its outcome
+    became predictable. Both are causal: a reward depends on observations up to its step only.
+
+    ``update(obs[B,T,D], mask[B,T], returns[B]) -> loss``; ``rewards(obs, mask) -> [B,T]`` (zero
+    where ``mask`` is 0; padded steps get no gradient).
+    """
+
+    def __init__(self, obs_dim: int, hidden_dim: int = 64, lr: float = 1e-3, updates_per_batch: int = 4,
+                 credit: str = "rudder", aux_weight: float = 0.5, device: str | torch.device = "cpu"):
+        if credit not in LSTM_CREDIT_MODES:
+            raise ValueError(f"unknown credit mode {credit!r}; use one of {LSTM_CREDIT_MODES}")
+        if obs_dim < 1 or hidden_dim < 1 or updates_per_batch < 1 or lr <= 0:
+            raise ValueError("obs_dim, hidden_dim and updates_per_batch must be >= 1 and lr > 0")
+        self.config = dict(obs_dim=obs_dim, hidden_dim=hidden_dim, lr=lr, updates_per_batch=updates_per_batch,
+                           credit=credit, aux_weight=aux_weight)
+        self.device = torch.device(device)
+        self.encoder = nn.Sequential(nn.Linear(obs_dim, hidden_dim), nn.ReLU()).to(self.device)
+        self.lstm = nn.LSTM(hidden_dim, hidden_dim, batch_first=True).to(self.device)
+        self.head = nn.Linear(hidden_dim, 1).to(self.device)
+        self.params = [*self.encoder.parameters(), *self.lstm.parameters(), *self.head.parameters()]
+        self.optimizer = torch.optim.Adam(self.params, lr=lr)
+
+    def _check(self, obs: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        obs, mask = obs.to(self.device, torch.float32), mask.to(self.device, torch.float32)
+        if obs.dim() != 3 or obs.shape[:2] != mask.shape or obs.shape[2] != self.config["obs_dim"]:
+            raise ValueError(f"expected obs [B, T, {self.config['obs_dim']}] and mask [B, T], got "
+                             f"{tuple(obs.shape)} and {tuple(mask.shape)}")
+        _check_mask(mask)
+        if torch.isnan(obs).any():
+            raise ValueError("observations contain NaN")
+        return obs, mask
+
+    def _outputs(self, obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        out, _ = self.lstm(self.encoder(obs))  # causal: step t sees obs[:, :t+1] only
+        return self.head(out).squeeze(-1) * mask  # padded steps: exactly 0, no gradient
+
+    def _loss(self, obs: torch.Tensor, mask: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
+        y = self._outputs(obs, mask)
+        if self.config["credit"] == "paper":  # Eq. 16: (R_GT - sum_t M_t(obs))^2
+            return ((returns - y.sum(1)) ** 2).mean()
+        final = (y * last_step_onehot(mask)).sum(1)
+        every = (((returns[:, None] - y) ** 2) * mask).sum(1) / mask.sum(1).clamp(min=1)
+        return ((returns - final) ** 2).mean() + self.config["aux_weight"] * every.mean()
+
+    def update(self, obs: torch.Tensor, mask: torch.Tensor, returns: torch.Tensor) -> float:
+        obs, mask = self._check(obs, mask)
+        returns = returns.to(self.device, torch.float32)
+        if returns.shape != (obs.shape[0],):
+            raise ValueError(f"returns must be [B] = [{obs.shape[0]}], got {tuple(returns.shape)}")
+        for _ in range(self.config["updates_per_batch"]):
+            loss = self._loss(obs, mask, returns)
+            self.optimizer.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(self.params, 10.0)
+            self.optimizer.step()
+        return float(loss.detach())
+
+    @torch.no_grad()
+    def rewards(self, obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        obs, mask = self._check(obs, mask)
+        y = self._outputs(obs, mask)
+        if self.config["credit"] == "paper":
+            return y
+        prev = torch.cat([torch.zeros_like(y[:, :1]), y[:, :-1]], 1)
+        return (y - prev) * mask
+
+    def state_dict(self) -> dict:
+        return {"config": dict(self.config), "encoder": self.encoder.state_dict(), "lstm": self.lstm.state_dict(),
+                "head": self.head.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("config", {}).get("obs_dim") != self.config["obs_dim"]:
+            raise ValueError(f"reward-model state is for obs_dim {state.get('config', {}).get('obs_dim')}, "
+                             f"this model has {self.config['obs_dim']}")
+        self.encoder.load_state_dict(state["encoder"])
+        self.lstm.load_state_dict(state["lstm"])
+        self.head.load_state_dict(state["head"])
+
+
+class EstimatedReward:
+    """The ``lstm`` reward model behind the common interface: Algorithm 1, lines 12-15.
+
+    ``update`` fits the LSTM on completed episodes to the rule-based ground truth (Rule 5: outcome
+    only, no immediate reward); ``rewards`` relabels every step with the LSTM's estimate.
+    """
+
+    def __init__(self, lstm: LSTMRewardModel, ground_truth: RuleBasedReward):
+        if ground_truth.immediate:
+            raise ValueError("the ground truth of the estimator gives no immediate reward (Rule 5)")
+        self.lstm, self.ground_truth = lstm, ground_truth
+
+    def update(self, batch: EpisodeBatch) -> dict[str, float]:
+        loss = self.lstm.update(batch.obs, batch.mask, self.ground_truth.episode_return(batch))
+        return {"reward_model_loss": loss}
+
+    def rewards(self, batch: EpisodeBatch) -> torch.Tensor:
+        return self.lstm.rewards(batch.obs, batch.mask)
+
+    def state_dict(self) -> dict:
+        return {"kind": "lstm", "lstm": self.lstm.state_dict(), "ground_truth": self.ground_truth.state_dict()}
+
+
+def make_reward_model(kind: str, *, obs_dim: int, failure_paths: Sequence[str] = FAILURE_PATHS["grid"],
+                      failure_weights: str = DEFAULT_FAILURE_WEIGHTS, terminal_reward: float = 10.0,
+                      hidden_dim: int = 64, lr: float = 1e-3, updates_per_batch: int = 4, credit: str = "rudder",
+                      device: str | torch.device = "cpu"):
+    """``--reward-model lstm|rule|traditional`` -> an object with ``update(batch)`` and ``rewards(batch)``."""
+    if kind not in REWARD_MODELS:
+        raise ValueError(f"unknown reward model {kind!r}; use one of {', '.join(REWARD_MODELS)}")
+    weights = parse_failure_weights(failure_weights, failure_paths)
+    if kind == "traditional":
+        return TraditionalReward()
+    if kind == "rule":
+        return RuleBasedReward(weights, terminal_reward, immediate=True)
+    lstm = LSTMRewardModel(obs_dim, hidden_dim, lr, updates_per_batch, credit, device=device)
+    return EstimatedReward(lstm, RuleBasedReward(weights, terminal_reward, immediate=False))
