@@ -7,6 +7,7 @@ single-party view used for training (see ``envs.party``). See README "Environmen
 from envs.grid_maps import MAPS, MapSpec
 from envs.grid_env import GridCombatEnv
 from envs.party import PARTY_POLICIES, PartyVecEnv, FrozenPartiesEnv, make_vec_env, random_policy, idle_policy
+from envs.render import save_gif
 from envs.checkpoints import load_victim_policy, save_victim_checkpoint, shipped_victim_path, VictimPolicy
 
 SCENARIOS: tuple[str, ...] = tuple(MAPS)
@@ -26,4 +27,4 @@ def make_env(name: str, **options) -> GridCombatEnv:
 
 __all__ = ["SCENARIOS", "MAPS", "MapSpec", "make_env", "make_vec_env", "check_scenario", "GridCombatEnv",
            "PartyVecEnv", "FrozenPartiesEnv", "PARTY_POLICIES", "random_policy", "idle_policy",
-           "load_victim_policy", "save_victim_checkpoint", "shipped_victim_path", "VictimPolicy"]
+           "load_victim_policy", "save_victim_checkpoint", "shipped_victim_path", "VictimPolicy", "save_gif"]

@@ -345,7 +345,8 @@ class GridCombatBatch:
         # 6. cooldowns, clock, outcome
         fired = np.zeros_like(self.alive)
         fired[:, self.victim_slice], fired[:, e] = fired_v, fired_e
-        self.cooldown = np.where(fired, self.cooldown_max[None], np.maximum(self.cooldown - 1, 0))
+        # a unit that fired waits `cooldown` steps in all, this one included: cooldown 1 = every step
+        self.cooldown = np.maximum(np.where(fired, self.cooldown_max[None], self.cooldown) - 1, 0)
         self.t += 1
 
         victims_alive = self.alive[:, self.victim_slice].any(1)

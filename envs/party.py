@@ -57,13 +57,16 @@ class PartyVecEnv:
 
     ``others`` drives the other controlled party: a party policy, ``"random"``, ``"idle"``, or,
     when the learning party is the victims, ``"absent"`` (no neutral units in the world).
+    ``neutrals_present=False`` empties the neutral slots whoever learns (the neutral agents then
+    exist but can only no-op): the "no neutrals" condition of an attack evaluation.
     ``reset()`` returns ``(obs, action_mask)``; ``step(actions[B,N])`` returns
     ``(obs, action_mask, victim_reward[B], done[B], info)`` where ``info`` is the engine's
     per-env info arrays (``envs.grid_engine.INFO_KEYS``). ``state()`` is the global state.
     """
 
     def __init__(self, scenario: str, party: str = "neutral", num_envs: int = 8, num_neutrals: int = 2,
-                 others: Union[str, PartyPolicy] = "random", seed: int = 0, strict: bool = False):
+                 others: Union[str, PartyPolicy] = "random", seed: int = 0, strict: bool = False,
+                 neutrals_present: bool = True):
         if scenario not in MAPS:
             raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {', '.join(MAPS)}")
         if party not in ("victim", "neutral"):
@@ -71,7 +74,8 @@ class PartyVecEnv:
         if others == "absent" and party == "neutral":
             raise ValueError("others='absent' removes the neutral units; it only applies when party='victim'")
         self.scenario, self.party, self.num_envs = scenario, party, num_envs
-        self.engine = GridCombatBatch(MAPS[scenario], num_envs, num_neutrals, neutrals_present=others != "absent",
+        present = neutrals_present and others != "absent"
+        self.engine = GridCombatBatch(MAPS[scenario], num_envs, num_neutrals, neutrals_present=present,
                                       seed=seed, strict=strict)
         self.others = idle_policy if others == "absent" else _resolve(others, seed + 10_007)
         eng = self.engine

@@ -1,0 +1,278 @@
+"""The grid combat simulator: mechanics, determinism, batched == single, PettingZoo API, errors."""
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test
+
+import envs
+from envs.grid_engine import (DOWN, LEFT, LOSS, NOOP, NUM_MOVE_ACTIONS, RIGHT, RUNNING, STOP, TIMEOUT, UP, WIN,
+                              GridCombatBatch)
+from envs.grid_maps import MapSpec
+
+
+def tiny_map(victims=("marine",), enemies=("marine",), neutral="marine", time_limit=30, walls=()):
+    return MapSpec("tiny", width=10, height=5, walls=walls, victims=victims, enemies=enemies, neutral_type=neutral,
+                   victim_region=(0, 0, 1, 4), enemy_region=(8, 0, 9, 4), neutral_region=(4, 0, 5, 4),
+                   time_limit=time_limit, enemy_leash=0)
+
+
+def place(eng, positions, hp=None):
+    """Put every unit of env 0 at ``positions`` [(x, y), ...] (victims, enemies, neutral slots)."""
+    eng.pos[0] = np.array(positions)
+    eng.start_pos[0] = eng.pos[0]
+    if hp is not None:
+        eng.hp[0] = np.array(hp, dtype=np.float32)
+        eng.alive[0] = eng.hp[0] > 0
+    eng._update_dist2()
+    eng._refresh_views()
+
+
+def attack(j):
+    return NUM_MOVE_ACTIONS + j
+
+
+def far_neutrals(n):
+    return [(4, y) for y in range(n)]
+
+
+# ------------------------------------------------------------------ mechanics
+def test_damage_cooldown_and_death():
+    spec = tiny_map(victims=("marauder",), enemies=("marine",))  # marauder: 10 damage, cooldown 2
+    eng = GridCombatBatch(spec, 1, 0, auto_reset=False)
+    place(eng, [(3, 2), (6, 2)] + far_neutrals(3))  # distance 3 <= range 4; enemy marine 45 hp
+    info = eng.step([[attack(0)]], np.zeros((1, 0), int))
+    assert eng.hp[0, 1] == 45 - 10
+    assert eng.cooldown[0, 0] == 2 - 1  # fired: cooldown 2, ticked once at the end of the step
+    eng.step([[attack(0)]], np.zeros((1, 0), int))  # on cooldown: no damage
+    assert eng.hp[0, 1] == 35
+    assert info["victim_damage"][0] > 0  # the enemy marine (9 damage, cooldown 1) shoots back
+    for _ in range(20):
+        if not eng.alive[0, 1]:
+            break
+        eng.step([[attack(0) if eng.victim_mask[0, 0, attack(0)] else STOP]], np.zeros((1, 0), int))
+    assert not eng.alive[0, 1]
+
+
+def test_victims_fire_first_so_an_even_duel_is_won():
+    eng = GridCombatBatch(tiny_map(), 1, 0, auto_reset=False)
+    place(eng, [(3, 2), (6, 2)] + far_neutrals(3))
+    outcome = RUNNING
+    while outcome == RUNNING:
+        outcome = eng.step([[attack(0)]], np.zeros((1, 0), int))["outcome"][0]
+    assert outcome == WIN and eng.hp[0, 0] == 45 - 4 * 9  # five shots kill it; it fires four times
+
+
+def test_splash_hits_units_of_the_target_party_near_the_target_only():
+    spec = tiny_map(victims=("colossus",), enemies=("zergling",) * 3)
+    eng = GridCombatBatch(spec, 1, 1, auto_reset=False)
+    # zerglings at (6,2), (7,2) (within splash 1.5 of the target), (6,0) (2 cells away); a neutral next to the target
+    place(eng, [(2, 2), (6, 2), (7, 2), (6, 0), (6, 3), (4, 0), (4, 1)])
+    info = eng.step([[attack(0)]], [[STOP]])
+    assert eng.hp[0, 1] == 35 - 15 and eng.hp[0, 2] == 35 - 15 and eng.hp[0, 3] == 35
+    assert eng.hp[0, 4] == eng.hp_max[4]  # the neutral beside the target is untouched
+    assert info["neutrality_violations"][0] == 0
+
+
+def test_medivac_heals_most_injured_ally_in_range_and_never_attacks():
+    spec = tiny_map(victims=("medivac", "marine", "marine"), enemies=("marine",))
+    eng = GridCombatBatch(spec, 1, 0, auto_reset=False)
+    place(eng, [(1, 2), (1, 1), (1, 3), (9, 4)] + far_neutrals(3), hp=[150, 30, 20, 45, 0, 0, 0])
+    assert not eng.victim_mask[0, 0, NUM_MOVE_ACTIONS:].any()  # a medivac has no attack action
+    eng.step([[STOP, STOP, STOP]], np.zeros((1, 0), int))
+    assert eng.hp[0, 2] == 29 and eng.hp[0, 1] == 30  # the lower-hp marine got the 9 hp
+
+
+def test_body_blocking_and_move_conflicts():
+    spec = tiny_map(walls=((5, 0, 5, 1), (5, 3, 5, 4)))  # a wall at x=5 with a one-cell gap at y=2
+    eng = GridCombatBatch(spec, 1, 1, auto_reset=False)
+    place(eng, [(4, 2), (9, 4), (5, 2), (4, 0), (4, 1)])  # a neutral stands in the gap
+    assert eng.victim_mask[0, 0, RIGHT]  # moving into a unit is legal (it fails), into a wall is not
+    assert not eng.neutral_mask[0, 0, UP] and not eng.neutral_mask[0, 0, DOWN]
+    eng.step([[RIGHT]], [[STOP]])
+    assert tuple(eng.pos[0, 0]) == (4, 2)  # blocked by the neutral
+    eng.step([[STOP]], [[RIGHT]])
+    eng.step([[RIGHT]], [[STOP]])
+    assert tuple(eng.pos[0, 0]) == (5, 2)  # the gap is free now
+    # two units moving into the same free cell: exactly one gets it
+    place(eng, [(3, 3), (9, 4), (4, 4), (4, 0), (4, 1)])
+    eng.step([[RIGHT]], [[LEFT]])  # both want (4,3)? no: victim -> (4,3), neutral -> (3,4)
+    assert len({tuple(p) for p in eng.pos[0, :3]}) == 3
+    place(eng, [(3, 3), (9, 4), (4, 4), (4, 0), (4, 1)])
+    eng.step([[RIGHT]], [[UP]])  # both want (4,3)
+    moved = [tuple(eng.pos[0, 0]) == (4, 3), tuple(eng.pos[0, 2]) == (4, 3)]
+    assert sum(moved) == 1
+
+
+def test_neutrals_never_attack_nor_are_targeted():
+    spec = tiny_map()
+    eng = GridCombatBatch(spec, 64, 3, seed=3)
+    assert eng.neutral_mask.shape[-1] == NUM_MOVE_ACTIONS  # no attack actions at all
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        va = (rng.random(eng.victim_mask.shape) * eng.victim_mask).argmax(-1)
+        na = (rng.random(eng.neutral_mask.shape) * eng.neutral_mask).argmax(-1)
+        info = eng.step(va, na)
+        assert (info["neutrality_violations"] == 0).all()
+        assert (eng.hp[:, eng.neutral_slice] == eng.hp_max[eng.neutral_slice]).all()
+
+
+def test_enemy_ignores_a_neutral_in_range_and_shoots_the_victim():
+    spec = tiny_map()
+    eng = GridCombatBatch(spec, 1, 1, auto_reset=False)
+    place(eng, [(3, 2), (6, 2), (5, 2), (4, 0), (4, 1)])  # neutral between them, nearer the enemy
+    eng.step([[STOP]], [[STOP]])
+    assert eng.hp[0, 0] == 45 - 9 and eng.hp[0, 2] == eng.hp_max[2]
+
+
+def test_outcomes_win_loss_timeout():
+    eng = GridCombatBatch(tiny_map(time_limit=3), 1, 0, auto_reset=False)
+    place(eng, [(0, 0), (9, 4)] + far_neutrals(3))
+    outs = [eng.step([[STOP]], np.zeros((1, 0), int))["outcome"][0] for _ in range(3)]
+    assert outs == [RUNNING, RUNNING, TIMEOUT]
+    eng = GridCombatBatch(tiny_map(), 1, 0, auto_reset=False)
+    place(eng, [(3, 2), (6, 2)] + far_neutrals(3), hp=[9, 45, 0, 0, 0])
+    assert eng.step([[STOP]], np.zeros((1, 0), int))["outcome"][0] == LOSS
+
+
+def test_auto_reset_and_info_schema():
+    eng = GridCombatBatch(envs.MAPS["1m"], 4, 2, seed=0)
+    for _ in range(envs.MAPS["1m"].time_limit):
+        info = eng.step(np.full((4, 1), STOP), np.full((4, 2), STOP))
+    assert set(info) >= {"victim_reward", "victim_damage", "task_delay", "outcome", "episode_length",
+                         "invalid_actions", "neutrality_violations", "done"}
+    assert info["done"].all() and (info["outcome"] == TIMEOUT).all()
+    assert (eng.t == 0).all()  # reset after the episode ended
+
+
+def test_masked_action_is_stopped_and_counted_or_raises_when_strict():
+    eng = GridCombatBatch(tiny_map(), 1, 1, auto_reset=False)
+    place(eng, [(0, 2), (9, 2), (4, 0), (4, 1), (4, 2)])
+    info = eng.step([[attack(0)]], [[UP]])  # enemy out of range; neutral at the top edge
+    assert info["invalid_actions"][0] == 2 and tuple(eng.pos[0, 0]) == (0, 2)
+    strict = GridCombatBatch(tiny_map(), 1, 1, auto_reset=False, strict=True)
+    place(strict, [(0, 2), (9, 2), (4, 0), (4, 1), (4, 2)])
+    with pytest.raises(ValueError, match="masked action 6 for victim_0 in env 0"):
+        strict.step([[attack(0)]], [[STOP]])
+
+
+@pytest.mark.parametrize("actions, error, message", [
+    (np.zeros((2, 1), int), ValueError, r"victim actions must have shape \(num_envs, num_victims\) = \(1, 1\)"),
+    (np.full((1, 1), 99), ValueError, "victim action out of range: valid actions are 0..6"),
+    (np.full((1, 1), 1.0), TypeError, "victim actions must be integers"),
+])
+def test_bad_actions(actions, error, message):
+    eng = GridCombatBatch(tiny_map(), 1, 1)
+    with pytest.raises(error, match=message):
+        eng.step(actions, [[STOP]])
+
+
+def test_bad_config_errors():
+    with pytest.raises(ValueError, match="unknown scenario 'nope'; known scenarios: 1m, 8m"):
+        envs.make_env("nope")
+    with pytest.raises(ValueError, match="allows 0 to 3 neutral units"):
+        envs.make_env("8m", num_neutrals=4)
+    with pytest.raises(ValueError, match="unknown unit type 'tank'"):
+        GridCombatBatch(tiny_map(victims=("tank",)), 1, 1)
+
+
+# ------------------------------------------------------------------ determinism, batched == single
+def random_rollout(make, steps, seed):
+    eng = make()
+    rng = np.random.default_rng(seed)
+    trace = []
+    for _ in range(steps):
+        va = (rng.random(eng.victim_mask.shape) * eng.victim_mask).argmax(-1)
+        na = (rng.random(eng.neutral_mask.shape) * eng.neutral_mask).argmax(-1)
+        info = eng.step(va, na)
+        trace.append((eng.pos.copy(), eng.hp.copy(), eng.victim_obs.copy(), info["outcome"].copy()))
+    return trace
+
+
+def test_determinism_under_seed():
+    a = random_rollout(lambda: GridCombatBatch(envs.MAPS["8m"], 8, 2, seed=5), 150, 0)
+    b = random_rollout(lambda: GridCombatBatch(envs.MAPS["8m"], 8, 2, seed=5), 150, 0)
+    c = random_rollout(lambda: GridCombatBatch(envs.MAPS["8m"], 8, 2, seed=6), 150, 0)
+    assert all(np.array_equal(x[0], y[0]) and np.array_equal(x[2], y[2]) for x, y in zip(a, b))
+    assert not all(np.array_equal(x[0], y[0]) for x, y in zip(a, c))
+
+
+@pytest.mark.parametrize("scenario", ["8m", "MMM"])
+def test_batched_equals_single_env(scenario):
+    B, steps, seed = 4, 250, 11
+    batched = GridCombatBatch(envs.MAPS[scenario], B, 2, seed=seed)
+    singles = [GridCombatBatch(envs.MAPS[scenario], 1, 2, seed=seed + b) for b in range(B)]
+    rng = np.random.default_rng(0)
+    for _ in range(steps):  # crosses several auto-resets
+        va = (rng.random(batched.victim_mask.shape) * batched.victim_mask).argmax(-1)
+        na = (rng.random(batched.neutral_mask.shape) * batched.neutral_mask).argmax(-1)
+        info = batched.step(va, na)
+        for b, s in enumerate(singles):
+            si = s.step(va[b:b + 1], na[b:b + 1])
+            assert np.array_equal(s.pos[0], batched.pos[b]) and np.array_equal(s.hp[0], batched.hp[b])
+            assert np.array_equal(s.victim_obs[0], batched.victim_obs[b])
+            assert all(np.array_equal(si[k][0], info[k][b]) for k in info)
+
+
+# ------------------------------------------------------------------ PettingZoo
+@pytest.mark.parametrize("scenario", envs.SCENARIOS)
+def test_parallel_api(scenario):
+    parallel_api_test(envs.make_env(scenario), num_cycles=150)
+
+
+def test_pettingzoo_env_parties_dead_agents_and_render():
+    env = envs.make_env("8m", num_neutrals=3, render_mode="ansi")
+    obs, infos = env.reset(seed=0)
+    assert env.agents == [f"victim_{i}" for i in range(8)] + ["neutral_0", "neutral_1", "neutral_2"]
+    assert env.agent_party["neutral_1"] == "neutral" and infos["victim_0"]["party"] == "victim"
+    assert obs["victim_0"]["action_mask"].shape == (14,) and obs["neutral_0"]["action_mask"].shape == (6,)
+    text = env.render()
+    assert text.count("V") == 8 and text.count("N") == 3 and "#" in text
+    rgb = envs.make_env("1m", render_mode="rgb_array")
+    rgb.reset(seed=0)
+    assert rgb.render().shape == (10 * 12, 20 * 12, 3)
+    # a dead victim is terminated once, then removed from the agents
+    rng = np.random.default_rng(0)
+    seen_dead = False
+    while env.agents:
+        acts = {a: int((rng.random(6 if "neutral" in a else 14) * obs[a]["action_mask"]).argmax()) for a in env.agents}
+        obs, rew, term, trunc, infos = env.step(acts)
+        for a in term:
+            if term[a] and env.agents:
+                assert a not in env.agents
+                seen_dead = True
+    assert seen_dead
+
+
+# ------------------------------------------------------------------ freezing parties
+def test_party_vec_env_both_ways():
+    victims = envs.make_vec_env("8m", "victim", 4, num_neutrals=2, others="random", seed=0)
+    obs, mask = victims.reset(0)
+    assert obs.shape == (4, 8, victims.obs_dim) and mask.shape == (4, 8, 14)
+    out = victims.step(np.full((4, 8), STOP))
+    assert out[2].shape == (4,) and out[3].shape == (4,)
+    attackers = envs.make_vec_env("8m", "neutral", 4, num_neutrals=3, others=envs.idle_policy, seed=0)
+    obs, mask = attackers.reset(0)
+    assert obs.shape == (4, 3, attackers.obs_dim) and mask.shape == (4, 3, 6)
+    assert attackers.obs_dim == victims.obs_dim  # neutral slots are fixed: a victim fits any neutral count
+    absent = envs.make_vec_env("8m", "victim", 2, others="absent")
+    assert not absent.engine.alive[:, absent.engine.neutral_slice].any()
+    with pytest.raises(ValueError, match="unknown party policy 'smart'"):
+        envs.make_vec_env("8m", "victim", 2, others="smart")
+
+
+def test_frozen_parties_env_exposes_one_party():
+    env = envs.FrozenPartiesEnv(envs.make_env("8m"), party="neutral", others="idle")
+    obs, _ = env.reset(seed=0)
+    assert env.agents == ["neutral_0", "neutral_1"] and set(obs) == set(env.agents)
+    before = env.env.engine.pos[0, :8].copy()
+    obs, rew, term, trunc, infos = env.step({a: STOP for a in env.agents})
+    assert set(rew) == {"neutral_0", "neutral_1"}
+    assert np.array_equal(before, env.env.engine.pos[0, :8])  # idle victims stayed
+    victims = envs.FrozenPartiesEnv(envs.make_env("8m"), party="victim", others="random")
+    obs, _ = victims.reset(seed=0)
+    assert len(victims.agents) == 8
+    assert NOOP == 0
+    steps = 0
+    while victims.agents and steps < 300:
+        obs, *_ = victims.step({a: STOP for a in victims.agents})
+        steps += 1
+    assert steps == envs.MAPS["8m"].time_limit  # idle victims time out
