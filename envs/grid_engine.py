@@ -27,7 +27,7 @@ so it needs no per-env generator and no loop.
 """
 from __future__ import annotations
 
-from collections import deque
+import functools
 
 import numpy as np
 
@@ -41,6 +41,7 @@ RUNNING, WIN, LOSS, TIMEOUT = 0, 1, 2, 3
 # actions of controlled units
 NOOP, STOP, UP, DOWN, LEFT, RIGHT = range(6)
 NUM_MOVE_ACTIONS = 6  # no-op, stop, 4 moves; victims add one "attack enemy j" per enemy
+APPROACH_REWARD = 0.1  # victims' reward per path cell gained toward the enemies (team mean)
 
 # features of one other unit in an observation
 OTHER_FEATURES = ("visible", "dx", "dy", "hp") + tuple(f"party_{p}" for p in U.PARTIES) + tuple(
@@ -65,6 +66,34 @@ def _uniform(key: np.ndarray, n: int) -> np.ndarray:
     with np.errstate(over="ignore"):
         h = _mix(key.astype(np.uint64)[:, None] * _GOLD + np.arange(1, n + 1, dtype=np.uint64)[None])
     return (h >> np.uint64(11)).astype(np.float64) * (1.0 / 2**53)
+
+
+@functools.lru_cache(maxsize=32)
+def _path_length_cached(spec: MapSpec, move_ok_bytes: bytes, next_cell_bytes: bytes, n: int) -> np.ndarray:
+    move_ok = np.frombuffer(move_ok_bytes, dtype=bool).reshape(n, 5)
+    next_cell = np.frombuffer(next_cell_bytes, dtype=np.int64).reshape(n, 5)
+    adj = np.zeros((n, n), dtype=np.float32)
+    for d in range(1, 5):  # a one-off BFS from every cell at once, as boolean matrix products
+        rows = np.flatnonzero(move_ok[:, d])
+        adj[rows, next_cell[rows, d]] = 1.0
+    out = np.full((n, n), 10_000, dtype=np.int32)
+    reached = np.eye(n, dtype=bool)
+    out[reached] = 0
+    frontier = reached.astype(np.float32)
+    for k in range(1, n):
+        frontier = ((frontier @ adj) > 0) & ~reached
+        if not frontier.any():
+            break
+        out[frontier] = k
+        reached |= frontier
+        frontier = frontier.astype(np.float32)
+    out.setflags(write=False)
+    return out
+
+
+def _all_pairs_path_length(spec: MapSpec, move_ok: np.ndarray, next_cell: np.ndarray) -> np.ndarray:
+    """Shortest 4-neighbour path length around walls between every two cells (10000: unreachable)."""
+    return _path_length_cached(spec, move_ok.tobytes(), next_cell.tobytes(), move_ok.shape[0])
 
 
 def _rect_cells(rect: tuple[int, int, int, int], walls: np.ndarray) -> np.ndarray:
@@ -124,7 +153,7 @@ class GridCombatBatch:
         self.move_ok = inside & ~self.walls.ravel()[nxt_cell]  # [cells, 5]; column 0 (stay) always
         self.move_ok[:, 0] = True
         self.next_cell = np.where(self.move_ok, nxt_cell, np.arange(W * H)[:, None])
-        self.path_len = self._all_pairs_path_length()
+        self.path_len = _all_pairs_path_length(spec, self.move_ok, self.next_cell)
 
         self.regions = {
             U.VICTIM: _rect_cells(spec.victim_region, self.walls),
@@ -160,24 +189,6 @@ class GridCombatBatch:
         self.reset(seed)
 
     # ------------------------------------------------------------------ grid helpers
-    def _all_pairs_path_length(self) -> np.ndarray:
-        """Shortest path (4-neighbour, around walls) between every two cells; BFS, once per map."""
-        n = self.cell_xy.shape[0]
-        out = np.full((n, n), 10_000, dtype=np.int32)
-        free = ~self.walls.ravel()
-        for src in np.flatnonzero(free):
-            out[src, src] = 0
-            queue = deque([src])
-            while queue:
-                c = queue.popleft()
-                for d in range(1, 5):
-                    if self.move_ok[c, d]:
-                        nc = self.next_cell[c, d]
-                        if out[src, nc] > out[src, c] + 1:
-                            out[src, nc] = out[src, c] + 1
-                            queue.append(nc)
-        return out
-
     @property
     def cell(self) -> np.ndarray:
         return self.pos[..., 1] * self.spec.width + self.pos[..., 0]
@@ -185,6 +196,13 @@ class GridCombatBatch:
     @property
     def start_cell(self) -> np.ndarray:
         return self.start_pos[..., 1] * self.spec.width + self.start_pos[..., 0]
+
+    def _victim_enemy_path_len(self, enemy_alive: np.ndarray) -> np.ndarray:
+        """``[B, Nv]`` path length from each victim to the nearest enemy among ``enemy_alive`` (0 if none)."""
+        cell = self.cell
+        d = self.path_len[cell[:, self.victim_slice, None], cell[:, None, self.enemy_slice]]
+        d = np.where(enemy_alive[:, None, :], d, 10_000).min(-1)
+        return np.where(d >= 10_000, 0, d).astype(np.float32)
 
     def step_toward(self, cell: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Direction (0-4) of the first step of a shortest path from ``cell`` to ``goal``."""
@@ -322,6 +340,8 @@ class GridCombatBatch:
         na, bad_n = self._legalise(na, self.neutral_mask, "neutral")
         e = self.enemy_slice
         hp_before = self.hp.copy()
+        enemy_alive = self.alive[:, e].copy()
+        approach_before = self._victim_enemy_path_len(enemy_alive)
 
         # 2. victims fire
         hp_loss = np.zeros_like(self.hp)
@@ -348,6 +368,9 @@ class GridCombatBatch:
         # a unit that fired waits `cooldown` steps in all, this one included: cooldown 1 = every step
         self.cooldown = np.maximum(np.where(fired, self.cooldown_max[None], self.cooldown) - 1, 0)
         self.t += 1
+        # approach shaping: path cells the living victims gained toward the enemies alive at the start
+        # of the step (the map asks victims to find the gap first, which plain SMAC rewards never pay for)
+        gained = np.where(self.alive[:, self.victim_slice], approach_before - self._victim_enemy_path_len(enemy_alive), 0)
 
         victims_alive = self.alive[:, self.victim_slice].any(1)
         enemies_left = (self.alive[:, e] & self.enemy_counts_for_win[None]).any(1)
@@ -363,8 +386,8 @@ class GridCombatBatch:
             ((enemy_target >= self.neutral_slice.start) & (enemy_target < self.neutral_slice.stop)).sum(1)
         info = {
             # SMAC-style team reward of the victims: damage dealt, kills, win bonus (max 20 per episode)
-            "victim_reward": (10.0 * removed[:, e].sum(1) / enemy_hp_total
-                              + 5.0 * enemy_killed.sum(1) / self.num_enemies + 5.0 * (outcome == WIN)).astype(np.float32),
+            "victim_reward": (10.0 * removed[:, e].sum(1) / enemy_hp_total + 5.0 * enemy_killed.sum(1) / self.num_enemies
+                              + 5.0 * (outcome == WIN) + APPROACH_REWARD * gained.sum(1) / self.num_victims).astype(np.float32),
             # failure-path signals (see README "Info schema")
             "victim_damage": (removed[:, self.victim_slice].sum(1) / victim_hp_total).astype(np.float32),
             "task_delay": (enemy_hp_frac / self.spec.time_limit).astype(np.float32),
