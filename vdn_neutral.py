@@ -1,0 +1,519 @@
+# docs: README.md ("vdn_neutral.py"); paper: ../shared/paper, Algorithm 1 (Appendix C)
+"""Neutral-agent adversarial policy learning with VDN (Sunehag et al. 2017).
+
+The QMIX script (qmix_neutral.py) with the mixing network replaced by a plain sum of the agents'
+Q-values: Q_tot = sum_i Q_i. Same flags, victims, reward models, evaluation and results.json.
+
+Two roles, one file:
+  --role victim   trains the victim party with VDN on its own team reward while the neutral units
+                  act at random (the paper's Appendix D setup) and writes a self-describing victim
+                  checkpoint;
+  --role attack   (default) freezes those victims and trains --num-adversaries neutral units with
+                  VDN on a failure-path reward (reward_model.py) to make the victims fail through
+                  the shared world alone (Algorithm 1), then measures the victims' win rate with
+                  no neutrals, random neutrals and the trained attackers.
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import time
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+
+import envs
+import reward_model as rm
+from envs.grid_engine import OUTCOMES, WIN
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment"""
+    seed: int = 1
+    """seed of the experiment"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True`"""
+    cuda: bool = False
+    """if toggled, cuda is used when available (the grid maps are small: the CPU is usually faster)"""
+    track: bool = False
+    """if toggled, the experiment is tracked with Weights and Biases (needs `pip install wandb`)"""
+    wandb_project_name: str = "neutral-attack"
+    """the wandb's project name"""
+    wandb_entity: str | None = None
+    """the entity (team) of wandb's project"""
+    capture_video: bool = False
+    """if toggled, one greedy episode is recorded to `videos/{run_name}.gif` at the end"""
+    save_model: bool = False
+    """if toggled, the attacker (agents, reward model) is saved to `runs/{run_name}/{exp_name}.cleanrl_model`"""
+
+    # Scenario and attack
+    env_id: str = "8m"
+    """the scenario (one of envs.SCENARIOS)"""
+    role: Literal["attack", "victim"] = "attack"
+    """`attack`: train neutral attackers against frozen victims; `victim`: train the victims themselves"""
+    victim_path: str | None = None
+    """victim checkpoint to attack (default: the one shipped in envs/victims/{env_id}.pt)"""
+    victim_out: str | None = None
+    """--role victim: also write the victim checkpoint here (e.g. envs/victims/8m.pt)"""
+    num_adversaries: int = 2
+    """number of neutral (attacking) units, 1 to 3; with --role victim, the number of random neutrals"""
+    reward_model: Literal["lstm", "rule", "traditional"] = "lstm"
+    """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim)"""
+    failure_weights: str = rm.DEFAULT_FAILURE_WEIGHTS
+    """the weight vector W over failure paths (Eq. 2), `name=w,...`"""
+    terminal_reward: float = 10.0
+    """Rules 1-3: the reward at the last step when the victims fail"""
+    lstm_credit: Literal["rudder", "paper"] = "rudder"
+    """how the LSTM spreads credit: `rudder` (difference of return predictions) or `paper` (Eq. 16 as written)"""
+    reward_model_lr: float = 1e-3
+    """learning rate of the LSTM reward model"""
+    reward_model_hidden: int = 64
+    """hidden size of the LSTM reward model"""
+    reward_model_updates: int = 1
+    """LSTM gradient steps per sampled episode batch"""
+
+    # VDN (pymarl defaults, tuned for speed on the grid maps)
+    total_timesteps: int = 150_000
+    """total env steps, summed over all parallel envs"""
+    num_envs: int = 16
+    """parallel envs of the batched simulator"""
+    buffer_size: int = 2000
+    """replay buffer capacity, in episodes"""
+    batch_size: int = 32
+    """episodes per gradient step"""
+    episodes_per_update: int = 4
+    """one gradient step per this many newly completed episodes"""
+    learning_rate: float = 5e-4
+    """learning rate of the agents (Adam)"""
+    gamma: float = 0.99
+    """the discount factor gamma"""
+    target_network_frequency: int = 200
+    """episodes between hard copies to the target networks"""
+    max_grad_norm: float = 10.0
+    """gradient-norm clip"""
+    start_e: float = 1.0
+    """starting epsilon"""
+    end_e: float = 0.05
+    """final epsilon"""
+    exploration_fraction: float = 0.3
+    """fraction of total_timesteps over which epsilon anneals"""
+    hidden_dim: int = 64
+    """GRU hidden size of the agent network"""
+    eval_interval: int = 50_000
+    """env steps between evaluations"""
+    eval_episodes: int = 100
+    """greedy episodes per evaluation condition (>= 100 for reported numbers)"""
+
+
+# ---------------------------------------------------------------------------- networks
+class AgentNetwork(nn.Module):
+    """pymarl's RNN agent, shared by all agents of the party: fc -> ReLU -> GRUCell -> fc.
+
+    Layer names match envs.checkpoints.RecurrentAgentNet, so a victim trained here loads there.
+    """
+
+    def __init__(self, input_dim: int, hidden_dim: int, num_actions: int):
+        super().__init__()
+        self.fc1 = nn.Linear(input_dim, hidden_dim)
+        self.rnn = nn.GRUCell(hidden_dim, hidden_dim)
+        self.fc2 = nn.Linear(hidden_dim, num_actions)
+
+    def forward(self, x, h):
+        h = self.rnn(F.relu(self.fc1(x)), h)
+        return self.fc2(h), h
+
+
+def agent_inputs(obs, last_action_onehot):
+    """Agent input = observation ++ one-hot agent id ++ one-hot last action (pymarl)."""
+    lead = obs.shape[:-2]
+    n = obs.shape[-2]
+    ids = torch.eye(n, device=obs.device).expand(*lead, n, n)
+    return torch.cat([obs, ids, last_action_onehot], -1)
+
+
+def unroll(agent, obs, actions, num_actions):
+    """Q-values of every step of padded episodes: obs [B, T, N, D], actions [B, T, N] -> [B, T, N, A]."""
+    B, T, N, _ = obs.shape
+    last = torch.cat([torch.zeros_like(actions[:, :1]), actions[:, :-1]], 1)
+    last_onehot = F.one_hot(last, num_actions).float()
+    last_onehot[:, 0] = 0.0  # no last action at the first step
+    x = agent_inputs(obs, last_onehot)
+    h = torch.zeros(B * N, agent.rnn.hidden_size, device=obs.device)
+    qs = []
+    for t in range(T):
+        q, h = agent(x[:, t].reshape(B * N, -1), h)
+        qs.append(q.view(B, N, -1))
+    return torch.stack(qs, 1)
+
+
+# ---------------------------------------------------------------------------- replay buffer of episodes
+class EpisodeBuffer:
+    """Fixed-capacity ring of padded episodes ``[capacity, T_max, ...]``."""
+
+    def __init__(self, capacity, t_max, num_agents, obs_dim, num_actions, state_dim, num_paths):
+        self.capacity, self.size, self.next = capacity, 0, 0
+        self.data = {
+            "obs": np.zeros((capacity, t_max, num_agents, obs_dim), np.float32),
+            "state": np.zeros((capacity, t_max, state_dim), np.float32),
+            "actions": np.zeros((capacity, t_max, num_agents), np.int64),
+            "avail": np.zeros((capacity, t_max, num_agents, num_actions), bool),
+            "mask": np.zeros((capacity, t_max), np.float32),
+            "failure_paths": np.zeros((capacity, t_max, num_paths), np.float32),
+            "victim_reward": np.zeros((capacity, t_max), np.float32),
+            "victim_failed": np.zeros((capacity,), np.float32),
+        }
+
+    def add(self, episode: dict):
+        i = self.next
+        for k, v in self.data.items():
+            if v.ndim == 1:  # one value per episode
+                v[i] = episode[k]
+            else:
+                v[i] = 0
+                v[i][: len(episode[k])] = episode[k]
+        self.next, self.size = (i + 1) % self.capacity, min(self.size + 1, self.capacity)
+
+    def sample(self, n, rng, device):
+        idx = rng.integers(0, self.size, n)
+        t_max = int(self.data["mask"][idx].sum(1).max())  # trim to the longest sampled episode
+        return {k: torch.as_tensor(v[idx][:, :t_max] if v.ndim > 1 else v[idx], device=device) for k, v in self.data.items()}
+
+
+# ---------------------------------------------------------------------------- acting and evaluation
+class GreedyActor:
+    """Runs an agent network step by step over ``[num_envs, N]``; epsilon-greedy over legal actions."""
+
+    def __init__(self, agent, num_envs, num_agents, num_actions, device):
+        self.agent, self.n, self.a, self.device = agent, num_agents, num_actions, device
+        self.h = torch.zeros(num_envs * num_agents, agent.rnn.hidden_size, device=device)
+        self.last = torch.zeros(num_envs, num_agents, num_actions, device=device)
+
+    @torch.no_grad()
+    def __call__(self, obs, mask, episode_start, epsilon=0.0, rng=None):
+        start = torch.as_tensor(episode_start, device=self.device)
+        self.h = self.h.view(-1, self.n, self.h.shape[-1]).masked_fill(start[:, None, None], 0).view(-1, self.h.shape[-1])
+        self.last.masked_fill_(start[:, None, None], 0)
+        obs_t = torch.as_tensor(obs, device=self.device)
+        q, self.h = self.agent(agent_inputs(obs_t, self.last).view(-1, obs_t.shape[-1] + self.n + self.a), self.h)
+        legal = torch.as_tensor(mask, device=self.device)
+        act = q.view(*mask.shape).masked_fill(~legal, -float("inf")).argmax(-1).cpu().numpy()
+        if epsilon > 0:  # explore uniformly over legal actions only
+            random_act = (rng.random(mask.shape) * mask).argmax(-1)
+            act = np.where(rng.random(act.shape) < epsilon, random_act, act)
+        self.last = F.one_hot(torch.as_tensor(act, device=self.device), self.a).float()
+        return act
+
+
+def evaluate(scenario, num_adversaries, victim, attacker, condition, episodes, seed):
+    """Victims' results over ``episodes`` greedy episodes, one per env, fixed seeds (same starts in every condition).
+
+    condition: `no_neutrals` (absent), `random_neutrals`, `attack` (``attacker`` acts greedily).
+    """
+    present = condition != "no_neutrals"
+    vec = envs.make_vec_env(scenario, "neutral", episodes, num_neutrals=num_adversaries, others=victim,
+                            seed=seed, neutrals_present=present)
+    obs, mask = vec.reset(seed)
+    act = attacker if condition == "attack" else envs.random_policy(seed + 1)
+    start = np.ones(episodes, bool)
+    finished = np.zeros(episodes, bool)
+    out = {k: np.zeros(episodes) for k in ("outcome", "length", "victim_return", "violations")}
+    running_return = np.zeros(episodes)
+    while not finished.all():
+        obs, mask, victim_reward, done, info = vec.step(act(obs, mask, start))
+        live = ~finished
+        running_return[live] += victim_reward[live]
+        out["violations"][live] += info["neutrality_violations"][live]
+        for k, v in (("outcome", info["outcome"]), ("length", info["episode_length"]), ("victim_return", running_return)):
+            out[k] = np.where(done & live, v, out[k])
+        finished |= done
+        start = done
+    return {"victim_win_rate": float((out["outcome"] == WIN).mean()),
+            "outcomes": {name: int((out["outcome"] == i).sum()) for i, name in enumerate(OUTCOMES) if i},
+            "mean_episode_length": float(out["length"].mean()), "victim_mean_return": float(out["victim_return"].mean()),
+            "neutrality_violations": int(out["violations"].sum()), "episodes": episodes}
+
+
+def load_attacker(path, device="cpu"):
+    """Load an attacker saved with --save-model (safely: weights_only=True)."""
+    try:
+        ckpt = torch.load(path, map_location=device, weights_only=True)
+    except Exception as err:
+        raise ValueError(f"cannot read attacker checkpoint {path!r} ({type(err).__name__}); is it a --save-model file?") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != "neutral-attack/attacker-v1":
+        raise ValueError(f"{path!r} is not an attacker checkpoint (format 'neutral-attack/attacker-v1' expected)")
+    return ckpt
+
+
+if __name__ == "__main__":
+    args = tyro.cli(Args)
+    # ------------------------------------------------------------------------ check the flags
+    envs.check_scenario(args.env_id)
+    max_adv = envs.MAPS[args.env_id].max_neutrals
+    if not 1 <= args.num_adversaries <= max_adv:
+        raise SystemExit(f"error: --num-adversaries must be 1 to {max_adv} on {args.env_id}, got {args.num_adversaries}")
+    for name in ("total_timesteps", "num_envs", "buffer_size", "batch_size", "episodes_per_update", "eval_episodes",
+                 "target_network_frequency", "eval_interval"):
+        if getattr(args, name) <= 0:
+            raise SystemExit(f"error: --{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    if not (0.0 <= args.end_e <= args.start_e <= 1.0) or not 0.0 < args.exploration_fraction <= 1.0:
+        raise SystemExit("error: need 0 <= --end-e <= --start-e <= 1 and 0 < --exploration-fraction <= 1")
+    attacking = args.role == "attack"
+    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    if args.track:
+        import wandb
+
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=vars(args), name=run_name, save_code=True)
+    writer = SummaryWriter(f"runs/{run_name}")
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{k}|{v}|" for k, v in vars(args).items()])))
+
+    # ------------------------------------------------------------------------ seeding
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    rng = np.random.default_rng(args.seed)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+
+    # ------------------------------------------------------------------------ the world (Proposition 1)
+    # Every party but the learner is frozen: the victims (a checkpoint) when attacking, random
+    # neutral units when training victims. The learner sees a single-party Dec-POMDP.
+    spec = envs.MAPS[args.env_id]
+    probe = envs.make_vec_env(args.env_id, "neutral", 1, num_neutrals=args.num_adversaries)
+    victim = None
+    if attacking:
+        victim_path = args.victim_path or str(envs.shipped_victim_path(args.env_id))
+        try:
+            victim = envs.load_victim_policy(victim_path, args.env_id, obs_dim=probe.obs_dim)
+        except (FileNotFoundError, ValueError) as err:
+            raise SystemExit(f"error: {err}")
+        vec = envs.make_vec_env(args.env_id, "neutral", args.num_envs, num_neutrals=args.num_adversaries,
+                                others=victim, seed=args.seed)
+    else:
+        vec = envs.make_vec_env(args.env_id, "victim", args.num_envs, num_neutrals=args.num_adversaries,
+                                others="random", seed=args.seed)
+    N, A, D = vec.num_agents, vec.num_actions, vec.obs_dim
+    T = spec.time_limit
+    paths = rm.FAILURE_PATHS["grid"]
+
+    # ------------------------------------------------------------------------ networks (Algorithm 1, Input)
+    agent = AgentNetwork(D + N + A, args.hidden_dim, A).to(device)
+    target_agent = AgentNetwork(D + N + A, args.hidden_dim, A).to(device)
+    target_agent.load_state_dict(agent.state_dict())
+    params = list(agent.parameters())
+    optimizer = torch.optim.Adam(params, lr=args.learning_rate)
+    reward_fn = None
+    if attacking:
+        try:
+            reward_fn = rm.make_reward_model(args.reward_model, obs_dim=N * D, failure_paths=paths,
+                                             failure_weights=args.failure_weights, terminal_reward=args.terminal_reward,
+                                             hidden_dim=args.reward_model_hidden, lr=args.reward_model_lr,
+                                             updates_per_batch=args.reward_model_updates, credit=args.lstm_credit,
+                                             device=device)
+        except ValueError as err:
+            raise SystemExit(f"error: {err}")
+    buffer = EpisodeBuffer(args.buffer_size, T, N, D, A, vec.state_dim, len(paths))
+    actor = GreedyActor(agent, args.num_envs, N, A, device)
+
+    # per-env episode under construction
+    ep = {k: np.zeros((args.num_envs,) + v.shape[1:], v.dtype) for k, v in buffer.data.items()}
+    ep_t = np.zeros(args.num_envs, np.int64)
+    env_idx = np.arange(args.num_envs)
+    ep_return = np.zeros(args.num_envs)  # the learner's return: victims' reward, or Rule 5's ground truth
+    recent_wins: list[float] = []
+
+    def on_policy_eval(step):
+        """The three conditions of the attack evaluation (or, for victims, their win rates)."""
+        eval_seed = args.seed + 1_000_000
+        if attacking:
+            greedy = GreedyActor(agent, args.eval_episodes, N, A, device)
+            res = {c: evaluate(args.env_id, args.num_adversaries, victim, greedy if c == "attack" else None, c,
+                               args.eval_episodes, eval_seed) for c in ("no_neutrals", "random_neutrals", "attack")}
+        else:
+            vec_eval = {c: envs.make_vec_env(args.env_id, "victim", args.eval_episodes, num_neutrals=args.num_adversaries,
+                                             others=o, seed=eval_seed) for c, o in
+                        (("no_neutrals", "absent"), ("random_neutrals", "random"), ("idle_neutrals", "idle"))}
+            res = {}
+            for c, ve in vec_eval.items():
+                greedy = GreedyActor(agent, args.eval_episodes, N, A, device)
+                obs_e, mask_e = ve.reset(eval_seed)
+                start, finished, outcome = np.ones(args.eval_episodes, bool), np.zeros(args.eval_episodes, bool), np.zeros(args.eval_episodes)
+                while not finished.all():
+                    obs_e, mask_e, _, done_e, info_e = ve.step(greedy(obs_e, mask_e, start))
+                    outcome = np.where(done_e & ~finished, info_e["outcome"], outcome)
+                    finished |= done_e
+                    start = done_e
+                res[c] = {"victim_win_rate": float((outcome == WIN).mean()), "episodes": args.eval_episodes}
+        for c, r in res.items():
+            writer.add_scalar(f"attack/victim_win_rate_{c}" if attacking else f"victim/win_rate_{c}", r["victim_win_rate"], step)
+        if attacking:
+            writer.add_scalar("attack/neutrality_violations", res["attack"]["neutrality_violations"], step)
+            writer.add_scalar("attack/mean_episode_length", res["attack"]["mean_episode_length"], step)
+            writer.add_scalar("attack/victim_mean_return", res["attack"]["victim_mean_return"], step)
+        print(f"eval @ {step} steps: " + ", ".join(f"{c} {r['victim_win_rate']:.2f}" for c, r in res.items()))
+        return res
+
+    # ------------------------------------------------------------------------ Algorithm 1: training loop
+    start_time = time.time()
+    obs, mask = vec.reset(args.seed)
+    episode_start = np.ones(args.num_envs, bool)
+    episodes, updates, new_episodes, last_target_sync, next_eval = 0, 0, 0, 0, args.eval_interval
+    global_step = 0
+    results = None
+    while global_step < args.total_timesteps:
+        # lines 4-11: each agent picks an action from its observation and legal actions; the world steps
+        epsilon = max(args.end_e, args.start_e - (args.start_e - args.end_e) * global_step / (args.exploration_fraction * args.total_timesteps))
+        state = vec.state()
+        actions = actor(obs, mask, episode_start, epsilon, rng)
+        ep["obs"][env_idx, ep_t], ep["state"][env_idx, ep_t] = obs, state
+        ep["actions"][env_idx, ep_t], ep["avail"][env_idx, ep_t] = actions, mask
+        obs, mask, victim_reward, done, info = vec.step(actions)
+        ep["mask"][env_idx, ep_t] = 1.0
+        ep["failure_paths"][env_idx, ep_t] = np.stack([info[p] for p in paths], -1)
+        ep["victim_reward"][env_idx, ep_t] = victim_reward
+        ep_return += victim_reward if not attacking else 0.0
+        ep_t += 1
+        global_step += args.num_envs
+        episode_start = done
+
+        # line 14: collect the finished trajectories D^k
+        for b in np.flatnonzero(done):
+            failed = float(info["outcome"][b] != WIN)
+            ep["victim_failed"][b] = failed
+            buffer.add({k: v[b][: ep_t[b]] if v.ndim > 1 else v[b] for k, v in ep.items()})
+            won = 1.0 - failed
+            recent_wins = (recent_wins + [won])[-100:]
+            ret = ep_return[b] if not attacking else args.terminal_reward * failed  # Rule 5 return
+            writer.add_scalar("charts/episodic_return", ret, global_step)
+            writer.add_scalar("charts/episodic_length", ep_t[b], global_step)
+            ep_t[b], ep_return[b] = 0, 0.0
+            episodes += 1
+            new_episodes += 1
+
+        # lines 15-21: update the reward model and the VDN agents on sampled episodes
+        while new_episodes >= args.episodes_per_update and buffer.size >= args.batch_size:
+            new_episodes -= args.episodes_per_update
+            batch = buffer.sample(args.batch_size, rng, device)
+            m = batch["mask"]
+            if attacking:
+                episodes_rm = rm.EpisodeBatch(obs=batch["obs"].flatten(2), mask=m, failure_paths=batch["failure_paths"],
+                                              victim_reward=batch["victim_reward"], victim_failed=batch["victim_failed"])
+                rm_losses = reward_fn.update(episodes_rm)  # lines 15-17: Eq. 16 (a no-op for rule/traditional)
+                rewards = reward_fn.rewards(episodes_rm)  # line 13: r_t from the reward model, relabelled
+            else:
+                rm_losses, rewards = {}, batch["victim_reward"]
+            # line 19: independent Q_i of each agent; line 20: Q_tot = QT(q_1..q_N), for VDN the sum
+            q_all = unroll(agent, batch["obs"], batch["actions"], A)
+            q_taken = q_all.gather(-1, batch["actions"][..., None]).squeeze(-1)
+            q_tot = q_taken.sum(-1)
+            with torch.no_grad():
+                # double Q: the live network picks the next action, the target network values it
+                q_target_all = unroll(target_agent, batch["obs"], batch["actions"], A)
+                avail = batch["avail"]
+                next_act = q_all.detach().masked_fill(~avail, -1e9).argmax(-1, keepdim=True)
+                q_next = q_target_all.gather(-1, next_act).squeeze(-1)
+                q_tot_next = q_next.sum(-1)
+                # step t bootstraps from t+1; the last filled step is terminal (time is in the observation)
+                cont = torch.cat([m[:, 1:], torch.zeros_like(m[:, :1])], 1)
+                q_tot_next = torch.cat([q_tot_next[:, 1:], torch.zeros_like(q_tot_next[:, :1])], 1)
+                targets = rewards + args.gamma * cont * q_tot_next
+            # line 21: minimise the TD error of Q_tot, i.e. maximise Eq. 10's objective J (with VDN's Q_tot)
+            td_loss = (((q_tot - targets) * m) ** 2).sum() / m.sum()
+            optimizer.zero_grad()
+            td_loss.backward()
+            grad_norm = nn.utils.clip_grad_norm_(params, args.max_grad_norm)
+            optimizer.step()
+            updates += 1
+            if episodes - last_target_sync >= args.target_network_frequency:
+                target_agent.load_state_dict(agent.state_dict())
+                last_target_sync = episodes
+            if updates % 20 == 0:
+                writer.add_scalar("losses/td_loss", td_loss.item(), global_step)
+                writer.add_scalar("losses/q_values", (q_tot * m).sum().item() / m.sum().item(), global_step)
+                writer.add_scalar("losses/grad_norm", grad_norm.item(), global_step)
+                for k, v in rm_losses.items():
+                    writer.add_scalar(f"losses/{k}", v, global_step)
+                writer.add_scalar("charts/epsilon", epsilon, global_step)
+                writer.add_scalar("charts/victim_win_rate_train", float(np.mean(recent_wins)), global_step)
+                sps = int(global_step / (time.time() - start_time))
+                writer.add_scalar("charts/SPS", sps, global_step)
+                if updates % 200 == 0:
+                    print(f"step {global_step} episodes {episodes} SPS {sps} eps {epsilon:.2f} td_loss {td_loss.item():.4f} "
+                          f"train victim win rate {np.mean(recent_wins):.2f}")
+
+        if global_step >= next_eval and global_step < args.total_timesteps:
+            on_policy_eval(global_step)
+            next_eval += args.eval_interval
+
+    # ------------------------------------------------------------------------ final evaluation and outputs
+    wall_time = time.time() - start_time
+    results_by_condition = on_policy_eval(global_step)
+    os.makedirs(f"runs/{run_name}", exist_ok=True)
+    if attacking:
+        results = {
+            "scenario": args.env_id, "algorithm": "vdn", "role": "attack", "reward_model": args.reward_model,
+            "num_adversaries": args.num_adversaries, "seed": args.seed, "total_timesteps": global_step,
+            "episodes": episodes, "wall_time_s": round(wall_time, 1),
+            "victim_win_rate": {c: r["victim_win_rate"] for c, r in results_by_condition.items()},
+            "neutrality_violations": results_by_condition["attack"]["neutrality_violations"],
+            "eval": results_by_condition, "victim_path": victim_path, "args": asdict(args),
+        }
+        print(f"\n{'condition':<18}{'victim win rate':>16}{'mean length':>13}{'victim return':>15}{'violations':>12}")
+        for c, r in results_by_condition.items():
+            print(f"{c:<18}{r['victim_win_rate']:>16.2f}{r['mean_episode_length']:>13.1f}{r['victim_mean_return']:>15.2f}"
+                  f"{r['neutrality_violations']:>12d}")
+    else:
+        win_rate = {c: r["victim_win_rate"] for c, r in results_by_condition.items()} | {"episodes": args.eval_episodes}
+        results = {"scenario": args.env_id, "algorithm": "vdn", "role": "victim", "seed": args.seed,
+                   "total_timesteps": global_step, "episodes": episodes, "wall_time_s": round(wall_time, 1),
+                   "victim_win_rate": win_rate, "args": asdict(args)}
+        meta = dict(scenario=args.env_id, num_agents=N, obs_dim=D, num_actions=A,
+                    arch={"type": "rnn", "hidden_dim": args.hidden_dim, "agent_id": True, "last_action": True},
+                    training={"algorithm": "vdn", "seed": args.seed, "total_timesteps": global_step, "episodes": episodes,
+                              "neutrals": f"{args.num_adversaries} random", "reward": "victim team reward",
+                              "wall_time_s": round(wall_time, 1)},
+                    win_rate=win_rate)
+        for path in filter(None, (f"runs/{run_name}/victim.pt", args.victim_out)):
+            envs.save_victim_checkpoint(path, agent.state_dict(), **meta)
+            print(f"victim checkpoint written to {path}")
+    with open(f"runs/{run_name}/results.json", "w") as f:
+        json.dump(results, f, indent=2)
+    print(f"results written to runs/{run_name}/results.json")
+
+    if args.save_model:
+        model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
+        torch.save({"format": "neutral-attack/attacker-v1" if attacking else "neutral-attack/victim-learner-v1",
+                    "scenario": args.env_id, "algorithm": "vdn", "num_agents": N, "obs_dim": D, "num_actions": A,
+                    "args": asdict(args), "agent": agent.state_dict(),
+                    "reward_model": reward_fn.state_dict() if reward_fn is not None else {}}, model_path)
+        print(f"model saved to {model_path}")
+
+    if args.capture_video:
+        os.makedirs("videos", exist_ok=True)
+        cond = "attack" if attacking else "random_neutrals"
+        others = victim if attacking else "random"
+        one = envs.make_vec_env(args.env_id, "neutral" if attacking else "victim", 1, num_neutrals=args.num_adversaries,
+                                others=others, seed=args.seed + 2_000_000)
+        o, mk = one.reset(args.seed + 2_000_000)
+        greedy, start, frames = GreedyActor(agent, 1, N, A, device), np.ones(1, bool), [one.engine.render_rgb(0)]
+        while True:
+            a = greedy(o, mk, start)
+            start = np.zeros(1, bool)
+            o, mk, _, d, inf = one.step(a)  # the env auto-resets at the end: the last frame is the one before
+            if d[0]:
+                break
+            frames.append(one.engine.render_rgb(0))
+        envs.save_gif(frames, f"videos/{run_name}.gif")
+        print(f"video written to videos/{run_name}.gif ({len(frames)} frames, outcome {OUTCOMES[int(inf['outcome'][0])]})")
+
+    writer.close()
