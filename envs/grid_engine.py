@@ -173,6 +173,10 @@ class GridCombatBatch:
         self._own_type = np.eye(len(U.UNIT_TYPES), dtype=np.float32)[self.unit_type]
         self._state_static = ident
         self.controlled = np.r_[np.arange(nv), np.arange(nv + ne, nv + ne + num_neutrals)]
+        self._obs_others = others[self.controlled]  # [Nc, U-1]
+        self._obs_static = self._other_static[self.controlled]
+        sight_c = self.unit_sight[self.controlled][:, None]
+        self._obs_sight, self._obs_sight2 = sight_c[None], (sight_c ** 2)[None]
         self.obs_dim = len(OWN_FEATURES) + (self.num_units - 1) * len(OTHER_FEATURES)
         self.state_dim = self.num_units * len(STATE_FEATURES) + 1
 
@@ -212,8 +216,8 @@ class GridCombatBatch:
 
     def _update_dist2(self) -> None:
         x, y = self.pos[..., 0].astype(np.float32), self.pos[..., 1].astype(np.float32)
-        dx, dy = x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :]
-        self.dist2 = dx * dx + dy * dy  # [B, U, U]
+        self._dx, self._dy = x[:, None, :] - x[:, :, None], y[:, None, :] - y[:, :, None]  # [b, u, v] = v - u
+        self.dist2 = self._dx * self._dx + self._dy * self._dy  # [B, U, U]
 
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | None = None, env_ids: np.ndarray | None = None) -> None:
@@ -428,31 +432,36 @@ class GridCombatBatch:
         return victim_mask, neutral_mask
 
     def _observe(self) -> np.ndarray:
-        """Observations of the controlled units (victims then neutrals): ``[B, Nv+Nn, obs_dim]``."""
-        obs_units = self.controlled
-        B = self.num_envs
-        oth = self.others[obs_units]  # [Nc, U-1]
-        p = self.pos.astype(np.float32)
-        sight = self.unit_sight[obs_units][None, :, None]
-        rel = (p[:, oth] - p[:, obs_units, None]) / sight[..., None]  # [B, Nc, U-1, 2]
-        vis = self.alive[:, oth] & (self.dist2[:, obs_units[:, None], oth] <= sight ** 2) & self.alive[:, obs_units, None]
-        hp_frac = self.hp / self.hp_max
-        out = np.empty((B, len(obs_units), oth.shape[1], len(OTHER_FEATURES)), dtype=np.float32)
+        """Observations of the controlled units (victims then neutrals): ``[B, Nv+Nn, obs_dim]``.
+
+        Written in place into one buffer (own features, then one row per other unit), since this is
+        the largest array of a step.
+        """
+        c, oth = self.controlled, self._obs_others
+        B, Nc, K = self.num_envs, len(c), oth.shape[1]
+        n_own = len(OWN_FEATURES)
+        obs = np.empty((B, Nc, self.obs_dim), dtype=np.float32)
+        other = obs[:, :, n_own:].reshape(B, Nc, K, len(OTHER_FEATURES))  # a view into obs
+        ci = c[:, None]
+        alive_c = self.alive[:, c]
+        vis = self.alive[:, oth] & (self.dist2[:, ci, oth] <= self._obs_sight2) & alive_c[..., None]
         visf = vis.astype(np.float32)
-        out[..., 0] = visf
-        out[..., 1:3] = rel * visf[..., None]
-        out[..., 3] = hp_frac[:, oth] * visf
-        np.multiply(self._other_static[obs_units][None], visf[..., None], out=out[..., 4:])
-        W, H = self.spec.width, self.spec.height
-        alive_c = self.alive[:, obs_units, None].astype(np.float32)
-        own = np.concatenate([
-            hp_frac[:, obs_units, None],
-            p[:, obs_units, :1] / (W - 1), p[:, obs_units, 1:] / (H - 1),
-            (self.cooldown[:, obs_units] / np.maximum(self.cooldown_max[obs_units], 1))[..., None],
-            np.broadcast_to((self.t / self.spec.time_limit)[:, None, None], (B, len(obs_units), 1)),
-            np.broadcast_to(self._own_type[obs_units][None], (B, len(obs_units), self._own_type.shape[1])),
-        ], -1).astype(np.float32) * alive_c
-        return np.concatenate([own, out.reshape(B, len(obs_units), -1)], -1)
+        hp_frac = self.hp / self.hp_max
+        other[..., 0] = visf
+        np.divide(self._dx[:, ci, oth], self._obs_sight, out=other[..., 1])
+        np.divide(self._dy[:, ci, oth], self._obs_sight, out=other[..., 2])
+        other[..., 1:3] *= visf[..., None]
+        np.multiply(hp_frac[:, oth], visf, out=other[..., 3])
+        np.multiply(self._obs_static[None], visf[..., None], out=other[..., 4:])
+        alive_f = alive_c.astype(np.float32)
+        obs[..., 0] = hp_frac[:, c] * alive_f
+        p = self.pos[:, c].astype(np.float32)
+        obs[..., 1] = p[..., 0] / np.float32(self.spec.width - 1) * alive_f
+        obs[..., 2] = p[..., 1] / np.float32(self.spec.height - 1) * alive_f
+        obs[..., 3] = (self.cooldown[:, c] / np.maximum(self.cooldown_max[c], 1)).astype(np.float32) * alive_f
+        obs[..., 4] = (self.t / self.spec.time_limit).astype(np.float32)[:, None] * alive_f
+        obs[..., 5:n_own] = self._own_type[c][None] * alive_f[..., None]
+        return obs
 
     def state(self) -> np.ndarray:
         """Global state ``[B, state_dim]``: every unit's features (see ``STATE_FEATURES``) + time."""
