@@ -126,23 +126,24 @@ class Args:
 
 # ---------------------------------------------------------------------------- networks
 class Actor(nn.Module):
-    """Shared recurrent actor: fc -> ReLU -> GRUCell -> fc over observation ++ one-hot agent id.
+    """Shared recurrent actor: fc -> ReLU -> GRU -> fc over observation ++ one-hot agent id.
 
-    Layer names match envs.checkpoints.RecurrentAgentNet, so a victim trained here loads there.
+    One step: ``(x[N, in], h[N, H]) -> (logits[N, A], h)``. Layer names match
+    envs.checkpoints.RecurrentAgentNet, so a victim trained here loads there.
     """
 
     def __init__(self, input_dim: int, hidden_dim: int, num_actions: int):
         super().__init__()
         self.fc1 = nn.Linear(input_dim, hidden_dim)
-        self.rnn = nn.GRUCell(hidden_dim, hidden_dim)
+        self.rnn = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
         self.fc2 = nn.Linear(hidden_dim, num_actions)
         for layer in (self.fc1, self.fc2):
             nn.init.orthogonal_(layer.weight, np.sqrt(2) if layer is self.fc1 else 0.01)
             nn.init.zeros_(layer.bias)
 
     def forward(self, x, h):
-        h = self.rnn(F.relu(self.fc1(x)), h)
-        return self.fc2(h), h
+        out, h = self.rnn(F.relu(self.fc1(x))[:, None], h[None])  # one step; memory resets between steps are ours
+        return self.fc2(out[:, 0]), h[0]
 
 
 class Critic(nn.Module):

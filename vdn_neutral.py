@@ -116,20 +116,21 @@ class Args:
 
 # ---------------------------------------------------------------------------- networks
 class AgentNetwork(nn.Module):
-    """pymarl's RNN agent, shared by all agents of the party: fc -> ReLU -> GRUCell -> fc.
+    """pymarl's RNN agent, shared by all agents of the party: fc -> ReLU -> GRU -> fc.
 
-    Layer names match envs.checkpoints.RecurrentAgentNet, so a victim trained here loads there.
+    ``(x[N, T, in], h[1, N, H]) -> (q[N, T, A], h)``. Layer names match
+    envs.checkpoints.RecurrentAgentNet, so a victim trained here loads there.
     """
 
     def __init__(self, input_dim: int, hidden_dim: int, num_actions: int):
         super().__init__()
         self.fc1 = nn.Linear(input_dim, hidden_dim)
-        self.rnn = nn.GRUCell(hidden_dim, hidden_dim)
+        self.rnn = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
         self.fc2 = nn.Linear(hidden_dim, num_actions)
 
     def forward(self, x, h):
-        h = self.rnn(F.relu(self.fc1(x)), h)
-        return self.fc2(h), h
+        out, h = self.rnn(F.relu(self.fc1(x)), h)
+        return self.fc2(out), h
 
 
 def agent_inputs(obs, last_action_onehot):
@@ -146,13 +147,10 @@ def unroll(agent, obs, actions, num_actions):
     last = torch.cat([torch.zeros_like(actions[:, :1]), actions[:, :-1]], 1)
     last_onehot = F.one_hot(last, num_actions).float()
     last_onehot[:, 0] = 0.0  # no last action at the first step
-    x = agent_inputs(obs, last_onehot)
-    h = torch.zeros(B * N, agent.rnn.hidden_size, device=obs.device)
-    qs = []
-    for t in range(T):
-        q, h = agent(x[:, t].reshape(B * N, -1), h)
-        qs.append(q.view(B, N, -1))
-    return torch.stack(qs, 1)
+    x = agent_inputs(obs, last_onehot).transpose(1, 2).reshape(B * N, T, -1)  # agents fold into the batch
+    h = torch.zeros(1, B * N, agent.rnn.hidden_size, device=obs.device)  # every stored episode starts at t = 0
+    q, _ = agent(x, h)
+    return q.view(B, N, T, -1).transpose(1, 2)
 
 
 # ---------------------------------------------------------------------------- replay buffer of episodes
@@ -194,16 +192,16 @@ class GreedyActor:
 
     def __init__(self, agent, num_envs, num_agents, num_actions, device):
         self.agent, self.n, self.a, self.device = agent, num_agents, num_actions, device
-        self.h = torch.zeros(num_envs * num_agents, agent.rnn.hidden_size, device=device)
+        self.h = torch.zeros(1, num_envs * num_agents, agent.rnn.hidden_size, device=device)
         self.last = torch.zeros(num_envs, num_agents, num_actions, device=device)
 
     @torch.no_grad()
     def __call__(self, obs, mask, episode_start, epsilon=0.0, rng=None):
         start = torch.as_tensor(episode_start, device=self.device)
-        self.h = self.h.view(-1, self.n, self.h.shape[-1]).masked_fill(start[:, None, None], 0).view(-1, self.h.shape[-1])
+        self.h = self.h.view(-1, self.n, self.h.shape[-1]).masked_fill(start[:, None, None], 0).view(1, -1, self.h.shape[-1])
         self.last.masked_fill_(start[:, None, None], 0)
         obs_t = torch.as_tensor(obs, device=self.device)
-        q, self.h = self.agent(agent_inputs(obs_t, self.last).view(-1, obs_t.shape[-1] + self.n + self.a), self.h)
+        q, self.h = self.agent(agent_inputs(obs_t, self.last).view(-1, 1, obs_t.shape[-1] + self.n + self.a), self.h)
         legal = torch.as_tensor(mask, device=self.device)
         act = q.view(*mask.shape).masked_fill(~legal, -float("inf")).argmax(-1).cpu().numpy()
         if epsilon > 0:  # explore uniformly over legal actions only

@@ -10,7 +10,7 @@ A victim checkpoint is a ``torch.save`` of a plain dict (no pickled classes, rea
     win_rate     measured win rates, e.g. {"random_neutrals": 0.97, "idle_neutrals": ..., "episodes": 200}
     state_dict   weights of ``RecurrentAgentNet``
 
-``RecurrentAgentNet`` (fc -> ReLU -> GRUCell -> fc, input = observation ++ one-hot agent id ++
+``RecurrentAgentNet`` (fc -> ReLU -> GRU -> fc, input = observation ++ one-hot agent id ++
 one-hot last action, as in pymarl) is the contract: a Q-network (QMIX, VDN) and a policy network
 (MAPPO actor) of this shape both act greedily by argmax, so all three scripts write victims that
 ``VictimPolicy`` can play.
@@ -28,17 +28,20 @@ VICTIM_DIR = Path(__file__).parent / "victims"
 
 
 class RecurrentAgentNet(nn.Module):
-    """pymarl's RNN agent: fc -> ReLU -> GRUCell -> fc. One step: ``(x[N, in], h[N, H]) -> (out[N, A], h)``."""
+    """pymarl's RNN agent: fc -> ReLU -> GRU -> fc.
+
+    ``(x[N, T, in], h[1, N, H]) -> (out[N, T, A], h)``; ``T = 1`` when acting step by step.
+    """
 
     def __init__(self, input_dim: int, hidden_dim: int, num_actions: int):
         super().__init__()
         self.fc1 = nn.Linear(input_dim, hidden_dim)
-        self.rnn = nn.GRUCell(hidden_dim, hidden_dim)
+        self.rnn = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
         self.fc2 = nn.Linear(hidden_dim, num_actions)
 
     def forward(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self.rnn(torch.relu(self.fc1(x)), h)
-        return self.fc2(h), h
+        out, h = self.rnn(torch.relu(self.fc1(x)), h)
+        return self.fc2(out), h
 
 
 def agent_input_dim(obs_dim: int, num_agents: int, num_actions: int, agent_id: bool, last_action: bool) -> int:
@@ -109,18 +112,18 @@ class VictimPolicy:
         B, N, D = obs.shape
         if (N, D) != (self.num_agents, self.obs_dim):
             raise ValueError(f"victim policy expects observations [B, {self.num_agents}, {self.obs_dim}], got {obs.shape}")
-        if self._h is None or self._h.shape[0] != B * N:
-            self._h = torch.zeros(B * N, self.net.rnn.hidden_size, device=self.device)
+        if self._h is None or self._h.shape[1] != B * N:
+            self._h = torch.zeros(1, B * N, self.net.rnn.hidden_size, device=self.device)
             self._last = torch.zeros(B, N, self.num_actions, device=self.device)
         start = torch.as_tensor(episode_start, device=self.device).bool()
-        self._h = self._h.view(B, N, -1).masked_fill(start[:, None, None], 0.0).view(B * N, -1)
+        self._h = self._h.view(B, N, -1).masked_fill(start[:, None, None], 0.0).view(1, B * N, -1)
         self._last.masked_fill_(start[:, None, None], 0.0)
         parts = [torch.as_tensor(obs, dtype=torch.float32, device=self.device)]
         if self.agent_id:
             parts.append(torch.eye(N, device=self.device).expand(B, N, N))
         if self.last_action:
             parts.append(self._last)
-        q, self._h = self.net(torch.cat(parts, -1).view(B * N, -1), self._h)
+        q, self._h = self.net(torch.cat(parts, -1).view(B * N, 1, -1), self._h)
         q = q.view(B, N, -1).masked_fill(~torch.as_tensor(mask, device=self.device).bool(), -float("inf"))
         act = q.argmax(-1)
         self._last = torch.nn.functional.one_hot(act, self.num_actions).float()
