@@ -281,3 +281,45 @@ def make_reward_model(kind: str, *, obs_dim: int, failure_paths: Sequence[str] =
         return RuleBasedReward(weights, terminal_reward, immediate=True)
     lstm = LSTMRewardModel(obs_dim, hidden_dim, lr, updates_per_batch, credit, device=device)
     return EstimatedReward(lstm, RuleBasedReward(weights, terminal_reward, immediate=False))
+
+
+# ---------------------------------------------------------------- a synthetic check of credit assignment
+def delayed_credit_task(n: int, k: int = 3, t_min: int = 6, t_max: int = 10, dim: int = 4, seed: int = 0):
+    """Episodes where only what is seen at step ``k`` decides the outcome; the rest is noise.
+
+    Returns ``(obs [n, t_max, dim], mask [n, t_max], returns [n], lost [n])``: return 10 when the
+    victims lost (the attackers' rule-based return), else 0; lengths vary in ``[t_min, t_max]``.
+    """
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, t_max, dim, generator=g)
+    lost = torch.rand(n, generator=g) < 0.5
+    obs[:, k, 0] = torch.where(lost, -3.0, 3.0)
+    lengths = torch.randint(t_min, t_max + 1, (n,), generator=g)
+    mask = (torch.arange(t_max)[None] < lengths[:, None]).float()
+    returns = torch.where(lost, 10.0, 0.0)
+    return obs * mask[..., None], mask, returns, lost
+
+
+def credit_experiment(credit: str, k: int = 3, iterations: int = 300, seed: int = 0) -> dict[str, float]:
+    """Train an LSTM reward model on ``delayed_credit_task`` and measure where the credit lands."""
+    torch.manual_seed(seed)
+    model = LSTMRewardModel(obs_dim=4, hidden_dim=32, lr=3e-3, updates_per_batch=1, credit=credit)
+    for it in range(iterations):
+        obs, mask, returns, _ = delayed_credit_task(64, k=k, seed=seed * 100_003 + it)
+        model.update(obs, mask, returns)
+    obs, mask, returns, lost = delayed_credit_task(1024, k=k, seed=10_000 + seed)
+    r = model.rewards(obs, mask)
+    gap = (r[lost] - r[~lost].mean(0)).mean(0)  # the outcome's extra credit, step by step
+    return {"credit": credit, "sum_error": float((r.sum(1) - returns).abs().mean()),
+            "outcome_credit_before_k": float(gap[:k].sum() / 10.0), "outcome_credit_at_k": float(gap[k] / 10.0),
+            "outcome_credit_after_k": float(gap[k + 1:].sum() / 10.0)}
+
+
+if __name__ == "__main__":
+    # python reward_model.py: the synthetic credit-assignment experiment, both credit modes, 3 seeds
+    import json
+
+    for mode in LSTM_CREDIT_MODES:
+        for s in range(3):
+            print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in credit_experiment(mode, seed=s).items()} | {"seed": s}))
+

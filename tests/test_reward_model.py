@@ -118,27 +118,16 @@ def test_lstm_padding_gets_zero_reward_and_no_gradient(credit):
         model.update(obs, mask, torch.zeros(3))
 
 
-def delayed_credit_task(n, k=3, t_min=6, t_max=10, dim=4, seed=0):
-    """Only what is seen at step k decides the outcome; the rest is noise; lengths vary."""
-    g = torch.Generator().manual_seed(seed)
-    obs = torch.randn(n, t_max, dim, generator=g)
-    won = torch.rand(n, generator=g) < 0.5
-    obs[:, k, 0] = torch.where(won, 3.0, -3.0)
-    lengths = torch.randint(t_min, t_max + 1, (n,), generator=g)
-    mask = (torch.arange(t_max)[None] < lengths[:, None]).float()
-    returns = torch.where(won, 0.0, 10.0)  # the victims lost -> the attackers' rule-based return
-    return obs * mask[..., None], mask, returns, won
-
-
 @pytest.mark.parametrize("credit", rm.LSTM_CREDIT_MODES)
 def test_lstm_learns_delayed_credit(credit):
     torch.manual_seed(0)
     k = 3
     model = rm.LSTMRewardModel(obs_dim=4, hidden_dim=32, lr=3e-3, updates_per_batch=1, credit=credit)
     for it in range(300):
-        obs, mask, returns, _ = delayed_credit_task(64, k=k, seed=it)
+        obs, mask, returns, _ = rm.delayed_credit_task(64, k=k, seed=it)
         model.update(obs, mask, returns)
-    obs, mask, returns, won = delayed_credit_task(512, k=k, seed=10_000)
+    obs, mask, returns, lost = rm.delayed_credit_task(512, k=k, seed=10_000)
+    won = ~lost
     r = model.rewards(obs, mask)
     # per-step rewards sum to each episode's return (tolerance: 0.5 of a return of 10)
     assert (r.sum(1) - returns).abs().mean() < 0.5
