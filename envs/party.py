@@ -20,6 +20,8 @@ from typing import Callable, Union
 import numpy as np
 
 from envs.grid_engine import NOOP, STOP, GridCombatBatch
+from pettingzoo import ParallelEnv
+
 from envs.grid_env import GridCombatEnv
 from envs.grid_maps import MAPS
 
@@ -111,8 +113,8 @@ class PartyVecEnv:
         return obs, mask, info["victim_reward"], info["done"], info
 
 
-class FrozenPartiesEnv:
-    """A PettingZoo-style parallel env exposing only ``party``'s agents of a ``GridCombatEnv``.
+class FrozenPartiesEnv(ParallelEnv):
+    """A PettingZoo parallel env exposing only ``party``'s agents of a ``GridCombatEnv``.
 
     The other controlled party acts by ``others`` (as in ``PartyVecEnv``; ``"absent"`` must be
     chosen when building the ``GridCombatEnv``: ``neutrals_present=False``).
@@ -159,6 +161,13 @@ class FrozenPartiesEnv:
 
     def render(self):
         return self.env.render()
+
+    def state(self):
+        return self.env.state()
+
+    @property
+    def unwrapped(self):
+        return self
 
 
 def make_vec_env(scenario: str, party: str = "neutral", num_envs: int = 8, **kwargs) -> PartyVecEnv:

@@ -259,6 +259,11 @@ def test_party_vec_env_both_ways():
         envs.make_vec_env("8m", "victim", 2, others="smart")
 
 
+@pytest.mark.parametrize("party", ["victim", "neutral"])
+def test_frozen_parties_env_passes_the_parallel_api_test(party):
+    parallel_api_test(envs.FrozenPartiesEnv(envs.make_env("8m"), party=party, others="random"), num_cycles=100)
+
+
 def test_frozen_parties_env_exposes_one_party():
     env = envs.FrozenPartiesEnv(envs.make_env("8m"), party="neutral", others="idle")
     obs, _ = env.reset(seed=0)
