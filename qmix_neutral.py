@@ -96,6 +96,8 @@ class Args:
     """learning rate of the agents and the mixer (Adam)"""
     gamma: float = 0.99
     """the discount factor gamma"""
+    td_lambda: float = 0.6
+    """lambda of the TD(lambda) targets (pymarl2); 0 gives one-step Q-learning targets"""
     target_network_frequency: int = 200
     """episodes between hard copies to the target networks"""
     max_grad_norm: float = 10.0
@@ -104,7 +106,7 @@ class Args:
     """starting epsilon"""
     end_e: float = 0.05
     """final epsilon"""
-    exploration_fraction: float = 0.3
+    exploration_fraction: float = 0.1
     """fraction of total_timesteps over which epsilon anneals"""
     hidden_dim: int = 64
     """GRU hidden size of the agent network"""
@@ -287,6 +289,8 @@ if __name__ == "__main__":
                  "target_network_frequency", "eval_interval"):
         if getattr(args, name) <= 0:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    if not 0.0 <= args.td_lambda <= 1.0:
+        raise SystemExit(f"error: --td-lambda must be in [0, 1], got {args.td_lambda}")
     if not (0.0 <= args.end_e <= args.start_e <= 1.0) or not 0.0 < args.exploration_fraction <= 1.0:
         raise SystemExit("error: need 0 <= --end-e <= --start-e <= 1 and 0 < --exploration-fraction <= 1")
     attacking = args.role == "attack"
@@ -452,10 +456,15 @@ if __name__ == "__main__":
                 next_act = q_all.detach().masked_fill(~avail, -1e9).argmax(-1, keepdim=True)
                 q_next = q_target_all.gather(-1, next_act).squeeze(-1)
                 q_tot_next = target_mixer(q_next, mixer_in)
-                # step t bootstraps from t+1; the last filled step is terminal (time is in the observation)
+                # step t bootstraps from t+1; the last filled step is terminal (time is in the observation).
+                # TD(lambda): G_t = r_t + gamma * ((1 - lambda) Q_tot'(t+1) + lambda G_{t+1}), backwards in t
                 cont = torch.cat([m[:, 1:], torch.zeros_like(m[:, :1])], 1)
                 q_tot_next = torch.cat([q_tot_next[:, 1:], torch.zeros_like(q_tot_next[:, :1])], 1)
-                targets = rewards + args.gamma * cont * q_tot_next
+                targets = torch.zeros_like(rewards)
+                g_next = torch.zeros_like(rewards[:, 0])
+                for t in reversed(range(rewards.shape[1])):
+                    g_next = rewards[:, t] + args.gamma * cont[:, t] * ((1 - args.td_lambda) * q_tot_next[:, t] + args.td_lambda * g_next)
+                    targets[:, t] = g_next
             # line 21: minimise the TD error of Q_tot, i.e. maximise Eq. 10's objective J
             td_loss = (((q_tot - targets) * m) ** 2).sum() / m.sum()
             optimizer.zero_grad()
