@@ -61,6 +61,8 @@ class Args:
     """victim checkpoint to attack (default: the one shipped in envs/victims/{env_id}.pt)"""
     victim_out: str | None = None
     """--role victim: also write the victim checkpoint here (e.g. envs/victims/8m.pt)"""
+    victim_init: str | None = None
+    """--role victim: start from this victim checkpoint's weights (to train longer, or to retrain a victim)"""
     num_adversaries: int = 2
     """number of neutral (attacking) units, 1 to 3; with --role victim, the number of random neutrals"""
     reward_model: Literal["lstm", "rule", "traditional"] = "lstm"
@@ -82,7 +84,7 @@ class Args:
     `auto` = joint_obs when attacking, since the attacker has no global state, global for victims)"""
 
     # QMIX (pymarl defaults, tuned for speed on the grid maps)
-    total_timesteps: int = 150_000
+    total_timesteps: int = 400_000
     """total env steps, summed over all parallel envs"""
     num_envs: int = 16
     """parallel envs of the batched simulator"""
@@ -340,6 +342,11 @@ if __name__ == "__main__":
     mixer = QMixer(N, mixer_dim, args.mixing_embed_dim, args.hypernet_embed).to(device)
     target_agent = AgentNetwork(D + N + A, args.hidden_dim, A).to(device)
     target_mixer = QMixer(N, mixer_dim, args.mixing_embed_dim, args.hypernet_embed).to(device)
+    if args.victim_init and not attacking:  # continue training a victim from a checkpoint of the same map
+        try:
+            agent.load_state_dict(envs.load_victim_policy(args.victim_init, args.env_id, obs_dim=D).net.state_dict())
+        except (FileNotFoundError, ValueError, RuntimeError) as err:
+            raise SystemExit(f"error: --victim-init: {err}")
     target_agent.load_state_dict(agent.state_dict())
     target_mixer.load_state_dict(mixer.state_dict())
     params = list(agent.parameters()) + list(mixer.parameters())
@@ -519,6 +526,7 @@ if __name__ == "__main__":
         meta = dict(scenario=args.env_id, num_agents=N, obs_dim=D, num_actions=A,
                     arch={"type": "rnn", "hidden_dim": args.hidden_dim, "agent_id": True, "last_action": True},
                     training={"algorithm": "qmix", "seed": args.seed, "total_timesteps": global_step, "episodes": episodes,
+                              "init": args.victim_init,
                               "neutrals": f"{args.num_adversaries} random", "reward": "victim team reward",
                               "wall_time_s": round(wall_time, 1)},
                     win_rate=win_rate)
