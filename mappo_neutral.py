@@ -86,7 +86,7 @@ class Args:
     attacking, since the attacker has no global state, global for victims)"""
 
     # MAPPO (on-policy defaults, epochs tuned for speed)
-    total_timesteps: int = 150_000
+    total_timesteps: int = 400_000
     """total env steps, summed over all parallel envs"""
     num_envs: int = 16
     """parallel envs of the batched simulator"""
