@@ -218,8 +218,8 @@ def evaluate(scenario, num_adversaries, victim, attacker, condition, episodes, s
     condition: `no_neutrals` (absent), `random_neutrals`, `attack` (``attacker`` acts greedily).
     """
     present = condition != "no_neutrals"
-    vec = envs.make_vec_env(scenario, "neutral", episodes, num_neutrals=num_adversaries, others=victim,
-                            seed=seed, neutrals_present=present)
+    vec = envs.make_vec_env(scenario, "neutral", episodes, num_neutrals=num_adversaries, others=victim.copy(),
+                            seed=seed, neutrals_present=present)  # its own memory: training envs keep theirs
     obs, mask = vec.reset(seed)
     act = attacker if condition == "attack" else envs.random_policy(seed + 1)
     start = np.ones(episodes, bool)

@@ -85,7 +85,7 @@ class VictimPolicy:
 
     ``policy(obs[B,N,D], mask[B,N,A], episode_start[B]) -> int[B,N]``; the GRU memory and the
     last actions are reset where ``episode_start`` is true. Dead units get the no-op (their mask
-    allows nothing else).
+    allows nothing else). The memory belongs to one batch of envs: use ``copy()`` for another.
     """
 
     def __init__(self, ckpt: dict, device: str | torch.device = "cpu"):
@@ -106,6 +106,13 @@ class VictimPolicy:
         self.net.eval()
         self._h: torch.Tensor | None = None
         self._last: torch.Tensor | None = None
+
+    def copy(self) -> "VictimPolicy":
+        """The same frozen network with its own memory (one policy object per batch of envs)."""
+        other = object.__new__(VictimPolicy)
+        other.__dict__.update(self.__dict__)
+        other._h, other._last = None, None
+        return other
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
