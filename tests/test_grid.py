@@ -281,3 +281,21 @@ def test_frozen_parties_env_exposes_one_party():
         obs, *_ = victims.step({a: STOP for a in victims.agents})
         steps += 1
     assert steps == envs.MAPS["8m"].time_limit  # idle victims time out
+
+
+# ------------------------------------------------------------------ victim checkpoints
+def test_shipped_victims_load_and_copies_keep_their_own_memory():
+    for scenario in envs.SCENARIOS:
+        policy = envs.load_victim_policy(envs.shipped_victim_path(scenario), scenario)
+        assert policy.meta["win_rate"]["random_neutrals"] >= 0.9, scenario
+    policy = envs.load_victim_policy(envs.shipped_victim_path("1m"), "1m")
+    vec4, vec8 = envs.make_vec_env("1m", "victim", 4), envs.make_vec_env("1m", "victim", 8)
+    other = policy.copy()
+    policy(*vec4.reset(0), np.ones(4, bool))
+    h4 = policy._h.clone()
+    other(*vec8.reset(0), np.ones(8, bool))
+    assert policy._h.shape == h4.shape and np.array_equal(policy._h.numpy(), h4.numpy())
+    with pytest.raises(ValueError, match="expects observations"):
+        policy(np.zeros((2, 1, 5), np.float32), np.ones((2, 1, 7), bool), np.ones(2, bool))
+    with pytest.raises(ValueError, match="expects obs_dim"):
+        envs.load_victim_policy(envs.shipped_victim_path("1m"), "1m", obs_dim=3)
