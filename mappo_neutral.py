@@ -121,7 +121,10 @@ class Args:
     eval_interval: int = 50_000
     """env steps between evaluations"""
     eval_episodes: int = 100
-    """greedy episodes per evaluation condition (>= 100 for reported numbers)"""
+    """episodes per evaluation condition (>= 100 for reported numbers)"""
+    eval_greedy: bool = False
+    """attack evaluation: act by the policy's mode instead of sampling from it (CleanRL's PPO samples; a
+    stochastic blockade policy's mode can be "stop" everywhere, which never reaches the gap)"""
 
 
 # ---------------------------------------------------------------------------- networks
@@ -354,7 +357,7 @@ if __name__ == "__main__":
     def on_policy_eval(step):
         eval_seed = args.seed + 1_000_000
         if attacking:
-            greedy = PolicyActor(actor, args.eval_episodes, N, device, greedy=True)
+            greedy = PolicyActor(actor, args.eval_episodes, N, device, greedy=args.eval_greedy)
             res = {c: evaluate(args.env_id, args.num_adversaries, victim, greedy if c == "attack" else None, c,
                                args.eval_episodes, eval_seed) for c in ("no_neutrals", "random_neutrals", "attack")}
         else:
