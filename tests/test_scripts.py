@@ -13,7 +13,7 @@ import pytest
 import torch
 
 import envs
-from envs.grid_engine import RIGHT, STOP, UP, DOWN
+from envs.scripted_attack import gap_blockers
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMON = ["--total-timesteps", "400", "--num-envs", "4", "--eval-episodes", "4", "--eval-interval", "200"]
@@ -121,16 +121,6 @@ def test_attack_with_baseline_reward_models(trained, tmp_path, model):
     script, d = trained
     run(script, tmp_path, "--env-id", "1m", "--victim-path", str(d / "v.pt"), "--reward-model", model, *TINY[script])
     assert results(tmp_path)[0]["reward_model"] == model
-
-
-def gap_blockers(obs, mask, episode_start):
-    """A scripted attacker: neutral i walks to the gap cell (7, 4 + i) and stands there."""
-    W, H = envs.MAPS["1m"].width, envs.MAPS["1m"].height
-    x = np.rint(obs[..., 1] * (W - 1)).astype(int)
-    y = np.rint(obs[..., 2] * (H - 1)).astype(int)
-    goal_y = 4 + np.arange(obs.shape[1]) % 2
-    act = np.where(y < goal_y, DOWN, np.where(y > goal_y, UP, np.where(x < 7, RIGHT, STOP)))
-    return np.where(np.take_along_axis(mask, act[..., None], -1)[..., 0], act, STOP)
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
