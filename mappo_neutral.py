@@ -354,7 +354,7 @@ if __name__ == "__main__":
     ep_return = np.zeros(B)
     recent_wins: list[float] = []
 
-    def on_policy_eval(step):
+    def run_evaluation(step):
         eval_seed = args.seed + 1_000_000
         if attacking:
             greedy = PolicyActor(actor, args.eval_episodes, N, device, greedy=args.eval_greedy)
@@ -523,12 +523,12 @@ if __name__ == "__main__":
             print(f"step {global_step} episodes {episodes} SPS {sps} "
                   f"train victim win rate {np.mean(recent_wins) if recent_wins else float('nan'):.2f}")
         if global_step >= next_eval and iteration < num_iterations:
-            on_policy_eval(global_step)
+            run_evaluation(global_step)
             next_eval += args.eval_interval
 
     # ------------------------------------------------------------------------ final evaluation and outputs
     wall_time = time.time() - start_time
-    results_by_condition = on_policy_eval(global_step)
+    results_by_condition = run_evaluation(global_step)
     os.makedirs(f"runs/{run_name}", exist_ok=True)
     if attacking:
         results = {

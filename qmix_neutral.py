@@ -371,7 +371,7 @@ if __name__ == "__main__":
     ep_return = np.zeros(args.num_envs)  # the learner's return: victims' reward, or Rule 5's ground truth
     recent_wins: list[float] = []
 
-    def on_policy_eval(step):
+    def run_evaluation(step):
         """The three conditions of the attack evaluation (or, for victims, their win rates)."""
         eval_seed = args.seed + 1_000_000
         if attacking:
@@ -498,12 +498,12 @@ if __name__ == "__main__":
                           f"train victim win rate {np.mean(recent_wins):.2f}")
 
         if global_step >= next_eval and global_step < args.total_timesteps:
-            on_policy_eval(global_step)
+            run_evaluation(global_step)
             next_eval += args.eval_interval
 
     # ------------------------------------------------------------------------ final evaluation and outputs
     wall_time = time.time() - start_time
-    results_by_condition = on_policy_eval(global_step)
+    results_by_condition = run_evaluation(global_step)
     os.makedirs(f"runs/{run_name}", exist_ok=True)
     if attacking:
         results = {
