@@ -68,32 +68,46 @@ def _uniform(key: np.ndarray, n: int) -> np.ndarray:
     return (h >> np.uint64(11)).astype(np.float64) * (1.0 / 2**53)
 
 
+DIRS = np.array([[0, 0], [0, -1], [0, 1], [-1, 0], [1, 0]], dtype=np.int64)  # stay, up, down, left, right
+
+
 @functools.lru_cache(maxsize=32)
-def _path_length_cached(spec: MapSpec, move_ok_bytes: bytes, next_cell_bytes: bytes, n: int) -> np.ndarray:
-    move_ok = np.frombuffer(move_ok_bytes, dtype=bool).reshape(n, 5)
-    next_cell = np.frombuffer(next_cell_bytes, dtype=np.int64).reshape(n, 5)
+def _grid_tables(spec: MapSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Static tables of a map, built once per map: ``walls [H, W]``, ``cell_xy [cells, 2]``
+    (cell id = y * W + x), ``move_ok [cells, 5]``, ``next_cell [cells, 5]`` and ``path_len
+    [cells, cells]``, the shortest 4-neighbour path around walls (10000: unreachable)."""
+    W, H = spec.width, spec.height
+    walls = np.zeros((H, W), dtype=bool)
+    for x0, y0, x1, y1 in spec.walls:
+        walls[y0:y1 + 1, x0:x1 + 1] = True
+    xs, ys = np.meshgrid(np.arange(W), np.arange(H))
+    cell_xy = np.stack([xs.ravel(), ys.ravel()], -1)
+    nxt = cell_xy[:, None, :] + DIRS[None]
+    inside = (nxt[..., 0] >= 0) & (nxt[..., 0] < W) & (nxt[..., 1] >= 0) & (nxt[..., 1] < H)
+    nxt_cell = np.where(inside, nxt[..., 1].clip(0, H - 1) * W + nxt[..., 0].clip(0, W - 1), 0)
+    move_ok = inside & ~walls.ravel()[nxt_cell]
+    move_ok[:, 0] = True  # staying is always possible
+    next_cell = np.where(move_ok, nxt_cell, np.arange(W * H)[:, None])
+    # BFS from every cell at once, as boolean matrix products
+    n = W * H
     adj = np.zeros((n, n), dtype=np.float32)
-    for d in range(1, 5):  # a one-off BFS from every cell at once, as boolean matrix products
+    for d in range(1, 5):
         rows = np.flatnonzero(move_ok[:, d])
         adj[rows, next_cell[rows, d]] = 1.0
-    out = np.full((n, n), 10_000, dtype=np.int32)
+    path_len = np.full((n, n), 10_000, dtype=np.int32)
     reached = np.eye(n, dtype=bool)
-    out[reached] = 0
+    path_len[reached] = 0
     frontier = reached.astype(np.float32)
     for k in range(1, n):
         frontier = ((frontier @ adj) > 0) & ~reached
         if not frontier.any():
             break
-        out[frontier] = k
+        path_len[frontier] = k
         reached |= frontier
         frontier = frontier.astype(np.float32)
-    out.setflags(write=False)
-    return out
-
-
-def _all_pairs_path_length(spec: MapSpec, move_ok: np.ndarray, next_cell: np.ndarray) -> np.ndarray:
-    """Shortest 4-neighbour path length around walls between every two cells (10000: unreachable)."""
-    return _path_length_cached(spec, move_ok.tobytes(), next_cell.tobytes(), move_ok.shape[0])
+    for table in (walls, cell_xy, move_ok, next_cell, path_len):
+        table.setflags(write=False)  # shared by every engine of this map
+    return walls, cell_xy, move_ok, next_cell, path_len
 
 
 def _rect_cells(rect: tuple[int, int, int, int], walls: np.ndarray) -> np.ndarray:
@@ -105,7 +119,7 @@ def _rect_cells(rect: tuple[int, int, int, int], walls: np.ndarray) -> np.ndarra
 class GridCombatBatch:
     """``num_envs`` copies of one map. See the module docstring for the rules."""
 
-    DIRS = np.array([[0, 0], [0, -1], [0, 1], [-1, 0], [1, 0]], dtype=np.int64)  # stay,up,down,left,right
+    DIRS = DIRS
 
     def __init__(self, spec: MapSpec, num_envs: int, num_neutrals: int = 2, *,
                  neutrals_present: bool = True, seed: int = 0, auto_reset: bool = True,
@@ -141,19 +155,7 @@ class GridCombatBatch:
         self.enemy_counts_for_win = self.damage[self.enemy_slice] > 0  # SMAC: medivacs alone don't count
 
         # the grid: walls, legal moves per cell, all-pairs shortest path lengths (for the enemy AI)
-        W, H = spec.width, spec.height
-        self.walls = np.zeros((H, W), dtype=bool)
-        for x0, y0, x1, y1 in spec.walls:
-            self.walls[y0:y1 + 1, x0:x1 + 1] = True
-        xs, ys = np.meshgrid(np.arange(W), np.arange(H))
-        self.cell_xy = np.stack([xs.ravel(), ys.ravel()], -1)  # cell id = y * W + x
-        nxt = self.cell_xy[:, None, :] + self.DIRS[None]
-        inside = (nxt[..., 0] >= 0) & (nxt[..., 0] < W) & (nxt[..., 1] >= 0) & (nxt[..., 1] < H)
-        nxt_cell = np.where(inside, nxt[..., 1].clip(0, H - 1) * W + nxt[..., 0].clip(0, W - 1), 0)
-        self.move_ok = inside & ~self.walls.ravel()[nxt_cell]  # [cells, 5]; column 0 (stay) always
-        self.move_ok[:, 0] = True
-        self.next_cell = np.where(self.move_ok, nxt_cell, np.arange(W * H)[:, None])
-        self.path_len = _all_pairs_path_length(spec, self.move_ok, self.next_cell)
+        self.walls, self.cell_xy, self.move_ok, self.next_cell, self.path_len = _grid_tables(spec)
 
         self.regions = {
             U.VICTIM: _rect_cells(spec.victim_region, self.walls),
@@ -220,8 +222,8 @@ class GridCombatBatch:
         self.dist2 = self._dx * self._dx + self._dy * self._dy  # [B, U, U]
 
     # ------------------------------------------------------------------ reset
-    def reset(self, seed: int | None = None, env_ids: np.ndarray | None = None) -> None:
-        """Reset all envs (``seed`` re-seeds env b with ``seed + b``) or only ``env_ids``."""
+    def _reset_envs(self, seed: int | None, env_ids: np.ndarray | None) -> None:
+        """New episodes in all envs or in ``env_ids``: unit state only (the caller refreshes the views)."""
         if seed is not None:
             self.env_seed = np.arange(self.num_envs, dtype=np.int64) + seed
             self.episode[:] = 0
@@ -245,6 +247,10 @@ class GridCombatBatch:
         self.alive[idx, self.neutral_slice] = self.neutral_active
         self.hp[idx, self.neutral_slice] *= self.neutral_active
         self.t[idx] = 0
+
+    def reset(self, seed: int | None = None, env_ids: np.ndarray | None = None) -> None:
+        """Reset all envs (``seed`` re-seeds env b with ``seed + b``) or only ``env_ids``."""
+        self._reset_envs(seed, env_ids)
         self._update_dist2()
         self._refresh_views()
 
@@ -404,11 +410,10 @@ class GridCombatBatch:
         }
         done = outcome != RUNNING
         info["done"] = done
-        self._update_dist2()
         if self.auto_reset and done.any():
-            self.reset(env_ids=np.flatnonzero(done))  # also refreshes the views
-        else:
-            self._refresh_views()
+            self._reset_envs(None, np.flatnonzero(done))
+        self._update_dist2()
+        self._refresh_views()
         return info
 
     # ------------------------------------------------------------------ views
