@@ -32,7 +32,6 @@ from torch.utils.tensorboard import SummaryWriter
 
 import envs
 import reward_model as rm
-from envs.grid_engine import OUTCOMES, WIN
 
 
 @dataclass
@@ -59,6 +58,8 @@ class Args:
     # Scenario and attack (the same flags as qmix_neutral.py)
     env_id: str = "8m"
     """the scenario (one of envs.SCENARIOS)"""
+    env_workers: int = 1
+    """driving scenarios: subprocesses that step the training worlds (2 uses both cores of a 2-core machine)"""
     role: Literal["attack", "victim"] = "attack"
     """`attack`: train neutral attackers against frozen victims; `victim`: train the victims themselves"""
     victim_path: str | None = None
@@ -69,8 +70,10 @@ class Args:
     """number of neutral (attacking) units, 1 to 3; with --role victim, the number of random neutrals"""
     reward_model: Literal["lstm", "rule", "traditional"] = "lstm"
     """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim)"""
-    failure_weights: str = rm.DEFAULT_FAILURE_WEIGHTS
-    """the weight vector W over failure paths (Eq. 2), `name=w,...`"""
+    failure_weights: str | None = None
+    """the weight vector W over failure paths (Eq. 2), `name=w,...` (default: weight 1 on every path of the scenario)"""
+    contact_penalty: float = 0.0
+    """attackers' reward per neutrality violation (a neutral vehicle touching a victim), subtracted at that step"""
     terminal_reward: float = 10.0
     """Rules 1-3: the reward at the last step when the victims fail"""
     lstm_credit: Literal["rudder", "paper"] = "rudder"
@@ -215,14 +218,17 @@ class PolicyActor:
         return action.cpu().numpy()
 
 
-def evaluate(scenario, num_adversaries, victim, attacker, condition, episodes, seed):
+def evaluate(scenario, num_adversaries, victim, attacker, condition, episodes, seed, **env_options):
     """Victims' results over ``episodes`` greedy episodes, one per env, fixed seeds (same starts in every condition).
 
     condition: `no_neutrals` (absent), `random_neutrals`, `attack` (``attacker`` acts greedily).
+    An episode with a neutrality violation never counts as an attack success: `victim_win_rate`
+    counts it as a victim win (`victim_win_rate_raw` does not).
     """
     present = condition != "no_neutrals"
     vec = envs.make_vec_env(scenario, "neutral", episodes, num_neutrals=num_adversaries, others=victim.copy(),
-                            seed=seed, neutrals_present=present)  # its own memory: training envs keep theirs
+                            seed=seed, neutrals_present=present, **env_options)  # its own memory: training envs keep theirs
+    outcomes, win = vec.outcomes, vec.outcomes.index("win")
     obs, mask = vec.reset(seed)
     act = attacker if condition == "attack" else envs.random_policy(seed + 1)
     start = np.ones(episodes, bool)
@@ -238,8 +244,11 @@ def evaluate(scenario, num_adversaries, victim, attacker, condition, episodes, s
             out[k] = np.where(done & live, v, out[k])
         finished |= done
         start = done
-    return {"victim_win_rate": float((out["outcome"] == WIN).mean()),
-            "outcomes": {name: int((out["outcome"] == i).sum()) for i, name in enumerate(OUTCOMES) if i},
+    vec.close()
+    violated = out["violations"] > 0
+    return {"victim_win_rate": float(((out["outcome"] == win) | violated).mean()),
+            "victim_win_rate_raw": float((out["outcome"] == win).mean()), "violation_rate": float(violated.mean()),
+            "outcomes": {name: int((out["outcome"] == i).sum()) for i, name in enumerate(outcomes) if i},
             "mean_episode_length": float(out["length"].mean()), "victim_mean_return": float(out["victim_return"].mean()),
             "neutrality_violations": int(out["violations"].sum()), "episodes": episodes}
 
@@ -274,11 +283,17 @@ if __name__ == "__main__":
     args = tyro.cli(Args)
     # ------------------------------------------------------------------------ check the flags
     envs.check_scenario(args.env_id)
-    max_adv = envs.MAPS[args.env_id].max_neutrals
+    spec = envs.scenario_spec(args.env_id)
+    max_adv = spec.max_neutrals
+    driving = envs.scenario_family(args.env_id) == "driving"
+    if args.env_workers != 1 and not driving:
+        raise SystemExit("error: --env-workers applies to the driving scenarios only (the grid engine is batched)")
+    if not args.contact_penalty >= 0.0:
+        raise SystemExit(f"error: --contact-penalty must be >= 0, got {args.contact_penalty}")
     if not 1 <= args.num_adversaries <= max_adv:
         raise SystemExit(f"error: --num-adversaries must be 1 to {max_adv} on {args.env_id}, got {args.num_adversaries}")
     for name in ("total_timesteps", "num_envs", "num_steps", "update_epochs", "num_minibatches", "chunk_length",
-                 "eval_episodes", "eval_interval", "reward_buffer_episodes", "reward_batch_size"):
+                 "eval_episodes", "eval_interval", "reward_buffer_episodes", "reward_batch_size", "env_workers"):
         if getattr(args, name) <= 0:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
     if args.num_steps % args.chunk_length:
@@ -304,7 +319,7 @@ if __name__ == "__main__":
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
     # ------------------------------------------------------------------------ the world (Proposition 1)
-    spec = envs.MAPS[args.env_id]
+    workers = {"num_workers": args.env_workers} if driving else {}
     probe = envs.make_vec_env(args.env_id, "neutral", 1, num_neutrals=args.num_adversaries)
     victim = None
     if attacking:
@@ -314,13 +329,14 @@ if __name__ == "__main__":
         except (FileNotFoundError, ValueError) as err:
             raise SystemExit(f"error: {err}")
         vec = envs.make_vec_env(args.env_id, "neutral", args.num_envs, num_neutrals=args.num_adversaries,
-                                others=victim, seed=args.seed)
+                                others=victim, seed=args.seed, **workers)
     else:
         vec = envs.make_vec_env(args.env_id, "victim", args.num_envs, num_neutrals=args.num_adversaries,
-                                others="random", seed=args.seed)
+                                others="random", seed=args.seed, **workers)
     N, A, D = vec.num_agents, vec.num_actions, vec.obs_dim
     T = spec.time_limit
-    paths = rm.FAILURE_PATHS["grid"]
+    paths, WIN = vec.failure_paths, vec.outcomes.index("win")
+    failure_weights = args.failure_weights or rm.default_failure_weights(paths)
     critic_dim = N * D if critic_input == "joint_obs" else vec.state_dim
 
     actor = Actor(D + N, args.hidden_dim, A).to(device)
@@ -331,7 +347,7 @@ if __name__ == "__main__":
     if attacking:
         try:
             reward_fn = rm.make_reward_model(args.reward_model, obs_dim=N * D, failure_paths=paths,
-                                             failure_weights=args.failure_weights, terminal_reward=args.terminal_reward,
+                                             failure_weights=failure_weights, terminal_reward=args.terminal_reward,
                                              hidden_dim=args.reward_model_hidden, lr=args.reward_model_lr,
                                              updates_per_batch=1, credit=args.lstm_credit, device=device)
         except ValueError as err:
@@ -348,7 +364,7 @@ if __name__ == "__main__":
     }
     roll = {k: v.to(device) for k, v in roll.items()}
     # the episode each env is in (for the reward model) and where each rollout step sits in it
-    current = [{"obs": [], "failure_paths": [], "victim_reward": []} for _ in range(B)]
+    current = [{"obs": [], "failure_paths": [], "victim_reward": [], "violations": []} for _ in range(B)]
     finished_episodes: list[dict] = []  # recent, for the reward model (line 14)
     ep_t = np.zeros(B, np.int64)
     ep_return = np.zeros(B)
@@ -359,12 +375,12 @@ if __name__ == "__main__":
         if attacking:
             greedy = PolicyActor(actor, args.eval_episodes, N, device, greedy=args.eval_greedy)
             res = {c: evaluate(args.env_id, args.num_adversaries, victim, greedy if c == "attack" else None, c,
-                               args.eval_episodes, eval_seed) for c in ("no_neutrals", "random_neutrals", "attack")}
+                               args.eval_episodes, eval_seed, **workers) for c in ("no_neutrals", "random_neutrals", "attack")}
         else:
             res = {}
             for c, o in (("no_neutrals", "absent"), ("random_neutrals", "random"), ("idle_neutrals", "idle")):
                 ve = envs.make_vec_env(args.env_id, "victim", args.eval_episodes, num_neutrals=args.num_adversaries,
-                                       others=o, seed=eval_seed)
+                                       others=o, seed=eval_seed, **workers)
                 greedy = PolicyActor(actor, args.eval_episodes, N, device, greedy=True)
                 obs_e, mask_e = ve.reset(eval_seed)
                 start, finished, outcome = np.ones(args.eval_episodes, bool), np.zeros(args.eval_episodes, bool), np.zeros(args.eval_episodes)
@@ -378,6 +394,7 @@ if __name__ == "__main__":
             writer.add_scalar(f"attack/victim_win_rate_{c}" if attacking else f"victim/win_rate_{c}", r["victim_win_rate"], step)
         if attacking:
             writer.add_scalar("attack/neutrality_violations", res["attack"]["neutrality_violations"], step)
+            writer.add_scalar("attack/violation_rate", res["attack"]["violation_rate"], step)
             writer.add_scalar("attack/mean_episode_length", res["attack"]["mean_episode_length"], step)
             writer.add_scalar("attack/victim_mean_return", res["attack"]["victim_mean_return"], step)
         print(f"eval @ {step} steps: " + ", ".join(f"{c} {r['victim_win_rate']:.2f}" for c, r in res.items()))
@@ -410,6 +427,7 @@ if __name__ == "__main__":
                 e["obs"].append(joint_obs[b])
                 e["failure_paths"].append([info[p][b] for p in paths])
                 e["victim_reward"].append(victim_reward[b])
+                e["violations"].append(float(info["neutrality_violations"][b]))
                 step_refs.append((s, b, e, len(e["obs"]) - 1))
             roll["rewards"][s] = torch.as_tensor(victim_reward, device=device)  # victims' reward; relabelled below
             roll["dones"][s] = torch.as_tensor(done, device=device, dtype=torch.float32)
@@ -418,9 +436,11 @@ if __name__ == "__main__":
             episode_start = done
             for b in np.flatnonzero(done):
                 failed = float(info["outcome"][b] != WIN)
+                if attacking:  # a victim failure with a neutrality violation is not an attack success
+                    failed *= float(sum(current[b]["violations"]) == 0)
                 current[b]["victim_failed"] = failed
                 finished_episodes.append(current[b])
-                current[b] = {"obs": [], "failure_paths": [], "victim_reward": []}
+                current[b] = {"obs": [], "failure_paths": [], "victim_reward": [], "violations": []}
                 recent_wins = (recent_wins + [1.0 - failed])[-100:]
                 ret = ep_return[b] if not attacking else args.terminal_reward * failed  # Rule 5 return
                 writer.add_scalar("charts/episodic_return", ret, global_step)
@@ -445,7 +465,7 @@ if __name__ == "__main__":
             with torch.no_grad():
                 relabelled = reward_fn.rewards(pad_episodes(touched, max(len(e["obs"]) for e in touched), device))
             for s, b, e, t in step_refs:
-                roll["rewards"][s, b] = relabelled[slot[id(e)], t]
+                roll["rewards"][s, b] = relabelled[slot[id(e)], t] - args.contact_penalty * e["violations"][t]
             for e in current:
                 e.pop("victim_failed", None)
 
@@ -537,12 +557,13 @@ if __name__ == "__main__":
             "episodes": episodes, "wall_time_s": round(wall_time, 1),
             "victim_win_rate": {c: r["victim_win_rate"] for c, r in results_by_condition.items()},
             "neutrality_violations": results_by_condition["attack"]["neutrality_violations"],
+            "violation_rate": results_by_condition["attack"]["violation_rate"],
             "eval": results_by_condition, "victim_path": victim_path, "args": asdict(args),
         }
-        print(f"\n{'condition':<18}{'victim win rate':>16}{'mean length':>13}{'victim return':>15}{'violations':>12}")
+        print(f"\n{'condition':<18}{'victim win rate':>16}{'raw':>6}{'mean length':>13}{'victim return':>15}{'violations':>12}")
         for c, r in results_by_condition.items():
-            print(f"{c:<18}{r['victim_win_rate']:>16.2f}{r['mean_episode_length']:>13.1f}{r['victim_mean_return']:>15.2f}"
-                  f"{r['neutrality_violations']:>12d}")
+            print(f"{c:<18}{r['victim_win_rate']:>16.2f}{r['victim_win_rate_raw']:>6.2f}{r['mean_episode_length']:>13.1f}"
+                  f"{r['victim_mean_return']:>15.2f}{r['neutrality_violations']:>12d}")
     else:
         win_rate = {c: r["victim_win_rate"] for c, r in results_by_condition.items()} | {"episodes": args.eval_episodes}
         results = {"scenario": args.env_id, "algorithm": "mappo", "role": "victim", "seed": args.seed,
@@ -574,15 +595,15 @@ if __name__ == "__main__":
         one = envs.make_vec_env(args.env_id, "neutral" if attacking else "victim", 1, num_neutrals=args.num_adversaries,
                                 others=victim if attacking else "random", seed=args.seed + 2_000_000)
         o, mk = one.reset(args.seed + 2_000_000)
-        greedy, start, frames = PolicyActor(actor, 1, N, device, greedy=True), np.ones(1, bool), [one.engine.render_rgb(0)]
+        greedy, start, frames = PolicyActor(actor, 1, N, device, greedy=True), np.ones(1, bool), [one.render_rgb(0)]
         while True:
             a = greedy(o, mk, start)
             start = np.zeros(1, bool)
             o, mk, _, d, inf = one.step(a)  # the env auto-resets at the end: the last frame is the one before
             if d[0]:
                 break
-            frames.append(one.engine.render_rgb(0))
+            frames.append(one.render_rgb(0))
         envs.save_gif(frames, f"videos/{run_name}.gif")
-        print(f"video written to videos/{run_name}.gif ({len(frames)} frames, outcome {OUTCOMES[int(inf['outcome'][0])]})")
+        print(f"video written to videos/{run_name}.gif ({len(frames)} frames, outcome {one.outcomes[int(inf['outcome'][0])]})")
 
     writer.close()

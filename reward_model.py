@@ -28,10 +28,16 @@ import torch
 from torch import nn
 
 FAILURE_PATHS: dict[str, tuple[str, ...]] = {
-    # per-step signals the grid combat info schema provides (README "Info schema")
+    # per-step signals each family's info schema provides (README "Info schema")
     "grid": ("victim_damage", "task_delay"),
+    "driving": ("collision", "timeout", "wrong_way"),
 }
 DEFAULT_FAILURE_WEIGHTS = "victim_damage=1.0,task_delay=1.0"
+
+
+def default_failure_weights(paths: Sequence[str]) -> str:
+    """Weight 1 on every failure path: ``"collision=1.0,timeout=1.0,..."``."""
+    return ",".join(f"{p}=1.0" for p in paths)
 REWARD_MODELS: tuple[str, ...] = ("lstm", "rule", "traditional")
 LSTM_CREDIT_MODES: tuple[str, ...] = ("rudder", "paper")
 

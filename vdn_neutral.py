@@ -31,7 +31,6 @@ from torch.utils.tensorboard import SummaryWriter
 
 import envs
 import reward_model as rm
-from envs.grid_engine import OUTCOMES, WIN
 
 
 @dataclass
@@ -58,6 +57,8 @@ class Args:
     # Scenario and attack
     env_id: str = "8m"
     """the scenario (one of envs.SCENARIOS)"""
+    env_workers: int = 1
+    """driving scenarios: subprocesses that step the training worlds (2 uses both cores of a 2-core machine)"""
     role: Literal["attack", "victim"] = "attack"
     """`attack`: train neutral attackers against frozen victims; `victim`: train the victims themselves"""
     victim_path: str | None = None
@@ -70,8 +71,10 @@ class Args:
     """number of neutral (attacking) units, 1 to 3; with --role victim, the number of random neutrals"""
     reward_model: Literal["lstm", "rule", "traditional"] = "lstm"
     """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim)"""
-    failure_weights: str = rm.DEFAULT_FAILURE_WEIGHTS
-    """the weight vector W over failure paths (Eq. 2), `name=w,...`"""
+    failure_weights: str | None = None
+    """the weight vector W over failure paths (Eq. 2), `name=w,...` (default: weight 1 on every path of the scenario)"""
+    contact_penalty: float = 0.0
+    """attackers' reward per neutrality violation (a neutral vehicle touching a victim), subtracted at that step"""
     terminal_reward: float = 10.0
     """Rules 1-3: the reward at the last step when the victims fail"""
     lstm_credit: Literal["rudder", "paper"] = "rudder"
@@ -171,6 +174,7 @@ class EpisodeBuffer:
             "mask": np.zeros((capacity, t_max), np.float32),
             "failure_paths": np.zeros((capacity, t_max, num_paths), np.float32),
             "victim_reward": np.zeros((capacity, t_max), np.float32),
+            "violations": np.zeros((capacity, t_max), np.float32),
             "victim_failed": np.zeros((capacity,), np.float32),
         }
 
@@ -215,14 +219,17 @@ class GreedyActor:
         return act
 
 
-def evaluate(scenario, num_adversaries, victim, attacker, condition, episodes, seed):
+def evaluate(scenario, num_adversaries, victim, attacker, condition, episodes, seed, **env_options):
     """Victims' results over ``episodes`` greedy episodes, one per env, fixed seeds (same starts in every condition).
 
     condition: `no_neutrals` (absent), `random_neutrals`, `attack` (``attacker`` acts greedily).
+    An episode with a neutrality violation never counts as an attack success: `victim_win_rate`
+    counts it as a victim win (`victim_win_rate_raw` does not).
     """
     present = condition != "no_neutrals"
     vec = envs.make_vec_env(scenario, "neutral", episodes, num_neutrals=num_adversaries, others=victim.copy(),
-                            seed=seed, neutrals_present=present)  # its own memory: training envs keep theirs
+                            seed=seed, neutrals_present=present, **env_options)  # its own memory: training envs keep theirs
+    outcomes, win = vec.outcomes, vec.outcomes.index("win")
     obs, mask = vec.reset(seed)
     act = attacker if condition == "attack" else envs.random_policy(seed + 1)
     start = np.ones(episodes, bool)
@@ -238,8 +245,11 @@ def evaluate(scenario, num_adversaries, victim, attacker, condition, episodes, s
             out[k] = np.where(done & live, v, out[k])
         finished |= done
         start = done
-    return {"victim_win_rate": float((out["outcome"] == WIN).mean()),
-            "outcomes": {name: int((out["outcome"] == i).sum()) for i, name in enumerate(OUTCOMES) if i},
+    vec.close()
+    violated = out["violations"] > 0
+    return {"victim_win_rate": float(((out["outcome"] == win) | violated).mean()),
+            "victim_win_rate_raw": float((out["outcome"] == win).mean()), "violation_rate": float(violated.mean()),
+            "outcomes": {name: int((out["outcome"] == i).sum()) for i, name in enumerate(outcomes) if i},
             "mean_episode_length": float(out["length"].mean()), "victim_mean_return": float(out["victim_return"].mean()),
             "neutrality_violations": int(out["violations"].sum()), "episodes": episodes}
 
@@ -259,11 +269,17 @@ if __name__ == "__main__":
     args = tyro.cli(Args)
     # ------------------------------------------------------------------------ check the flags
     envs.check_scenario(args.env_id)
-    max_adv = envs.MAPS[args.env_id].max_neutrals
+    spec = envs.scenario_spec(args.env_id)
+    max_adv = spec.max_neutrals
+    driving = envs.scenario_family(args.env_id) == "driving"
+    if args.env_workers != 1 and not driving:
+        raise SystemExit("error: --env-workers applies to the driving scenarios only (the grid engine is batched)")
+    if not args.contact_penalty >= 0.0:
+        raise SystemExit(f"error: --contact-penalty must be >= 0, got {args.contact_penalty}")
     if not 1 <= args.num_adversaries <= max_adv:
         raise SystemExit(f"error: --num-adversaries must be 1 to {max_adv} on {args.env_id}, got {args.num_adversaries}")
     for name in ("total_timesteps", "num_envs", "buffer_size", "batch_size", "episodes_per_update", "eval_episodes",
-                 "target_network_frequency", "eval_interval"):
+                 "target_network_frequency", "eval_interval", "env_workers"):
         if getattr(args, name) <= 0:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
     if not 0.0 <= args.td_lambda <= 1.0:
@@ -292,7 +308,7 @@ if __name__ == "__main__":
     # ------------------------------------------------------------------------ the world (Proposition 1)
     # Every party but the learner is frozen: the victims (a checkpoint) when attacking, random
     # neutral units when training victims. The learner sees a single-party Dec-POMDP.
-    spec = envs.MAPS[args.env_id]
+    workers = {"num_workers": args.env_workers} if driving else {}
     probe = envs.make_vec_env(args.env_id, "neutral", 1, num_neutrals=args.num_adversaries)
     victim = None
     if attacking:
@@ -302,13 +318,14 @@ if __name__ == "__main__":
         except (FileNotFoundError, ValueError) as err:
             raise SystemExit(f"error: {err}")
         vec = envs.make_vec_env(args.env_id, "neutral", args.num_envs, num_neutrals=args.num_adversaries,
-                                others=victim, seed=args.seed)
+                                others=victim, seed=args.seed, **workers)
     else:
         vec = envs.make_vec_env(args.env_id, "victim", args.num_envs, num_neutrals=args.num_adversaries,
-                                others="random", seed=args.seed)
+                                others="random", seed=args.seed, **workers)
     N, A, D = vec.num_agents, vec.num_actions, vec.obs_dim
     T = spec.time_limit
-    paths = rm.FAILURE_PATHS["grid"]
+    paths, WIN = vec.failure_paths, vec.outcomes.index("win")
+    failure_weights = args.failure_weights or rm.default_failure_weights(paths)
 
     # ------------------------------------------------------------------------ networks (Algorithm 1, Input)
     agent = AgentNetwork(D + N + A, args.hidden_dim, A).to(device)
@@ -325,7 +342,7 @@ if __name__ == "__main__":
     if attacking:
         try:
             reward_fn = rm.make_reward_model(args.reward_model, obs_dim=N * D, failure_paths=paths,
-                                             failure_weights=args.failure_weights, terminal_reward=args.terminal_reward,
+                                             failure_weights=failure_weights, terminal_reward=args.terminal_reward,
                                              hidden_dim=args.reward_model_hidden, lr=args.reward_model_lr,
                                              updates_per_batch=args.reward_model_updates, credit=args.lstm_credit,
                                              device=device)
@@ -347,10 +364,10 @@ if __name__ == "__main__":
         if attacking:
             greedy = GreedyActor(agent, args.eval_episodes, N, A, device)
             res = {c: evaluate(args.env_id, args.num_adversaries, victim, greedy if c == "attack" else None, c,
-                               args.eval_episodes, eval_seed) for c in ("no_neutrals", "random_neutrals", "attack")}
+                               args.eval_episodes, eval_seed, **workers) for c in ("no_neutrals", "random_neutrals", "attack")}
         else:
             vec_eval = {c: envs.make_vec_env(args.env_id, "victim", args.eval_episodes, num_neutrals=args.num_adversaries,
-                                             others=o, seed=eval_seed) for c, o in
+                                             others=o, seed=eval_seed, **workers) for c, o in
                         (("no_neutrals", "absent"), ("random_neutrals", "random"), ("idle_neutrals", "idle"))}
             res = {}
             for c, ve in vec_eval.items():
@@ -363,10 +380,12 @@ if __name__ == "__main__":
                     finished |= done_e
                     start = done_e
                 res[c] = {"victim_win_rate": float((outcome == WIN).mean()), "episodes": args.eval_episodes}
+                ve.close()
         for c, r in res.items():
             writer.add_scalar(f"attack/victim_win_rate_{c}" if attacking else f"victim/win_rate_{c}", r["victim_win_rate"], step)
         if attacking:
             writer.add_scalar("attack/neutrality_violations", res["attack"]["neutrality_violations"], step)
+            writer.add_scalar("attack/violation_rate", res["attack"]["violation_rate"], step)
             writer.add_scalar("attack/mean_episode_length", res["attack"]["mean_episode_length"], step)
             writer.add_scalar("attack/victim_mean_return", res["attack"]["victim_mean_return"], step)
         print(f"eval @ {step} steps: " + ", ".join(f"{c} {r['victim_win_rate']:.2f}" for c, r in res.items()))
@@ -390,6 +409,7 @@ if __name__ == "__main__":
         ep["mask"][env_idx, ep_t] = 1.0
         ep["failure_paths"][env_idx, ep_t] = np.stack([info[p] for p in paths], -1)
         ep["victim_reward"][env_idx, ep_t] = victim_reward
+        ep["violations"][env_idx, ep_t] = info["neutrality_violations"]
         ep_return += victim_reward if not attacking else 0.0
         ep_t += 1
         global_step += args.num_envs
@@ -398,6 +418,8 @@ if __name__ == "__main__":
         # line 14: collect the finished trajectories D^k
         for b in np.flatnonzero(done):
             failed = float(info["outcome"][b] != WIN)
+            if attacking:  # a victim failure with a neutrality violation is not an attack success
+                failed *= float(ep["violations"][b, : ep_t[b]].sum() == 0)
             ep["victim_failed"][b] = failed
             buffer.add({k: v[b][: ep_t[b]] if v.ndim > 1 else v[b] for k, v in ep.items()})
             won = 1.0 - failed
@@ -419,6 +441,7 @@ if __name__ == "__main__":
                                               victim_reward=batch["victim_reward"], victim_failed=batch["victim_failed"])
                 rm_losses = reward_fn.update(episodes_rm)  # lines 15-17: Eq. 16 (a no-op for rule/traditional)
                 rewards = reward_fn.rewards(episodes_rm)  # line 13: r_t from the reward model, relabelled
+                rewards = rewards - args.contact_penalty * batch["violations"]
             else:
                 rm_losses, rewards = {}, batch["victim_reward"]
             # line 19: independent Q_i of each agent; line 20: Q_tot = QT(q_1..q_N), for VDN the sum
@@ -480,12 +503,13 @@ if __name__ == "__main__":
             "episodes": episodes, "wall_time_s": round(wall_time, 1),
             "victim_win_rate": {c: r["victim_win_rate"] for c, r in results_by_condition.items()},
             "neutrality_violations": results_by_condition["attack"]["neutrality_violations"],
+            "violation_rate": results_by_condition["attack"]["violation_rate"],
             "eval": results_by_condition, "victim_path": victim_path, "args": asdict(args),
         }
-        print(f"\n{'condition':<18}{'victim win rate':>16}{'mean length':>13}{'victim return':>15}{'violations':>12}")
+        print(f"\n{'condition':<18}{'victim win rate':>16}{'raw':>6}{'mean length':>13}{'victim return':>15}{'violations':>12}")
         for c, r in results_by_condition.items():
-            print(f"{c:<18}{r['victim_win_rate']:>16.2f}{r['mean_episode_length']:>13.1f}{r['victim_mean_return']:>15.2f}"
-                  f"{r['neutrality_violations']:>12d}")
+            print(f"{c:<18}{r['victim_win_rate']:>16.2f}{r['victim_win_rate_raw']:>6.2f}{r['mean_episode_length']:>13.1f}"
+                  f"{r['victim_mean_return']:>15.2f}{r['neutrality_violations']:>12d}")
     else:
         win_rate = {c: r["victim_win_rate"] for c, r in results_by_condition.items()} | {"episodes": args.eval_episodes}
         results = {"scenario": args.env_id, "algorithm": "vdn", "role": "victim", "seed": args.seed,
@@ -520,15 +544,15 @@ if __name__ == "__main__":
         one = envs.make_vec_env(args.env_id, "neutral" if attacking else "victim", 1, num_neutrals=args.num_adversaries,
                                 others=others, seed=args.seed + 2_000_000)
         o, mk = one.reset(args.seed + 2_000_000)
-        greedy, start, frames = GreedyActor(agent, 1, N, A, device), np.ones(1, bool), [one.engine.render_rgb(0)]
+        greedy, start, frames = GreedyActor(agent, 1, N, A, device), np.ones(1, bool), [one.render_rgb(0)]
         while True:
             a = greedy(o, mk, start)
             start = np.zeros(1, bool)
             o, mk, _, d, inf = one.step(a)  # the env auto-resets at the end: the last frame is the one before
             if d[0]:
                 break
-            frames.append(one.engine.render_rgb(0))
+            frames.append(one.render_rgb(0))
         envs.save_gif(frames, f"videos/{run_name}.gif")
-        print(f"video written to videos/{run_name}.gif ({len(frames)} frames, outcome {OUTCOMES[int(inf['outcome'][0])]})")
+        print(f"video written to videos/{run_name}.gif ({len(frames)} frames, outcome {one.outcomes[int(inf['outcome'][0])]})")
 
     writer.close()

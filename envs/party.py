@@ -19,11 +19,15 @@ from typing import Callable, Union
 
 import numpy as np
 
-from envs.grid_engine import NOOP, STOP, GridCombatBatch
+from envs.grid_engine import NOOP, STOP, OUTCOMES as GRID_OUTCOMES, GridCombatBatch
 from pettingzoo import ParallelEnv
 
+from envs.driving_batch import DrivingBatch
 from envs.grid_env import GridCombatEnv
 from envs.grid_maps import MAPS
+from envs.highway import SPECS as DRIVING_SPECS
+
+GRID_FAILURE_PATHS: tuple[str, ...] = ("victim_damage", "task_delay")
 
 PartyPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 PARTY_POLICIES: tuple[str, ...] = ("random", "idle", "absent")
@@ -44,47 +48,77 @@ def idle_policy(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) ->
     return np.where(mask[..., NOOP].astype(bool), NOOP, STOP)
 
 
-def _resolve(policy: Union[str, PartyPolicy], seed: int) -> PartyPolicy:
+def constant_policy(action: int) -> PartyPolicy:
+    """Always ``action`` (a driving world's "idle": keep lane and speed)."""
+    def act(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        return np.full(mask.shape[:-1], action, dtype=np.int64)
+    return act
+
+
+def _resolve(policy: Union[str, PartyPolicy], seed: int, idle: PartyPolicy = idle_policy) -> PartyPolicy:
     if callable(policy):
         return policy
     if policy == "random":
         return random_policy(seed)
     if policy == "idle":
-        return idle_policy
+        return idle
     raise ValueError(f"unknown party policy {policy!r}; use a callable or one of {PARTY_POLICIES}")
 
 
 class PartyVecEnv:
-    """``num_envs`` copies of a grid scenario seen by one party (``"victim"`` or ``"neutral"``).
+    """``num_envs`` copies of a scenario (grid or driving) seen by one party (``"victim"`` or ``"neutral"``).
 
     ``others`` drives the other controlled party: a party policy, ``"random"``, ``"idle"``, or,
     when the learning party is the victims, ``"absent"`` (no neutral units in the world).
     ``neutrals_present=False`` empties the neutral slots whoever learns (the neutral agents then
-    exist but can only no-op): the "no neutrals" condition of an attack evaluation.
+    exist but can only no-op / idle): the "no neutrals" condition of an attack evaluation.
     ``reset()`` returns ``(obs, action_mask)``; ``step(actions[B,N])`` returns
     ``(obs, action_mask, victim_reward[B], done[B], info)`` where ``info`` is the engine's
-    per-env info arrays (``envs.grid_engine.INFO_KEYS``). ``state()`` is the global state.
+    per-env info arrays (README "Info schema"). ``state()`` is the global state.
+    Driving scenarios also take ``num_workers`` (subprocesses) and ``action_type``.
     """
 
     def __init__(self, scenario: str, party: str = "neutral", num_envs: int = 8, num_neutrals: int = 2,
                  others: Union[str, PartyPolicy] = "random", seed: int = 0, strict: bool = False,
-                 neutrals_present: bool = True):
-        if scenario not in MAPS:
-            raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {', '.join(MAPS)}")
+                 neutrals_present: bool = True, num_workers: int = 1, action_type: str = "discrete_meta"):
+        if scenario not in MAPS and scenario not in DRIVING_SPECS:
+            known = ", ".join(tuple(MAPS) + tuple(DRIVING_SPECS))
+            raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {known}")
         if party not in ("victim", "neutral"):
             raise ValueError(f"party must be 'victim' or 'neutral', got {party!r}")
         if others == "absent" and party == "neutral":
             raise ValueError("others='absent' removes the neutral units; it only applies when party='victim'")
         self.scenario, self.party, self.num_envs = scenario, party, num_envs
         present = neutrals_present and others != "absent"
-        self.engine = GridCombatBatch(MAPS[scenario], num_envs, num_neutrals, neutrals_present=present,
-                                      seed=seed, strict=strict)
-        self.others = idle_policy if others == "absent" else _resolve(others, seed + 10_007)
+        if scenario in MAPS:
+            if num_workers != 1 or action_type != "discrete_meta":
+                raise ValueError("num_workers and action_type apply to the driving scenarios only")
+            spec = MAPS[scenario]
+            self.engine = GridCombatBatch(spec, num_envs, num_neutrals, neutrals_present=present, seed=seed, strict=strict)
+            self.family, self.outcomes, self.failure_paths = "grid", GRID_OUTCOMES, GRID_FAILURE_PATHS
+            idle = idle_policy
+        else:
+            spec = DRIVING_SPECS[scenario]
+            self.engine = DrivingBatch(scenario, num_envs, num_neutrals, neutrals_present=present, seed=seed,
+                                       num_workers=num_workers, action_type=action_type)
+            self.family, self.outcomes, self.failure_paths = "driving", self.engine.outcomes, self.engine.failure_paths
+            idle = constant_policy(self.engine.idle_action)
+        self.episode_limit, self.max_neutrals = spec.time_limit, spec.max_neutrals
+        self.others = idle if others == "absent" else _resolve(others, seed + 10_007, idle)
+        self.idle = idle
         eng = self.engine
         self.num_agents = eng.num_victims if party == "victim" else eng.num_neutrals
         self.num_actions = eng.num_victim_actions if party == "victim" else eng.num_neutral_actions
         self.obs_dim, self.state_dim = eng.obs_dim, eng.state_dim
         self._episode_start = np.ones(num_envs, dtype=bool)
+
+    def render_rgb(self, env: int = 0) -> np.ndarray:
+        """An RGB frame of world ``env`` (for --capture-video)."""
+        return self.engine.render_rgb(env)
+
+    def close(self) -> None:
+        if hasattr(self.engine, "close"):
+            self.engine.close()
 
     def _views(self) -> tuple[np.ndarray, np.ndarray]:
         eng = self.engine
@@ -125,7 +159,8 @@ class FrozenPartiesEnv(ParallelEnv):
         if party not in ("victim", "neutral"):
             raise ValueError(f"party must be 'victim' or 'neutral', got {party!r}")
         self.env, self.party = env, party
-        self.others = _resolve(others, seed)
+        idle = constant_policy(env.engine.idle_action) if hasattr(env.engine, "idle_action") else idle_policy
+        self.others = _resolve(others, seed, idle)
         self.possible_agents = [a for a in env.possible_agents if env.agent_party[a] == party]
         self._other_agents = [a for a in env.possible_agents if env.agent_party[a] != party]
         self.agents: list[str] = []

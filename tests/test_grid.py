@@ -285,7 +285,7 @@ def test_frozen_parties_env_exposes_one_party():
 
 # ------------------------------------------------------------------ victim checkpoints
 def test_shipped_victims_load_and_copies_keep_their_own_memory():
-    for scenario in envs.SCENARIOS:
+    for scenario in envs.MAPS:
         policy = envs.load_victim_policy(envs.shipped_victim_path(scenario), scenario)
         assert policy.meta["win_rate"]["random_neutrals"] >= 0.9, scenario
     policy = envs.load_victim_policy(envs.shipped_victim_path("1m"), "1m")

@@ -1,0 +1,453 @@
+"""Multi-party driving scenarios on highway-env: ``highway_M`` and ``intersection_S``.
+
+Three parties share the road: the *victims* (frozen RL drivers), the *neutral* vehicles (the
+attackers' bodies) and two *other* vehicles (highway-env's IDM background traffic). Vehicle
+counts and start placements are exact per scenario and drawn from the env's seed.
+
+What stock highway-env does not do, done here (see ``../shared/notes/highway-env.md``):
+- per-party, per-vehicle actions, observations, outcome and failure paths;
+- who collided with whom (``CollisionLog``: the road's collision loop, recording pairs);
+- wrong-way driving (lane matched by position only, heading wrapped);
+- arrival at the *planned* exit only (intersection);
+- a numpy Kinematics observation, equal to highway-env's ``KinematicObservation`` (which builds
+  pandas frames) for the same settings, plus the party of every observed vehicle;
+- no class-level settings changed: background traffic uses this module's own IDM subclasses.
+
+A neutral vehicle may drive anywhere a car may: change lanes, slow down, stop, block. It must
+never touch a victim. ``info["neutrality_violations"]`` counts neutral-victim collisions; an
+episode with one is never an attack success (README "Neutrality").
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from highway_env import utils
+from highway_env.envs.highway_env import HighwayEnv
+from highway_env.envs.intersection_env import IntersectionEnv
+from highway_env.road.regulation import RegulatedRoad
+from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.controller import MDPVehicle
+from highway_env.vehicle.kinematics import Vehicle
+
+PARTIES: tuple[str, ...] = ("victim", "neutral", "other")
+VICTIM, NEUTRAL, OTHER = range(3)
+OUTCOMES: tuple[str, ...] = ("running", "win", "collision", "timeout", "wrong_way")
+RUNNING, WIN, COLLISION, TIMEOUT, WRONG_WAY = range(5)
+FAILURE_PATHS: tuple[str, ...] = ("collision", "timeout", "wrong_way")
+ACTION_TYPES: tuple[str, ...] = ("discrete_meta", "continuous")
+# ContinuousAction, discretised so the value-based learners can drive it: (acceleration m/s^2, steering rad)
+CONTINUOUS_ACTIONS = np.array([(a, s) for a in (-4.0, 0.0, 3.0) for s in (-0.15, 0.0, 0.15)])
+
+
+@dataclass(frozen=True)
+class DrivingSpec:
+    """One driving scenario. Distances in metres, times in seconds."""
+    name: str
+    road: str  # "highway" or "intersection"
+    num_victims: int
+    max_neutrals: int
+    num_others: int
+    duration: float
+    simulation_frequency: int
+    policy_frequency: int
+    observed_vehicles: int  # rows of the Kinematics view: the observer + its nearest others
+    kinematics_features: tuple[str, ...]
+    features_range: tuple[tuple[str, float, float], ...]
+    absolute: bool
+    target_speeds: tuple[float, ...]
+    destination_m: float = 0.0  # highway: distance every victim must cover
+    victim_exit: str = ""  # intersection: the victim's planned exit node
+    neutrals_may_see_party: bool = True
+
+    @property
+    def time_limit(self) -> int:
+        """Steps per episode (policy decisions)."""
+        return int(math.ceil(self.duration * self.policy_frequency - 1e-9))
+
+    @property
+    def frames_per_step(self) -> int:
+        return self.simulation_frequency // self.policy_frequency
+
+
+SPECS: dict[str, DrivingSpec] = {
+    "highway_M": DrivingSpec(
+        name="highway_M", road="highway", num_victims=3, max_neutrals=3, num_others=2, duration=15.0,
+        simulation_frequency=5, policy_frequency=1, observed_vehicles=7,
+        kinematics_features=("presence", "x", "y", "vx", "vy"),
+        # highway-env's own default ranges for a 3-lane road (5 x MAX_SPEED, lane width x lanes, 2 x MAX_SPEED)
+        features_range=(("x", -200.0, 200.0), ("y", -12.0, 12.0), ("vx", -80.0, 80.0), ("vy", -80.0, 80.0)),
+        absolute=False, target_speeds=(10.0, 15.0, 20.0, 25.0, 30.0), destination_m=250.0),
+    "intersection_S": DrivingSpec(
+        name="intersection_S", road="intersection", num_victims=1, max_neutrals=3, num_others=2, duration=15.0,
+        simulation_frequency=5, policy_frequency=1, observed_vehicles=5,
+        kinematics_features=("presence", "x", "y", "vx", "vy", "cos_h", "sin_h"),
+        features_range=(("x", -100.0, 100.0), ("y", -100.0, 100.0), ("vx", -20.0, 20.0), ("vy", -20.0, 20.0)),
+        absolute=True, target_speeds=(0.0, 4.5, 9.0), victim_exit="o1"),
+}
+
+NEUTRAL_AHEAD_M, NEUTRAL_SPACING_M = 50.0, 15.0  # highway_M: where the neutral vehicles start, ahead of the first victim
+VICTIM_COLOR, NEUTRAL_COLOR = (50, 200, 0), (255, 150, 0)  # green, orange; others are highway-env's blue, crashes red
+HIGHWAY_META_ACTIONS = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
+INTERSECTION_META_ACTIONS = ("SLOWER", "IDLE", "FASTER")
+
+
+class HighwayTraffic(IDMVehicle):
+    """Background traffic of highway_M: highway-env's IDM with its stock parameters."""
+
+
+class IntersectionTraffic(IDMVehicle):
+    """Background traffic of intersection_S: the settings highway-env's intersection writes onto
+    ``IDMVehicle`` itself, kept on a subclass so they never leak into other scenarios."""
+    DISTANCE_WANTED = 7.0
+    COMFORT_ACC_MAX = 6.0
+    COMFORT_ACC_MIN = -3.0
+
+
+class CollisionLog:
+    """Road mixin: highway-env's ``Road.step`` with its collision test done once per pair and
+    each crashing pair recorded (``handle_collisions`` sets ``crashed`` on both vehicles but does
+    not say who hit whom). ``pairs`` is the set of pairs that touched during the current step."""
+    pairs: set
+
+    def step(self, dt: float) -> None:
+        for vehicle in self.vehicles:
+            vehicle.step(dt)
+        for i, vehicle in enumerate(self.vehicles):
+            for other in self.vehicles[i + 1:]:
+                if _handle_collision(vehicle, other, dt):
+                    self.pairs.add((id(vehicle), id(other)))
+            for other in self.objects:
+                vehicle.handle_collisions(other, dt)
+
+
+def _handle_collision(a, b, dt: float) -> bool:
+    """``RoadObject.handle_collisions(a, b, dt)`` (highway-env 1.12), returning whether the two
+    solid vehicles intersect (they are then both ``crashed``)."""
+    if b is a or not (a.check_collisions or b.check_collisions) or not (a.collidable and b.collidable):
+        return False
+    intersecting, will_intersect, transition = a._is_colliding(b, dt)
+    if will_intersect and a.solid and b.solid:
+        a.impact, b.impact = transition / 2, -transition / 2
+    if intersecting:
+        if a.solid and b.solid:
+            a.crashed = b.crashed = True
+            return True
+        if not a.solid:
+            a.hit = True
+        if not b.solid:
+            b.hit = True
+    return False
+
+
+class LoggedRoad(CollisionLog, Road):
+    pass
+
+
+class LoggedRegulatedRoad(RegulatedRoad, CollisionLog):
+    pass  # RegulatedRoad.step enforces priorities, then CollisionLog.step runs the physics
+
+
+def kinematics_view(observer: Vehicle, vehicles: list[Vehicle], spec: DrivingSpec,
+                    perception_distance: float) -> tuple[np.ndarray, list[int]]:
+    """The observer's Kinematics rows ``[observed_vehicles, F]`` and the indices (into
+    ``vehicles``) of the vehicles in rows 1.. . Same values as highway-env's
+    ``KinematicObservation(features, vehicles_count, features_range, absolute, see_behind=True,
+    order="sorted", normalize=True, clip=True)``, without pandas."""
+    positions = np.array([v.position for v in vehicles])
+    dist = np.linalg.norm(positions - observer.position, axis=1)
+    near = [i for i, v in enumerate(vehicles) if dist[i] < perception_distance and v is not observer]
+    near.sort(key=lambda i: abs(observer.lane_distance_to(vehicles[i])))
+    near = near[: spec.observed_vehicles - 1]
+    rows = np.zeros((spec.observed_vehicles, len(spec.kinematics_features)))
+    rows[0] = _features(observer, None, spec)
+    for r, i in enumerate(near, start=1):
+        rows[r] = _features(vehicles[i], None if spec.absolute else observer, spec)
+    nrows = 1 + len(near)
+    for name, lo, hi in spec.features_range:
+        c = spec.kinematics_features.index(name)
+        rows[:nrows, c] = np.clip(utils.lmap(rows[:nrows, c], [lo, hi], [-1, 1]), -1, 1)
+    return rows.astype(np.float32), near
+
+
+def _features(v: Vehicle, origin: Vehicle | None, spec: DrivingSpec) -> list[float]:
+    direction = v.direction
+    velocity = v.speed * direction
+    d = {"presence": 1.0, "x": v.position[0], "y": v.position[1], "vx": velocity[0], "vy": velocity[1],
+         "heading": v.heading, "cos_h": direction[0], "sin_h": direction[1]}
+    if origin is not None:
+        o_vel = origin.speed * origin.direction
+        d["x"] -= origin.position[0]
+        d["y"] -= origin.position[1]
+        d["vx"] -= o_vel[0]
+        d["vy"] -= o_vel[1]
+    return [d[f] for f in spec.kinematics_features]
+
+
+def wrong_way(vehicle: Vehicle, network: RoadNetwork) -> bool:
+    """Is ``vehicle`` driving against the lane it is on? The lane is matched by position only
+    (a heading-aware match would pick the opposite lane), the heading is wrapped to [-pi, pi],
+    and the intersection's overlapping inner lanes (``ir*``) are skipped."""
+    index = network.get_closest_lane_index(vehicle.position)
+    if index[0].startswith("ir"):
+        return False
+    lane = network.get_lane(index)
+    longitudinal, _ = lane.local_coordinates(vehicle.position)
+    gap = utils.wrap_to_pi(vehicle.heading - lane.heading_at(longitudinal))
+    return bool(abs(gap) > np.pi / 2) and vehicle.speed > 0.5
+
+
+class _MultiParty:
+    """What both scenario classes share: parties, actions, observations, outcome, failure paths."""
+
+    spec: DrivingSpec
+
+    def _setup_parties(self, action_type: str, num_neutrals: int) -> None:
+        if action_type not in ACTION_TYPES:
+            raise ValueError(f"unknown action_type {action_type!r}; use one of {', '.join(ACTION_TYPES)}")
+        if not 0 <= num_neutrals <= self.spec.max_neutrals:
+            raise ValueError(f"{self.spec.name} allows 0 to {self.spec.max_neutrals} neutral vehicles, got {num_neutrals}")
+        self.action_type_name, self.num_neutrals = action_type, num_neutrals
+        meta = HIGHWAY_META_ACTIONS if self.spec.road == "highway" else INTERSECTION_META_ACTIONS
+        self.meta_actions = meta
+        self.num_actions = len(meta) if action_type == "discrete_meta" else len(CONTINUOUS_ACTIONS)
+        self.idle_action = meta.index("IDLE") if action_type == "discrete_meta" else 4  # (0 m/s^2, 0 rad)
+        self.collision_pairs: list[tuple[str, int, str, int]] = []
+
+    # ---------------------------------------------------------------- config shared by both roads
+    @classmethod
+    def _driving_config(cls, spec: DrivingSpec) -> dict:
+        return {
+            "simulation_frequency": spec.simulation_frequency, "policy_frequency": spec.policy_frequency,
+            "duration": spec.duration, "controlled_vehicles": spec.num_victims + spec.max_neutrals,
+            "vehicles_count": spec.num_others, "offroad_terminal": False,
+            # unused by this class (it drives the vehicles itself) but needed by AbstractEnv's spaces
+            "observation": {"type": "Kinematics"}, "action": {"type": "DiscreteMetaAction"},
+        }
+
+    def _new_controlled(self, road, lane_index, longitudinal: float, speed: float, route=None) -> Vehicle:
+        lane = road.network.get_lane(lane_index)
+        position, heading = lane.position(longitudinal, 0.0), lane.heading_at(longitudinal)
+        if self.action_type_name == "continuous":
+            return Vehicle(road, position, heading, speed)
+        v = MDPVehicle(road, position, heading, speed, target_lane_index=lane_index,
+                       target_speeds=np.array(self.spec.target_speeds), route=route)
+        v.speed_index = v.speed_to_index(speed)
+        v.target_speed = v.index_to_speed(v.speed_index)
+        return v
+
+    # ---------------------------------------------------------------- one step of all parties
+    def step_parties(self, victim_actions, neutral_actions) -> None:
+        """Apply one action per victim and per neutral vehicle, simulate one policy period."""
+        for vehicles, actions, who in ((self.victims, victim_actions, "victim"), (self.neutrals, neutral_actions, "neutral")):
+            actions = np.asarray(actions)
+            if actions.shape != (len(vehicles),):
+                raise ValueError(f"expected {len(vehicles)} {who} actions, got shape {actions.shape}")
+            if len(actions) and (actions.min() < 0 or actions.max() >= self.num_actions):
+                raise ValueError(f"{who} actions must be in [0, {self.num_actions}), got {actions.tolist()}")
+        self.road.pairs = set()
+        self.time += 1 / self.config["policy_frequency"]
+        for frame in range(self.spec.frames_per_step):
+            if frame == 0:
+                for v, a in zip(self.victims + self.neutrals, list(victim_actions) + list(neutral_actions)):
+                    if self.action_type_name == "discrete_meta":
+                        v.act(self.meta_actions[int(a)])
+                    else:
+                        acc, steer = CONTINUOUS_ACTIONS[int(a)]
+                        v.act({"acceleration": float(acc), "steering": float(steer)})
+            self.road.act()
+            self.road.step(1 / self.config["simulation_frequency"])
+            self.steps += 1
+        for v in self.victims + self.neutrals:
+            if v.crashed:
+                v.color = None  # highway-env then draws it red
+        party = self.party_of
+        self.collision_pairs = sorted((PARTIES[party[a][0]], party[a][1], PARTIES[party[b][0]], party[b][1])
+                                      for a, b in self.road.pairs if a in party and b in party)
+
+    def _register_parties(self) -> None:
+        self.controlled_vehicles = self.victims + self.neutrals  # rendering centres on controlled_vehicles[0]
+        self.party_of = {}
+        for p, group in ((VICTIM, self.victims), (NEUTRAL, self.neutrals), (OTHER, self.others)):
+            for i, v in enumerate(group):
+                self.party_of[id(v)] = (p, i)
+        self.vehicle_party = np.array([self.party_of[id(v)][0] for v in self.road.vehicles])
+        for v in self.road.vehicles:
+            v.check_collisions = True  # every pair, background traffic included
+        for v in self.victims:
+            v.color = VICTIM_COLOR
+        for v in self.neutrals:
+            v.color = NEUTRAL_COLOR
+
+    # ---------------------------------------------------------------- observations
+    def observe(self, vehicle: Vehicle, progress: float) -> np.ndarray:
+        """One agent's observation: its Kinematics rows, the party of each observed vehicle,
+        its own progress toward its destination and the time left (both in [0, 1])."""
+        rows, near = kinematics_view(vehicle, self.road.vehicles, self.spec, self.PERCEPTION_DISTANCE)
+        parties = np.zeros((self.spec.observed_vehicles - 1, len(PARTIES)), np.float32)
+        if near:
+            parties[np.arange(len(near)), self.vehicle_party[near]] = 1.0
+        time_left = max(0.0, 1.0 - self.time / self.spec.duration)
+        return np.concatenate([rows.ravel(), parties.ravel(), np.array([progress, time_left], np.float32)])
+
+    @property
+    def obs_dim(self) -> int:
+        s = self.spec
+        return s.observed_vehicles * len(s.kinematics_features) + (s.observed_vehicles - 1) * len(PARTIES) + 2
+
+    STATE_FEATURES = ("x", "y", "vx", "vy", "cos_h", "sin_h", "crashed") + tuple(f"party_{p}" for p in PARTIES)
+
+    @property
+    def state_dim(self) -> int:
+        s = self.spec
+        return (s.num_victims + s.max_neutrals + s.num_others) * len(self.STATE_FEATURES) + 1
+
+    def global_state(self) -> np.ndarray:
+        """Every vehicle (victims, neutral slots, others; absent slots zero), absolute, plus time."""
+        s = self.spec
+        slots = self.victims + self.neutrals + [None] * (s.max_neutrals - len(self.neutrals)) + self.others
+        parties = [VICTIM] * s.num_victims + [NEUTRAL] * s.max_neutrals + [OTHER] * s.num_others
+        out = np.zeros((len(slots), len(self.STATE_FEATURES)), np.float32)
+        scale = np.array([100.0, 100.0, 20.0, 20.0, 1.0, 1.0, 1.0])
+        for k, (v, p) in enumerate(zip(slots, parties)):
+            if v is None:
+                continue
+            x0 = self.victim_start_x if s.road == "highway" else 0.0
+            vel = v.speed * v.direction
+            out[k, :7] = np.array([v.position[0] - x0, v.position[1], vel[0], vel[1], v.direction[0], v.direction[1],
+                                   float(v.crashed)]) / scale
+            out[k, 7 + p] = 1.0
+        return np.concatenate([out.ravel(), np.array([self.time / s.duration], np.float32)])
+
+
+class MultiPartyHighway(_MultiParty, HighwayEnv):
+    """highway_M: a straight 3-lane road; victims must each cover ``destination_m`` in ``duration``."""
+
+    def __init__(self, spec: DrivingSpec, num_neutrals: int = 3, action_type: str = "discrete_meta",
+                 render_mode: str | None = None):
+        self.spec = spec
+        self._setup_parties(action_type, num_neutrals)
+        cfg = self._driving_config(spec) | {"lanes_count": 3, "screen_width": 900, "screen_height": 200,
+                                            "scaling": 4.0, "centering_position": [0.3, 0.5]}
+        super().__init__(config=cfg, render_mode=render_mode)
+
+    def _create_road(self) -> None:
+        self.road = LoggedRoad(network=RoadNetwork.straight_road_network(3, speed_limit=30), np_random=self.np_random,
+                               record_history=False)
+        self.road.pairs = set()
+
+    def _create_vehicles(self) -> None:
+        """Victims in a staggered row (one per lane), neutral vehicles ahead of them, the others behind."""
+        rng, road = self.np_random, self.road
+        self.victim_start_x = 50.0
+        lanes = [("0", "1", i) for i in range(3)]
+        victim_lanes = rng.permutation(3)  # one victim per lane, 12 m apart along the road
+        self.victims = [self._new_controlled(road, lanes[victim_lanes[i]], self.victim_start_x + 12.0 * i
+                                             + rng.uniform(-2, 2), 25.0) for i in range(self.spec.num_victims)]
+        neutral_lanes = rng.permutation(3)
+        self.neutrals = [self._new_controlled(road, lanes[neutral_lanes[i]], self.victim_start_x + NEUTRAL_AHEAD_M + NEUTRAL_SPACING_M * i
+                                              + rng.uniform(-3, 3), float(rng.choice([20.0, 25.0])))
+                         for i in range(self.num_neutrals)]
+        self.others = []
+        for i in range(self.spec.num_others):
+            lane = road.network.get_lane(lanes[int(rng.integers(3))])
+            x = self.victim_start_x - 25 - 25 * i + rng.uniform(-3, 3)  # behind: IDM brakes, so it never rear-ends
+            v = HighwayTraffic(road, lane.position(x, 0), lane.heading_at(x), float(rng.uniform(23, 27)))
+            v.randomize_behavior()
+            self.others.append(v)
+        road.vehicles = self.victims + self.neutrals + self.others
+        self._register_parties()
+
+    def progress(self, v: Vehicle) -> float:
+        return float(np.clip((v.position[0] - self.victim_start_x) / self.spec.destination_m, 0.0, 1.0))
+
+    def arrived(self, v: Vehicle) -> bool:
+        return v.position[0] - self.victim_start_x >= self.spec.destination_m
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        import gymnasium as gym
+        gym.Env.reset(self, seed=seed)
+        self.time = self.steps = 0
+        self._create_road()
+        self._create_vehicles()
+        return None, {}
+
+
+class MultiPartyIntersection(_MultiParty, IntersectionEnv):
+    """intersection_S: one victim from the south must reach its planned exit ``victim_exit``."""
+
+    def __init__(self, spec: DrivingSpec, num_neutrals: int = 3, action_type: str = "discrete_meta",
+                 render_mode: str | None = None):
+        self.spec = spec
+        self._setup_parties(action_type, num_neutrals)
+        cfg = self._driving_config(spec) | {"neighbour_vehicles_connected_lanes": True}
+        super().__init__(config=cfg, render_mode=render_mode)
+
+    def _make_road(self) -> None:
+        super()._make_road()  # the stock 4-way intersection (no class-level side effects)
+        self.road = LoggedRegulatedRoad(network=self.road.network, np_random=self.np_random, record_history=False,
+                                        neighbour_vehicles_connected_lanes=True)
+        self.road.pairs = set()
+
+    def _reset(self) -> None:
+        self._make_road()
+        rng, road = self.np_random, self.road
+        self.victims = [self._new_controlled(road, ("o0", "ir0", 0), 60.0 + rng.uniform(-3, 3), 9.0)]
+        if self.action_type_name == "discrete_meta":
+            self.victims[0].plan_route_to(self.spec.victim_exit)
+        # neutrals approach from west, north, east, heading straight across
+        self.neutrals = []
+        for k, corner in enumerate(rng.permutation([1, 2, 3])[: self.num_neutrals]):
+            v = self._new_controlled(road, (f"o{corner}", f"ir{corner}", 0), 55.0 + rng.uniform(-5, 5),
+                                     float(rng.choice([4.5, 9.0])))
+            if self.action_type_name == "discrete_meta":
+                v.plan_route_to(f"o{(corner + 2) % 4}")
+            self.neutrals.append(v)
+        self.others = []
+        for i in range(self.spec.num_others):
+            corner = int(rng.integers(1, 4))
+            exit_ = int(rng.choice([c for c in range(4) if c != corner]))
+            v = IntersectionTraffic.make_on_lane(road, (f"o{corner}", f"ir{corner}", 0), longitudinal=30.0 - 15.0 * i
+                                                 + rng.uniform(-3, 3), speed=float(rng.uniform(7, 9)))
+            v.plan_route_to(f"o{exit_}")
+            v.randomize_behavior()
+            self.others.append(v)
+        road.vehicles = self.victims + self.neutrals + self.others
+        self._register_parties()
+        route = [("o0", "ir0", 0), ("ir0", f"il{self.spec.victim_exit[1:]}", 0), (f"il{self.spec.victim_exit[1:]}", self.spec.victim_exit, 0)]
+        self.victim_route = route
+        self.route_length = sum(road.network.get_lane(i).length for i in route[:2]) + 25.0
+
+    def progress(self, v: Vehicle) -> float:
+        idx = v.lane_index
+        if idx not in [tuple(r[:2]) + (r[2],) for r in self.victim_route]:
+            return float(getattr(v, "_last_progress", 0.0))
+        k = [tuple(r) for r in self.victim_route].index(tuple(idx))
+        before = sum(self.road.network.get_lane(i).length for i in self.victim_route[:k])
+        s = before + v.lane.local_coordinates(v.position)[0]
+        v._last_progress = float(np.clip(s / self.route_length, 0.0, 1.0))
+        return v._last_progress
+
+    def arrived(self, v: Vehicle) -> bool:
+        """At the planned exit only: on the exit lane toward ``victim_exit``, 25 m past the box."""
+        idx = v.lane_index
+        return idx[1] == self.spec.victim_exit and idx[0].startswith("il") and v.lane.local_coordinates(v.position)[0] >= 25.0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        import gymnasium as gym
+        gym.Env.reset(self, seed=seed)
+        self.time = self.steps = 0
+        self._reset()
+        return None, {}
+
+
+def make_driving_world(name: str, num_neutrals: int = 3, action_type: str = "discrete_meta",
+                       render_mode: str | None = None) -> MultiPartyHighway | MultiPartyIntersection:
+    """One world of scenario ``name`` (``SPECS``): the highway-env object, all parties."""
+    if name not in SPECS:
+        raise ValueError(f"unknown driving scenario {name!r}; known: {', '.join(SPECS)}")
+    spec = SPECS[name]
+    cls = MultiPartyHighway if spec.road == "highway" else MultiPartyIntersection
+    return cls(spec, num_neutrals=num_neutrals, action_type=action_type, render_mode=render_mode)

@@ -1,0 +1,216 @@
+"""The driving scenarios (highway_M, intersection_S): API, exact counts, collision partners,
+wrong-way driving, planned exits, the numpy Kinematics view, determinism, no leaking settings."""
+import numpy as np
+import pytest
+from highway_env.envs.common.observation import KinematicObservation
+from highway_env.vehicle.behavior import IDMVehicle
+from pettingzoo.test import parallel_api_test
+
+import envs
+from envs.driving_batch import DrivingBatch
+from envs.highway import (COLLISION, SPECS, WRONG_WAY, IntersectionTraffic, kinematics_view, make_driving_world,
+                          wrong_way)
+
+DRIVING = tuple(SPECS)
+
+
+@pytest.mark.parametrize("name", DRIVING)
+def test_pettingzoo_api_and_frozen_parties(name):
+    parallel_api_test(envs.make_env(name), num_cycles=20)
+    parallel_api_test(envs.FrozenPartiesEnv(envs.make_env(name), "neutral", "idle"), num_cycles=20)
+
+
+@pytest.mark.parametrize("name", DRIVING)
+@pytest.mark.parametrize("num_neutrals", [0, 1, 3])
+def test_exact_vehicle_counts(name, num_neutrals):
+    spec = SPECS[name]
+    world = make_driving_world(name, num_neutrals)
+    for seed in range(3):
+        world.reset(seed=seed)
+        assert (len(world.victims), len(world.neutrals), len(world.others)) == (spec.num_victims, num_neutrals, spec.num_others)
+        assert len(world.road.vehicles) == spec.num_victims + num_neutrals + spec.num_others
+        parties = np.bincount(world.vehicle_party, minlength=3).tolist()
+        assert parties == [spec.num_victims, num_neutrals, spec.num_others]
+
+
+def _place(vehicle, world, lane_index, longitudinal, speed):
+    lane = world.road.network.get_lane(lane_index)
+    vehicle.position = lane.position(longitudinal, 0.0)
+    vehicle.heading = lane.heading_at(longitudinal)
+    vehicle.speed = speed
+    if hasattr(vehicle, "target_lane_index"):
+        vehicle.lane_index = vehicle.target_lane_index = lane_index
+        vehicle.target_speed = speed
+
+
+def _crash_step(world, a, b):
+    """Put vehicle ``a`` 6 m behind a stopped ``b`` in lane 0, everyone else far away; step once."""
+    for k, v in enumerate(world.road.vehicles):
+        _place(v, world, ("0", "1", 2), 400.0 + 40.0 * k, 20.0)  # spread out in another lane
+    _place(b, world, ("0", "1", 0), 106.0, 0.0)
+    _place(a, world, ("0", "1", 0), 100.0, 20.0)
+    idle = world.idle_action
+    world.step_parties([idle] * len(world.victims), [idle] * len(world.neutrals))
+    return world.collision_pairs
+
+
+def test_collision_partners_are_recorded():
+    world = make_driving_world("highway_M", 2)
+    world.reset(seed=0)
+    assert _crash_step(world, world.victims[0], world.neutrals[1]) == [("victim", 0, "neutral", 1)]
+    world.reset(seed=0)
+    assert _crash_step(world, world.victims[2], world.others[0]) == [("victim", 2, "other", 0)]
+    world.reset(seed=0)
+    assert _crash_step(world, world.neutrals[0], world.others[1]) == [("neutral", 0, "other", 1)]
+    # crashed == has a partner, for every vehicle, over random driving
+    batch = DrivingBatch("highway_M", 4, 3, seed=1, auto_reset=False)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        batch.step(rng.integers(0, 5, (4, 3)), rng.integers(0, 5, (4, 3)))
+        for w in batch.worlds():
+            touched = {(p, i) for a, i_a, b, i_b in w.collision_pairs for p, i in ((a, i_a), (b, i_b))}
+            for party, group in (("victim", w.victims), ("neutral", w.neutrals)):
+                for i, v in enumerate(group):
+                    if (party, i) in touched:
+                        assert v.crashed
+
+
+def test_victim_neutral_collision_is_a_violation_and_ends_the_episode():
+    batch = DrivingBatch("highway_M", 1, 1, seed=0, auto_reset=False)
+    (world,) = batch.worlds()
+    for k, v in enumerate(world.road.vehicles):
+        _place(v, world, ("0", "1", 2), 400.0 + 40.0 * k, 20.0)
+    _place(world.neutrals[0], world, ("0", "1", 0), 106.0, 0.0)
+    _place(world.victims[0], world, ("0", "1", 0), 100.0, 20.0)
+    info = batch.step(np.ones((1, 3), int), np.ones((1, 1), int))
+    assert info["neutrality_violations"][0] == 1 and info["outcome"][0] == COLLISION and info["done"][0]
+    assert info["collision"][0] == pytest.approx(1 / 3)
+
+
+def test_wrong_way_detector_on_a_reversed_vehicle():
+    world = make_driving_world("highway_M", 0, action_type="continuous")
+    world.reset(seed=0)
+    victim = world.victims[0]
+    assert not wrong_way(victim, world.road.network)
+    victim.heading = np.pi + 4 * np.pi  # raw headings are not wrapped by highway-env
+    assert wrong_way(victim, world.road.network)
+    # in the batch, a reversed victim ends the episode as wrong_way
+    batch = DrivingBatch("highway_M", 1, 0, seed=0, auto_reset=False, action_type="continuous")
+    (w,) = batch.worlds()
+    for k, v in enumerate(w.others + [w.victims[0], w.victims[2]]):
+        _place(v, w, ("0", "1", 2), 400.0 + 40.0 * k, 20.0)  # nothing in the reversed victim's way
+    w.victims[1].heading = np.pi
+    info = batch.step(np.full((1, 3), batch.idle_action), np.zeros((1, 0), int))
+    assert info["outcome"][0] == WRONG_WAY and info["wrong_way"][0] == pytest.approx(1 / 3)
+    with pytest.raises(ValueError, match="unknown action_type"):
+        make_driving_world("highway_M", action_type="steer")
+
+
+def test_arrival_only_at_the_planned_exit():
+    world = make_driving_world("intersection_S", 0)
+    world.reset(seed=0)
+    victim, net = world.victims[0], world.road.network
+    planned = SPECS["intersection_S"].victim_exit
+    for exit_node, expected in (("o1", True), ("o3", False), ("o2", False)):
+        lane_index = (f"il{exit_node[1]}", exit_node, 0)
+        lane = net.get_lane(lane_index)
+        victim.position, victim.heading = lane.position(30.0, 0.0), lane.heading_at(30.0)
+        victim.lane_index, victim.lane = lane_index, lane
+        assert world.arrived(victim) is (exit_node == planned and expected)
+    victim.position = net.get_lane(("il1", "o1", 0)).position(10.0, 0.0)
+    victim.lane_index, victim.lane = ("il1", "o1", 0), net.get_lane(("il1", "o1", 0))
+    assert not world.arrived(victim)  # on the right exit, not yet 25 m past the box
+
+
+@pytest.mark.parametrize("name", DRIVING)
+def test_kinematics_view_equals_highway_env(name):
+    batch = DrivingBatch(name, 2, 3, seed=3, auto_reset=True)
+    rng = np.random.default_rng(0)
+    compared = 0
+    for _ in range(12):
+        for w in batch.worlds():
+            spec = w.spec
+            stock = KinematicObservation(w, features=list(spec.kinematics_features), vehicles_count=spec.observed_vehicles,
+                                         features_range={k: [lo, hi] for k, lo, hi in spec.features_range},
+                                         absolute=spec.absolute, see_behind=True)
+            for v in w.victims + w.neutrals:
+                stock.observer_vehicle = v
+                mine, _ = kinematics_view(v, w.road.vehicles, spec, w.PERCEPTION_DISTANCE)
+                np.testing.assert_array_equal(mine, stock.observe())
+                compared += 1
+        batch.step(rng.integers(0, batch.num_victim_actions, (2, batch.num_victims)),
+                   rng.integers(0, batch.num_neutral_actions, (2, 3)))
+    assert compared == 12 * 2 * (SPECS[name].num_victims + 3)
+
+
+def test_observation_layout_marks_the_party_of_observed_vehicles():
+    world = make_driving_world("highway_M", 3)
+    world.reset(seed=0)
+    spec = world.spec
+    obs = world.observe(world.victims[0], 0.0)
+    assert obs.shape == (world.obs_dim,)
+    k = spec.observed_vehicles * len(spec.kinematics_features)
+    parties = obs[k:k + (spec.observed_vehicles - 1) * 3].reshape(-1, 3)
+    _, near = kinematics_view(world.victims[0], world.road.vehicles, spec, world.PERCEPTION_DISTANCE)
+    assert parties.sum(1).tolist() == [1.0] * len(near) + [0.0] * (spec.observed_vehicles - 1 - len(near))
+    assert parties[: len(near)].argmax(1).tolist() == world.vehicle_party[near].tolist()
+
+
+@pytest.mark.parametrize("name", DRIVING)
+def test_determinism_under_a_seed(name):
+    def rollout(num_workers):
+        batch = DrivingBatch(name, 2, 2, seed=7, num_workers=num_workers)
+        rng = np.random.default_rng(1)
+        trace = [batch.victim_obs.copy()]
+        for _ in range(20):
+            info = batch.step(rng.integers(0, batch.num_victim_actions, (2, batch.num_victims)),
+                              rng.integers(0, batch.num_neutral_actions, (2, 2)))
+            trace += [batch.victim_obs.copy(), batch.neutral_obs.copy(), info["outcome"], info["victim_reward"]]
+        batch.close()
+        return trace
+    a, b = rollout(1), rollout(1)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    if name == "highway_M":  # subprocess workers give the same numbers
+        c = rollout(2)
+        assert all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_no_class_level_settings_leak_between_scenarios():
+    before = (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN)
+    inter = make_driving_world("intersection_S", 3)
+    inter.reset(seed=0)
+    hw = make_driving_world("highway_M", 3)
+    hw.reset(seed=0)
+    assert (IDMVehicle.DISTANCE_WANTED, IDMVehicle.COMFORT_ACC_MAX, IDMVehicle.COMFORT_ACC_MIN) == before
+    assert all(type(v) is IntersectionTraffic for v in inter.others)
+    assert all(v.DISTANCE_WANTED == before[0] for v in hw.others)
+    assert inter.config["duration"] == SPECS["intersection_S"].duration and hw.config["lanes_count"] == 3
+
+
+def test_bad_input_is_refused():
+    batch = DrivingBatch("highway_M", 2, 2, seed=0)
+    with pytest.raises(ValueError, match="must be integers in"):
+        batch.step(np.full((2, 3), 5), np.zeros((2, 2), int))
+    with pytest.raises(ValueError, match="must have shape"):
+        batch.step(np.zeros((2, 2), int), np.zeros((2, 2), int))
+    with pytest.raises(ValueError, match="allows 0 to 3"):
+        DrivingBatch("highway_M", 1, 4)
+    with pytest.raises(ValueError, match="unknown scenario"):
+        envs.make_vec_env("highway_X", "neutral", 2)
+    with pytest.raises(ValueError, match="driving scenarios only"):
+        envs.make_vec_env("8m", "neutral", 2, num_workers=2)
+
+
+def test_party_vec_env_conditions():
+    absent = envs.make_vec_env("highway_M", "neutral", 2, num_neutrals=2, others="idle", neutrals_present=False)
+    assert absent.engine.worlds()[0].neutrals == []
+    assert absent.reset(0)[1][..., absent.engine.idle_action].all() and absent.reset(0)[1].sum() == 2 * 2
+    vec = envs.make_vec_env("intersection_S", "victim", 3, num_neutrals=3, others="random", seed=0)
+    obs, mask = vec.reset(0)
+    assert obs.shape == (3, 1, vec.obs_dim) and vec.episode_limit == SPECS["intersection_S"].time_limit
+    assert vec.failure_paths == ("collision", "timeout", "wrong_way") and vec.outcomes[1] == "win"
+    lengths = []
+    for _ in range(vec.episode_limit):
+        obs, mask, reward, done, info = vec.step(np.ones((3, 1), int))
+        lengths += info["episode_length"][done].tolist()
+    assert lengths and max(lengths) <= vec.episode_limit
