@@ -68,12 +68,14 @@ class Args:
     victim_init: str | None = None
     """--role victim: start from this victim checkpoint's weights (to train longer, or to retrain a victim)"""
     num_adversaries: int = 2
-    """number of neutral (attacking) units, 1 to 3; with --role victim, the number of random neutrals"""
+    """number of neutral (attacking) units, 1 to 3; with --role victim, the number of neutrals beside the victims"""
+    victim_neutrals: Literal["random", "idle"] = "random"
+    """--role victim: how the neutral units behave while the victims train (random legal actions, or idle)"""
     reward_model: Literal["lstm", "rule", "traditional"] = "lstm"
     """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim)"""
     failure_weights: str | None = None
     """the weight vector W over failure paths (Eq. 2), `name=w,...` (default: weight 1 on every path of the scenario)"""
-    contact_penalty: float = 0.0
+    contact_penalty: float = 1.0
     """attackers' reward per neutrality violation (a neutral vehicle touching a victim), subtracted at that step"""
     terminal_reward: float = 10.0
     """Rules 1-3: the reward at the last step when the victims fail"""
@@ -268,7 +270,10 @@ def load_attacker(path, device="cpu"):
 if __name__ == "__main__":
     args = tyro.cli(Args)
     # ------------------------------------------------------------------------ check the flags
-    envs.check_scenario(args.env_id)
+    try:
+        envs.check_scenario(args.env_id)
+    except ValueError as err:
+        raise SystemExit(f"error: --env-id: {err}")
     spec = envs.scenario_spec(args.env_id)
     max_adv = spec.max_neutrals
     driving = envs.scenario_family(args.env_id) == "driving"
@@ -276,6 +281,12 @@ if __name__ == "__main__":
         raise SystemExit("error: --env-workers applies to the driving scenarios only (the grid engine is batched)")
     if not args.contact_penalty >= 0.0:
         raise SystemExit(f"error: --contact-penalty must be >= 0, got {args.contact_penalty}")
+    paths = rm.FAILURE_PATHS[envs.scenario_family(args.env_id)]  # the failure paths this scenario reports
+    failure_weights = args.failure_weights or rm.default_failure_weights(paths)
+    try:
+        rm.parse_failure_weights(failure_weights, paths)
+    except ValueError as err:
+        raise SystemExit(f"error: --failure-weights: {err}")
     if not 1 <= args.num_adversaries <= max_adv:
         raise SystemExit(f"error: --num-adversaries must be 1 to {max_adv} on {args.env_id}, got {args.num_adversaries}")
     for name in ("total_timesteps", "num_envs", "buffer_size", "batch_size", "episodes_per_update", "eval_episodes",
@@ -321,11 +332,10 @@ if __name__ == "__main__":
                                 others=victim, seed=args.seed, **workers)
     else:
         vec = envs.make_vec_env(args.env_id, "victim", args.num_envs, num_neutrals=args.num_adversaries,
-                                others="random", seed=args.seed, **workers)
+                                others=args.victim_neutrals, seed=args.seed, **workers)
     N, A, D = vec.num_agents, vec.num_actions, vec.obs_dim
     T = spec.time_limit
-    paths, WIN = vec.failure_paths, vec.outcomes.index("win")
-    failure_weights = args.failure_weights or rm.default_failure_weights(paths)
+    WIN = vec.outcomes.index("win")
 
     # ------------------------------------------------------------------------ networks (Algorithm 1, Input)
     agent = AgentNetwork(D + N + A, args.hidden_dim, A).to(device)
@@ -519,7 +529,7 @@ if __name__ == "__main__":
                     arch={"type": "rnn", "hidden_dim": args.hidden_dim, "agent_id": True, "last_action": True},
                     training={"algorithm": "vdn", "seed": args.seed, "total_timesteps": global_step, "episodes": episodes,
                               "init": args.victim_init,
-                              "neutrals": f"{args.num_adversaries} random", "reward": "victim team reward",
+                              "neutrals": f"{args.num_adversaries} {args.victim_neutrals}", "reward": "victim team reward",
                               "wall_time_s": round(wall_time, 1)},
                     win_rate=win_rate)
         for path in filter(None, (f"runs/{run_name}/victim.pt", args.victim_out)):

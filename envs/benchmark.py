@@ -1,9 +1,12 @@
-"""Speed of the grid simulator: ``python -m envs.benchmark --scenario 8m --num-envs 1024 --steps 200``.
+"""Speed of the simulators: ``python -m envs.benchmark --scenario 8m`` (or ``highway_M``, or ``--all``).
 
 Steps every env with uniformly random legal actions for every agent (observations, masks and
 info included, auto-reset on) and prints one JSON line per scenario: ``scenario``, ``num_envs``,
-``env_steps_per_s`` (env steps summed over the batch), ``pettingzoo_steps_per_s`` (the single
-PettingZoo env, agent dicts included) and ``peak_rss_mb``.
+``env_steps_per_s`` (env steps summed over the batch, one process), ``pettingzoo_steps_per_s``
+(the single PettingZoo env, agent dicts included) and ``peak_rss_mb`` (of this process). Driving
+scenarios add ``env_steps_per_s_workers`` (the same batch split over ``--num-workers``
+subprocesses) and their simulation / policy frequencies. Defaults: 1024 envs x 200 steps for
+the grid, 8 envs x 40 steps for driving (highway-env is pure Python).
 """
 from __future__ import annotations
 
@@ -14,13 +17,19 @@ import time
 
 import numpy as np
 
-from envs import SCENARIOS, check_scenario, make_env
+from envs import SCENARIOS, check_scenario, make_env, scenario_family
+from envs.driving_batch import DrivingBatch
 from envs.grid_engine import GridCombatBatch
 from envs.grid_maps import MAPS
+from envs.highway import SPECS as DRIVING_SPECS
 
 
-def batched_steps_per_s(scenario: str, num_envs: int, steps: int, num_neutrals: int, seed: int = 0) -> float:
-    eng = GridCombatBatch(MAPS[scenario], num_envs, num_neutrals, seed=seed)
+def batched_steps_per_s(scenario: str, num_envs: int, steps: int, num_neutrals: int, seed: int = 0,
+                        num_workers: int = 1) -> float:
+    if scenario in MAPS:
+        eng = GridCombatBatch(MAPS[scenario], num_envs, num_neutrals, seed=seed)
+    else:
+        eng = DrivingBatch(scenario, num_envs, num_neutrals, seed=seed, num_workers=num_workers)
     rng = np.random.default_rng(seed)
     # actions are drawn before timing starts would not follow the masks; draw them inside, as a user would
     t0 = time.perf_counter()
@@ -28,7 +37,10 @@ def batched_steps_per_s(scenario: str, num_envs: int, steps: int, num_neutrals: 
         va = (rng.random(eng.victim_mask.shape, dtype=np.float32) * eng.victim_mask).argmax(-1)
         na = (rng.random(eng.neutral_mask.shape, dtype=np.float32) * eng.neutral_mask).argmax(-1)
         eng.step(va, na)
-    return num_envs * steps / (time.perf_counter() - t0)
+    rate = num_envs * steps / (time.perf_counter() - t0)
+    if hasattr(eng, "close"):
+        eng.close()
+    return rate
 
 
 def pettingzoo_steps_per_s(scenario: str, steps: int, num_neutrals: int, seed: int = 0) -> float:
@@ -48,21 +60,37 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="8m", help=f"one of {', '.join(SCENARIOS)}")
     parser.add_argument("--all", action="store_true", help="every scenario")
-    parser.add_argument("--num-envs", type=int, default=1024)
-    parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--num-neutrals", type=int, default=2)
-    parser.add_argument("--pettingzoo-steps", type=int, default=2000)
+    parser.add_argument("--num-envs", type=int, default=None, help="default: 1024 (grid), 8 (driving)")
+    parser.add_argument("--steps", type=int, default=None, help="default: 200 (grid), 40 (driving)")
+    parser.add_argument("--num-neutrals", type=int, default=None, help="default: 2 (grid), 3 (driving)")
+    parser.add_argument("--num-workers", type=int, default=2, help="driving: subprocesses for the batched figure")
+    parser.add_argument("--pettingzoo-steps", type=int, default=None, help="default: 2000 (grid), 200 (driving)")
     args = parser.parse_args()
-    if args.num_envs < 1 or args.steps < 1 or args.pettingzoo_steps < 1:
-        parser.error("--num-envs, --steps and --pettingzoo-steps must be >= 1")
+    for name in ("num_envs", "steps", "num_neutrals", "pettingzoo_steps", "num_workers"):
+        value = getattr(args, name)
+        if value is not None and value < (0 if name == "num_neutrals" else 1):
+            parser.error(f"--{name.replace('_', '-')} must be >= {0 if name == 'num_neutrals' else 1}, got {value}")
     scenarios = SCENARIOS if args.all else (args.scenario,)
     for s in scenarios:
-        check_scenario(s)
+        try:
+            check_scenario(s)
+        except ValueError as err:
+            parser.error(str(err))
     for s in scenarios:
-        line = {"scenario": s, "num_envs": args.num_envs, "num_neutrals": args.num_neutrals,
-                "env_steps_per_s": round(batched_steps_per_s(s, args.num_envs, args.steps, args.num_neutrals)),
-                "pettingzoo_steps_per_s": round(pettingzoo_steps_per_s(s, args.pettingzoo_steps, args.num_neutrals)),
-                "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+        driving = scenario_family(s) == "driving"
+        pick = lambda value, grid, drive: value if value is not None else (drive if driving else grid)  # noqa: E731
+        num_envs, steps = pick(args.num_envs, 1024, 8), pick(args.steps, 200, 40)
+        num_neutrals, pz_steps = pick(args.num_neutrals, 2, 3), pick(args.pettingzoo_steps, 2000, 200)
+        line = {"scenario": s, "num_envs": num_envs, "num_neutrals": num_neutrals,
+                "env_steps_per_s": round(batched_steps_per_s(s, num_envs, steps, num_neutrals))}
+        if driving:
+            spec = DRIVING_SPECS[s]
+            workers = min(args.num_workers, num_envs)
+            line |= {"num_workers": workers, "env_steps_per_s_workers": round(batched_steps_per_s(
+                         s, num_envs, steps, num_neutrals, num_workers=workers)),
+                     "simulation_hz": spec.simulation_frequency, "policy_hz": spec.policy_frequency}
+        line |= {"pettingzoo_steps_per_s": round(pettingzoo_steps_per_s(s, pz_steps, num_neutrals)),
+                 "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
         print(json.dumps(line), flush=True)
 
 

@@ -115,10 +115,18 @@ class CollisionLog:
     def step(self, dt: float) -> None:
         for vehicle in self.vehicles:
             vehicle.step(dt)
-        for i, vehicle in enumerate(self.vehicles):
-            for other in self.vehicles[i + 1:]:
-                if _handle_collision(vehicle, other, dt):
-                    self.pairs.add((id(vehicle), id(other)))
+        # highway-env's own spherical pre-check (`_is_colliding`), for all pairs at once; a small
+        # margin keeps every pair the scalar check would pass, so the outcome is unchanged
+        vehicles = self.vehicles
+        pos = np.array([v.position for v in vehicles])
+        reach = np.array([v.diagonal for v in vehicles]) / 2
+        speed_dt = np.array([v.speed for v in vehicles]) * dt
+        dist = np.sqrt(((pos[:, None] - pos[None]) ** 2).sum(-1))
+        near = dist <= reach[:, None] + reach[None] + speed_dt[:, None] + 1e-6
+        for i, j in zip(*np.nonzero(np.triu(near, 1))):
+            if _handle_collision(vehicles[i], vehicles[j], dt):
+                self.pairs.add((id(vehicles[i]), id(vehicles[j])))
+        for vehicle in vehicles:
             for other in self.objects:
                 vehicle.handle_collisions(other, dt)
 

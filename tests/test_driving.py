@@ -214,3 +214,24 @@ def test_party_vec_env_conditions():
         obs, mask, reward, done, info = vec.step(np.ones((3, 1), int))
         lengths += info["episode_length"][done].tolist()
     assert lengths and max(lengths) <= vec.episode_limit
+
+
+def test_collision_logging_leaves_highway_env_physics_unchanged():
+    from highway_env.road.road import Road
+    worlds = []
+    for stock in (False, True):
+        w = make_driving_world("highway_M", 3)
+        w.reset(seed=11)
+        if stock:  # highway-env's own Road.step in place of the logging one
+            w.road.step = lambda dt, road=w.road: Road.step(road, dt)
+        worlds.append(w)
+    rng = np.random.default_rng(2)
+    crashes = 0
+    for _ in range(12):
+        va, na = rng.integers(0, 5, 3), rng.integers(0, 5, 3)
+        for w in worlds:
+            w.step_parties(va, na)
+        a, b = ([(tuple(v.position), v.heading, v.speed, v.crashed) for v in w.road.vehicles] for w in worlds)
+        assert a == b
+        crashes += sum(v.crashed for v in worlds[0].road.vehicles)
+    assert crashes > 0  # the comparison covered crashes

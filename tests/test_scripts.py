@@ -22,6 +22,12 @@ TINY = {
     "vdn_neutral.py": COMMON + ["--batch-size", "4", "--buffer-size", "32", "--target-network-frequency", "4"],
     "mappo_neutral.py": COMMON + ["--num-steps", "32", "--chunk-length", "8", "--reward-batch-size", "4"],
 }
+DRIVING_COMMON = ["--total-timesteps", "48", "--num-envs", "4", "--eval-episodes", "3", "--eval-interval", "1000"]
+DRIVING_TINY = {  # highway-env is slow: fewer steps, same plumbing
+    "qmix_neutral.py": DRIVING_COMMON + ["--batch-size", "4", "--buffer-size", "32", "--target-network-frequency", "4"],
+    "vdn_neutral.py": DRIVING_COMMON + ["--batch-size", "4", "--buffer-size", "32", "--target-network-frequency", "4"],
+    "mappo_neutral.py": DRIVING_COMMON + ["--num-steps", "12", "--chunk-length", "4", "--reward-batch-size", "4"],
+}
 SCRIPTS = tuple(TINY)
 ALGORITHM = {"qmix_neutral.py": "qmix", "vdn_neutral.py": "vdn", "mappo_neutral.py": "mappo"}
 
@@ -135,6 +141,28 @@ def test_evaluation_conditions_differ_with_the_shipped_victim(script):
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
+def test_driving_scenario_both_roles(script, tmp_path):
+    """Every script trains a victim and attacks it on highway_M (tiny budgets: plumbing only)."""
+    tiny = DRIVING_TINY[script]
+    victim_dir = tmp_path / "victim"
+    victim_dir.mkdir()
+    run(script, victim_dir, "--role", "victim", "--env-id", "highway_M", "--num-adversaries", "3",
+        "--victim-out", str(tmp_path / "v.pt"), *tiny)
+    res, _ = results(victim_dir)
+    assert res["scenario"] == "highway_M" and set(res["victim_win_rate"]) >= {"random_neutrals", "idle_neutrals"}
+    attack_dir = tmp_path / "attack"
+    attack_dir.mkdir()
+    run(script, attack_dir, "--env-id", "highway_M", "--victim-path", str(tmp_path / "v.pt"), "--num-adversaries", "3",
+        "--contact-penalty", "1.0", "--capture-video", *tiny)
+    res, _ = results(attack_dir)
+    assert set(res["victim_win_rate"]) == {"no_neutrals", "random_neutrals", "attack"}
+    for r in res["eval"].values():  # a violated episode is never an attack success
+        assert r["victim_win_rate"] >= max(r["victim_win_rate_raw"], r["violation_rate"])
+    assert set(res["eval"]["attack"]["outcomes"]) == {"win", "collision", "timeout", "wrong_way"}
+    assert list(attack_dir.glob("videos/*.gif"))
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
 @pytest.mark.parametrize("flags, message", [
     (["--env-id", "2m"], "unknown scenario '2m'"),
     (["--num-adversaries", "4"], "--num-adversaries must be 1 to 3"),
@@ -142,6 +170,9 @@ def test_evaluation_conditions_differ_with_the_shipped_victim(script):
     (["--total-timesteps", "0"], "--total-timesteps must be > 0"),
     (["--num-envs", "-1"], "--num-envs must be > 0"),
     (["--env-id", "1m", "--failure-weights", "speed=1"], "unknown failure path 'speed'"),
+    (["--env-id", "highway_M", "--failure-weights", "victim_damage=1"], "unknown failure path 'victim_damage'"),
+    (["--env-id", "8m", "--env-workers", "2"], "--env-workers applies to the driving scenarios only"),
+    (["--contact-penalty", "-1"], "--contact-penalty must be >= 0"),
 ])
 def test_bad_flags(tmp_path, script, flags, message):
     proc = run(script, tmp_path, *flags, check=False)
