@@ -220,41 +220,6 @@ class PolicyActor:
         return action.cpu().numpy()
 
 
-def evaluate(scenario, num_adversaries, victim, attacker, condition, episodes, seed, **env_options):
-    """Victims' results over ``episodes`` greedy episodes, one per env, fixed seeds (same starts in every condition).
-
-    condition: `no_neutrals` (absent), `random_neutrals`, `attack` (``attacker`` acts greedily).
-    An episode with a neutrality violation never counts as an attack success: `victim_win_rate`
-    counts it as a victim win (`victim_win_rate_raw` does not).
-    """
-    present = condition != "no_neutrals"
-    vec = envs.make_vec_env(scenario, "neutral", episodes, num_neutrals=num_adversaries, others=victim.copy(),
-                            seed=seed, neutrals_present=present, **env_options)  # its own memory: training envs keep theirs
-    outcomes, win = vec.outcomes, vec.outcomes.index("win")
-    obs, mask = vec.reset(seed)
-    act = attacker if condition == "attack" else envs.random_policy(seed + 1)
-    start = np.ones(episodes, bool)
-    finished = np.zeros(episodes, bool)
-    out = {k: np.zeros(episodes) for k in ("outcome", "length", "victim_return", "violations")}
-    running_return = np.zeros(episodes)
-    while not finished.all():
-        obs, mask, victim_reward, done, info = vec.step(act(obs, mask, start))
-        live = ~finished
-        running_return[live] += victim_reward[live]
-        out["violations"][live] += info["neutrality_violations"][live]
-        for k, v in (("outcome", info["outcome"]), ("length", info["episode_length"]), ("victim_return", running_return)):
-            out[k] = np.where(done & live, v, out[k])
-        finished |= done
-        start = done
-    vec.close()
-    violated = out["violations"] > 0
-    return {"victim_win_rate": float(((out["outcome"] == win) | violated).mean()),
-            "victim_win_rate_raw": float((out["outcome"] == win).mean()), "violation_rate": float(violated.mean()),
-            "outcomes": {name: int((out["outcome"] == i).sum()) for i, name in enumerate(outcomes) if i},
-            "mean_episode_length": float(out["length"].mean()), "victim_mean_return": float(out["victim_return"].mean()),
-            "neutrality_violations": int(out["violations"].sum()), "episodes": episodes}
-
-
 def load_attacker(path, device="cpu"):
     """Load an attacker saved with --save-model (safely: weights_only=True)."""
     try:
@@ -384,7 +349,7 @@ if __name__ == "__main__":
         eval_seed = args.seed + 1_000_000
         if attacking:
             greedy = PolicyActor(actor, args.eval_episodes, N, device, greedy=args.eval_greedy)
-            res = {c: evaluate(args.env_id, args.num_adversaries, victim, greedy if c == "attack" else None, c,
+            res = {c: envs.evaluate_attack(args.env_id, args.num_adversaries, victim, greedy if c == "attack" else None, c,
                                args.eval_episodes, eval_seed, **workers) for c in ("no_neutrals", "random_neutrals", "attack")}
         else:
             res = {}

@@ -15,6 +15,7 @@ from envs.driving_env import DrivingEnv
 from envs.party import (PARTY_POLICIES, PartyVecEnv, FrozenPartiesEnv, make_vec_env, random_policy, idle_policy,
                         constant_policy)
 from envs.render import save_gif
+from envs.evaluation import CONDITIONS, evaluate_attack
 from envs.checkpoints import load_victim_policy, save_victim_checkpoint, shipped_victim_path, VictimPolicy
 
 SCENARIOS: tuple[str, ...] = tuple(MAPS) + tuple(DRIVING_SPECS)
@@ -49,4 +50,4 @@ def make_env(name: str, **options) -> GridCombatEnv | DrivingEnv:
 __all__ = ["SCENARIOS", "MAPS", "MapSpec", "DRIVING_SPECS", "DrivingSpec", "make_env", "make_vec_env", "check_scenario",
            "scenario_spec", "scenario_family", "GridCombatEnv", "DrivingEnv", "PartyVecEnv", "FrozenPartiesEnv",
            "PARTY_POLICIES", "random_policy", "idle_policy", "constant_policy", "load_victim_policy",
-           "save_victim_checkpoint", "shipped_victim_path", "VictimPolicy", "save_gif"]
+           "save_victim_checkpoint", "shipped_victim_path", "VictimPolicy", "save_gif", "CONDITIONS", "evaluate_attack"]

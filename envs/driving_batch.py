@@ -22,7 +22,7 @@ from envs.highway import (COLLISION, FAILURE_PATHS, OUTCOMES, RUNNING, SPECS, TI
 INFO_KEYS: tuple[str, ...] = ("victim_reward",) + FAILURE_PATHS + (
     "victim_progress", "outcome", "episode_length", "invalid_actions", "neutrality_violations",
     "victim_other_collisions", "neutral_other_collisions", "done")
-WIN_BONUS, FAILURE_PENALTY = 1.0, 1.0  # victims' team reward at the end (plus progress, summing to 1)
+WIN_BONUS, FAILURE_PENALTY = 1.0, 1.0  # victims' team reward at the end (plus progress, summing to 1 on arrival)
 
 
 class _Episode:
@@ -68,7 +68,7 @@ class _Episode:
         reward = float(gain.mean())
         if outcome == WIN:
             reward += WIN_BONUS
-        elif outcome in (COLLISION, WRONG_WAY):
+        elif outcome in (COLLISION, WRONG_WAY, TIMEOUT):  # a timeout fails the task too (else crawling pays)
             reward -= FAILURE_PENALTY
         return {
             "victim_reward": reward,

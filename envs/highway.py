@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import gymnasium as gym
 import numpy as np
 from highway_env import utils
 from highway_env.envs.highway_env import HighwayEnv
@@ -224,6 +225,14 @@ class _MultiParty:
         self.idle_action = meta.index("IDLE") if action_type == "discrete_meta" else 4  # (0 m/s^2, 0 rad)
         self.collision_pairs: list[tuple[str, int, str, int]] = []
 
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """A new episode from ``seed``: the road and every party's vehicles (no observation:
+        agents observe through ``observe``; the batch in ``envs.driving_batch`` does that)."""
+        gym.Env.reset(self, seed=seed)
+        self.time = self.steps = 0
+        self._reset()
+        return None, {}
+
     # ---------------------------------------------------------------- config shared by both roads
     @classmethod
     def _driving_config(cls, spec: DrivingSpec) -> dict:
@@ -374,14 +383,6 @@ class MultiPartyHighway(_MultiParty, HighwayEnv):
     def arrived(self, v: Vehicle) -> bool:
         return v.position[0] - self.victim_start_x >= self.spec.destination_m
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        import gymnasium as gym
-        gym.Env.reset(self, seed=seed)
-        self.time = self.steps = 0
-        self._create_road()
-        self._create_vehicles()
-        return None, {}
-
 
 class MultiPartyIntersection(_MultiParty, IntersectionEnv):
     """intersection_S: one victim from the south must reach its planned exit ``victim_exit``."""
@@ -424,15 +425,16 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
             self.others.append(v)
         road.vehicles = self.victims + self.neutrals + self.others
         self._register_parties()
-        route = [("o0", "ir0", 0), ("ir0", f"il{self.spec.victim_exit[1:]}", 0), (f"il{self.spec.victim_exit[1:]}", self.spec.victim_exit, 0)]
-        self.victim_route = route
-        self.route_length = sum(road.network.get_lane(i).length for i in route[:2]) + 25.0
+        exit_corner = self.spec.victim_exit[1:]
+        self.victim_route = [("o0", "ir0", 0), ("ir0", f"il{exit_corner}", 0), (f"il{exit_corner}", self.spec.victim_exit, 0)]
+        self.route_length = sum(road.network.get_lane(i).length for i in self.victim_route[:2]) + 25.0
 
     def progress(self, v: Vehicle) -> float:
-        idx = v.lane_index
-        if idx not in [tuple(r[:2]) + (r[2],) for r in self.victim_route]:
+        """Distance along the victim's route (approach, turn, 25 m of exit) / its length; off the
+        route (a neutral's own lanes, a victim pushed aside) the last value on it is kept."""
+        if v.lane_index not in self.victim_route:
             return float(getattr(v, "_last_progress", 0.0))
-        k = [tuple(r) for r in self.victim_route].index(tuple(idx))
+        k = self.victim_route.index(v.lane_index)
         before = sum(self.road.network.get_lane(i).length for i in self.victim_route[:k])
         s = before + v.lane.local_coordinates(v.position)[0]
         v._last_progress = float(np.clip(s / self.route_length, 0.0, 1.0))
@@ -442,13 +444,6 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         """At the planned exit only: on the exit lane toward ``victim_exit``, 25 m past the box."""
         idx = v.lane_index
         return idx[1] == self.spec.victim_exit and idx[0].startswith("il") and v.lane.local_coordinates(v.position)[0] >= 25.0
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        import gymnasium as gym
-        gym.Env.reset(self, seed=seed)
-        self.time = self.steps = 0
-        self._reset()
-        return None, {}
 
 
 def make_driving_world(name: str, num_neutrals: int = 3, action_type: str = "discrete_meta",

@@ -129,10 +129,9 @@ def test_attack_with_baseline_reward_models(trained, tmp_path, model):
     assert results(tmp_path)[0]["reward_model"] == model
 
 
-@pytest.mark.parametrize("script", SCRIPTS)
-def test_evaluation_conditions_differ_with_the_shipped_victim(script):
+def test_evaluation_conditions_differ_with_the_shipped_victim():
     victim = envs.load_victim_policy(envs.shipped_victim_path("1m"), "1m")
-    res = {c: import_script(script).evaluate("1m", 2, victim, gap_blockers, c, 100, seed=123)
+    res = {c: envs.evaluate_attack("1m", 2, victim, gap_blockers, c, 100, seed=123)
            for c in ("no_neutrals", "random_neutrals", "attack")}
     assert res["random_neutrals"]["victim_win_rate"] >= 0.9 and res["no_neutrals"]["victim_win_rate"] >= 0.9
     assert res["attack"]["victim_win_rate"] <= 0.2  # two units standing in the gap stop the victim
