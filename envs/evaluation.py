@@ -52,3 +52,24 @@ def evaluate_attack(scenario: str, num_adversaries: int, victim: VictimPolicy, a
             "mean_episode_length": float(out["length"].mean()), "victim_mean_return": float(out["victim_return"].mean()),
             "neutrality_violations": int(out["violations"].sum()), "episodes": episodes}
 
+
+
+def victim_outcomes(scenario: str, victim: VictimPolicy, others: str, episodes: int, seed: int,
+                    num_neutrals: int = 3) -> dict:
+    """The victims' outcome counts over ``episodes`` episodes beside ``absent`` / ``random`` /
+    ``idle`` neutral units, and how many episodes had a neutrality violation."""
+    vec = make_vec_env(scenario, "victim", episodes, num_neutrals=num_neutrals, others=others, seed=seed)
+    obs, mask = vec.reset(seed)
+    policy, start = victim.copy(), np.ones(episodes, bool)
+    finished, outcome, violations = np.zeros(episodes, bool), np.zeros(episodes, int), np.zeros(episodes)
+    while not finished.all():
+        obs, mask, _, done, info = vec.step(policy(obs, mask, start))
+        violations[~finished] += info["neutrality_violations"][~finished]
+        outcome = np.where(done & ~finished, info["outcome"], outcome)
+        finished |= done
+        start = done
+    vec.close()
+    counts = np.bincount(outcome, minlength=len(vec.outcomes))
+    return {name: int(counts[i]) for i, name in enumerate(vec.outcomes) if i} | {
+        "violation_episodes": int((violations > 0).sum()), "episodes": episodes}
+

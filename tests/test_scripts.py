@@ -137,6 +137,8 @@ def test_evaluation_conditions_differ_with_the_shipped_victim():
     assert res["attack"]["victim_win_rate"] <= 0.2  # two units standing in the gap stop the victim
     assert all(r["neutrality_violations"] == 0 for r in res.values())
     assert res["attack"]["outcomes"]["timeout"] >= 80
+    with pytest.raises(ValueError, match="unknown condition"):
+        envs.evaluate_attack("1m", 2, victim, gap_blockers, "idle", 4, seed=0)
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
