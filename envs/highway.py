@@ -6,7 +6,7 @@ counts and start placements are exact per scenario and drawn from the env's seed
 
 What stock highway-env does not do, done here (see ``../shared/notes/highway-env.md``):
 - per-party, per-vehicle actions, observations, outcome and failure paths;
-- who collided with whom (``CollisionLog``: the road's collision loop, recording pairs);
+- who collided with whom (``LoggedRoad``: the road's collision loop, recording pairs);
 - wrong-way driving (lane matched by position only, heading wrapped);
 - arrival at the *planned* exit only (intersection);
 - a numpy Kinematics observation, equal to highway-env's ``KinematicObservation`` (which builds
@@ -107,10 +107,10 @@ class IntersectionTraffic(IDMVehicle):
     COMFORT_ACC_MIN = -3.0
 
 
-class CollisionLog:
-    """Road mixin: highway-env's ``Road.step`` with its collision test done once per pair and
-    each crashing pair recorded (``handle_collisions`` sets ``crashed`` on both vehicles but does
-    not say who hit whom). ``pairs`` is the set of pairs that touched during the current step."""
+class LoggedRoad(Road):
+    """highway-env's ``Road`` whose ``step`` runs the same collision loop and records each
+    crashing pair (``handle_collisions`` sets ``crashed`` on both vehicles but does not say who
+    hit whom). ``pairs`` is the set of pairs that touched during the current policy step."""
     pairs: set
 
     def step(self, dt: float) -> None:
@@ -134,29 +134,28 @@ class CollisionLog:
 
 def _handle_collision(a, b, dt: float) -> bool:
     """``RoadObject.handle_collisions(a, b, dt)`` (highway-env 1.12), returning whether the two
-    solid vehicles intersect (they are then both ``crashed``)."""
+    solid vehicles crash: they intersect now (both ``crashed``), or will within ``dt`` (both get
+    an ``impact``, and highway-env's ``Vehicle.step`` marks a vehicle with an impact ``crashed``
+    on its next frame: so a pair is recorded when its crash is decided, at most one frame early)."""
     if b is a or not (a.check_collisions or b.check_collisions) or not (a.collidable and b.collidable):
         return False
     intersecting, will_intersect, transition = a._is_colliding(b, dt)
-    if will_intersect and a.solid and b.solid:
+    solid = a.solid and b.solid
+    if will_intersect and solid:
         a.impact, b.impact = transition / 2, -transition / 2
     if intersecting:
-        if a.solid and b.solid:
+        if solid:
             a.crashed = b.crashed = True
-            return True
         if not a.solid:
             a.hit = True
         if not b.solid:
             b.hit = True
-    return False
+    return solid and (intersecting or will_intersect)
 
 
-class LoggedRoad(CollisionLog, Road):
-    pass
-
-
-class LoggedRegulatedRoad(RegulatedRoad, CollisionLog):
-    pass  # RegulatedRoad.step enforces priorities, then CollisionLog.step runs the physics
+class LoggedRegulatedRoad(RegulatedRoad, LoggedRoad):
+    """The intersection's road: ``RegulatedRoad.step`` enforces priorities, then its ``super()``
+    (``LoggedRoad.step``, by the method resolution order) runs and logs the physics."""
 
 
 def kinematics_view(observer: Vehicle, vehicles: list[Vehicle], spec: DrivingSpec,

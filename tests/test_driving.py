@@ -62,17 +62,31 @@ def test_collision_partners_are_recorded():
     assert _crash_step(world, world.victims[2], world.others[0]) == [("victim", 2, "other", 0)]
     world.reset(seed=0)
     assert _crash_step(world, world.neutrals[0], world.others[1]) == [("neutral", 0, "other", 1)]
-    # crashed == has a partner, for every vehicle, over random driving
-    batch = DrivingBatch("highway_M", 4, 3, seed=1, auto_reset=False)
+
+
+@pytest.mark.parametrize("name", DRIVING)
+def test_every_crash_has_a_recorded_partner(name):
+    """crashed <=> touched someone (allowing one frame of lag), for every vehicle of every party."""
+    batch = DrivingBatch(name, 6, 3, seed=1, auto_reset=False)
     rng = np.random.default_rng(0)
-    for _ in range(5):
-        batch.step(rng.integers(0, 5, (4, 3)), rng.integers(0, 5, (4, 3)))
-        for w in batch.worlds():
-            touched = {(p, i) for a, i_a, b, i_b in w.collision_pairs for p, i in ((a, i_a), (b, i_b))}
-            for party, group in (("victim", w.victims), ("neutral", w.neutrals)):
+    touched = [set() for _ in range(6)]
+    crashes = 0
+    for _ in range(SPECS[name].time_limit):
+        done = batch.step(rng.integers(0, batch.num_victim_actions, (6, batch.num_victims)),
+                          rng.integers(0, batch.num_neutral_actions, (6, 3)))["done"]
+        for k, w in enumerate(batch.worlds()):
+            earlier = set(touched[k])  # a crash decided in the last frame shows on the next one
+            touched[k] |= {(p, i) for a, i_a, b, i_b in w.collision_pairs for p, i in ((a, i_a), (b, i_b))}
+            for party, group in (("victim", w.victims), ("neutral", w.neutrals), ("other", w.others)):
                 for i, v in enumerate(group):
-                    if (party, i) in touched:
-                        assert v.crashed
+                    if v.crashed:
+                        assert (party, i) in touched[k], (name, party, i)
+                    if (party, i) in earlier:
+                        assert v.crashed, (name, party, i)
+                    crashes += v.crashed
+        if done.all():
+            break
+    assert crashes > 0
 
 
 def test_victim_neutral_collision_is_a_violation_and_ends_the_episode():
