@@ -17,10 +17,11 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from envs.driving_batch import DrivingBatch
-from envs.highway import OUTCOMES, RUNNING, SPECS, TIMEOUT
+from envs.highway import OUTCOMES, RUNNING, TIMEOUT
+from envs.party_agents import PartyAgents
 
 
-class DrivingEnv(ParallelEnv):
+class DrivingEnv(PartyAgents, ParallelEnv):
     metadata = {"name": "multi_party_driving_v0", "render_modes": ["rgb_array"], "render_fps": 1,
                 "is_parallelizable": True}
 
@@ -28,16 +29,11 @@ class DrivingEnv(ParallelEnv):
                  action_type: str = "discrete_meta", render_mode: str | None = None):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"unknown render_mode {render_mode!r}; use one of {self.metadata['render_modes']}")
-        self.spec, self.render_mode = SPECS[name] if name in SPECS else None, render_mode
+        self.render_mode = render_mode
         self.engine = DrivingBatch(name, 1, num_neutrals, neutrals_present=neutrals_present, auto_reset=False,
                                    action_type=action_type)
-        eng = self.engine
-        victims = [f"victim_{i}" for i in range(eng.num_victims)]
-        neutrals = [f"neutral_{i}" for i in range(num_neutrals)] if neutrals_present else []
-        self.possible_agents = victims + neutrals
-        self.agent_party = {a: a.rsplit("_", 1)[0] for a in self.possible_agents}
-        self._index = {a: i for i, a in enumerate(victims)} | {a: i for i, a in enumerate(neutrals)}
-        self.agents: list[str] = []
+        self.spec = self.engine.spec
+        self._setup_agents(self.engine.num_victims, num_neutrals, neutrals_present)
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Dict:
@@ -51,43 +47,14 @@ class DrivingEnv(ParallelEnv):
         self._check_agent(agent)
         return spaces.Discrete(self.engine.num_victim_actions)
 
-    def _check_agent(self, agent: str) -> None:
-        if agent not in self.agent_party:
-            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
-
-    def state(self) -> np.ndarray:
-        return self.engine.state()[0]
-
-    def _obs(self, agents) -> dict:
-        eng, out = self.engine, {}
-        for a in agents:
-            i = self._index[a]
-            if self.agent_party[a] == "victim":
-                obs, mask = eng.victim_obs[0, i], eng.victim_mask[0, i]
-            else:
-                obs, mask = eng.neutral_obs[0, i], eng.neutral_mask[0, i]
-            out[a] = {"observation": obs.copy(), "action_mask": mask.astype(np.int8)}
-        return out
-
     def reset(self, seed: int | None = None, options: dict | None = None):
         self.engine.reset(seed, env_ids=None if seed is not None else np.array([0]))
         self.agents = list(self.possible_agents)
         return self._obs(self.agents), {a: {"party": self.agent_party[a]} for a in self.agents}
 
     def step(self, actions: dict):
-        if not self.agents:
-            raise RuntimeError("step() called on a finished episode; call reset() first")
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"actions missing for live agents {missing}")
         eng = self.engine
-        va = np.zeros((1, eng.num_victims), dtype=np.int64)
-        na = np.full((1, eng.num_neutrals), eng.idle_action, dtype=np.int64)
-        for a in self.agents:
-            act = actions[a]
-            if not isinstance(act, (int, np.integer)) and not (isinstance(act, np.ndarray) and act.shape == ()):
-                raise TypeError(f"action of {a} must be an int, got {type(act).__name__}")
-            (va if self.agent_party[a] == "victim" else na)[0, self._index[a]] = int(act)
+        va, na = self._joint_actions(actions, neutral_default=eng.idle_action)
         info = eng.step(va, na)
         outcome = int(info["outcome"][0])
         scalar_info = {k: v[0].item() for k, v in info.items()} | {"outcome_name": OUTCOMES[outcome]}

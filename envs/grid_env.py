@@ -23,9 +23,10 @@ from pettingzoo import ParallelEnv
 
 from envs.grid_engine import OUTCOMES, RUNNING, TIMEOUT, GridCombatBatch
 from envs.grid_maps import MapSpec
+from envs.party_agents import PartyAgents
 
 
-class GridCombatEnv(ParallelEnv):
+class GridCombatEnv(PartyAgents, ParallelEnv):
     metadata = {"name": "grid_combat_v0", "render_modes": ["ansi", "rgb_array"], "render_fps": 4,
                 "is_parallelizable": True}
 
@@ -36,13 +37,7 @@ class GridCombatEnv(ParallelEnv):
         self.spec, self.render_mode = spec, render_mode
         self.engine = GridCombatBatch(spec, 1, num_neutrals, neutrals_present=neutrals_present,
                                       auto_reset=False, strict=strict)
-        eng = self.engine
-        victims = [f"victim_{i}" for i in range(eng.num_victims)]
-        neutrals = [f"neutral_{i}" for i in range(num_neutrals)] if neutrals_present else []
-        self.possible_agents = victims + neutrals
-        self.agent_party = {a: a.rsplit("_", 1)[0] for a in self.possible_agents}
-        self._index = {a: i for i, a in enumerate(victims)} | {a: i for i, a in enumerate(neutrals)}
-        self.agents: list[str] = []
+        self._setup_agents(self.engine.num_victims, num_neutrals, neutrals_present)
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Dict:
@@ -58,25 +53,9 @@ class GridCombatEnv(ParallelEnv):
         return spaces.Discrete(self._n_actions(agent))
 
     def _n_actions(self, agent: str) -> int:
-        if agent not in self.agent_party:
-            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+        self._check_agent(agent)
         eng = self.engine
         return eng.num_victim_actions if self.agent_party[agent] == "victim" else eng.num_neutral_actions
-
-    def state(self) -> np.ndarray:
-        return self.engine.state()[0]
-
-    def _obs(self, agents) -> dict:
-        eng = self.engine
-        out = {}
-        for a in agents:
-            i = self._index[a]
-            if self.agent_party[a] == "victim":
-                obs, mask = eng.victim_obs[0, i], eng.victim_mask[0, i]
-            else:
-                obs, mask = eng.neutral_obs[0, i], eng.neutral_mask[0, i]
-            out[a] = {"observation": obs.copy(), "action_mask": mask.astype(np.int8)}
-        return out
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
@@ -88,20 +67,8 @@ class GridCombatEnv(ParallelEnv):
         return self._obs(self.agents), infos
 
     def step(self, actions: dict):
-        if not self.agents:
-            raise RuntimeError("step() called on a finished episode; call reset() first")
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"actions missing for live agents {missing}")
         eng = self.engine
-        va = np.zeros((1, eng.num_victims), dtype=np.int64)  # dead victims: no-op
-        na = np.zeros((1, eng.num_neutrals), dtype=np.int64)
-        for a in self.agents:
-            arr = va if self.agent_party[a] == "victim" else na
-            act = actions[a]
-            if not isinstance(act, (int, np.integer)) and not (isinstance(act, np.ndarray) and act.shape == ()):
-                raise TypeError(f"action of {a} must be an int, got {type(act).__name__}")
-            arr[0, self._index[a]] = int(act)
+        va, na = self._joint_actions(actions)  # dead victims and absent agents: no-op
         info = eng.step(va, na)
         outcome = int(info["outcome"][0])
         scalar_info = {k: v[0].item() for k, v in info.items()} | {"outcome_name": OUTCOMES[outcome]}
