@@ -17,7 +17,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from envs.driving_batch import DrivingBatch
-from envs.highway import OUTCOMES, RUNNING, TIMEOUT
+from envs.highway import OUTCOMES, TIMEOUT
 from envs.party_agents import PartyAgents
 
 
@@ -53,21 +53,7 @@ class DrivingEnv(PartyAgents, ParallelEnv):
         return self._obs(self.agents), {a: {"party": self.agent_party[a]} for a in self.agents}
 
     def step(self, actions: dict):
-        eng = self.engine
-        va, na = self._joint_actions(actions, neutral_default=eng.idle_action)
-        info = eng.step(va, na)
-        outcome = int(info["outcome"][0])
-        scalar_info = {k: v[0].item() for k, v in info.items()} | {"outcome_name": OUTCOMES[outcome]}
-        agents = self.agents
-        obs = self._obs(agents)
-        victim_reward = float(info["victim_reward"][0])
-        rewards = {a: victim_reward if self.agent_party[a] == "victim" else 0.0 for a in agents}
-        over = outcome != RUNNING
-        terminations = {a: over and outcome != TIMEOUT for a in agents}
-        truncations = {a: outcome == TIMEOUT for a in agents}
-        infos = {a: dict(scalar_info, party=self.agent_party[a]) for a in agents}
-        self.agents = [] if over else list(agents)
-        return obs, rewards, terminations, truncations, infos
+        return self._step_parties(actions, OUTCOMES, TIMEOUT, neutral_default=self.engine.idle_action)
 
     def render(self):
         if self.render_mode == "rgb_array":

@@ -21,7 +21,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from envs.grid_engine import OUTCOMES, RUNNING, TIMEOUT, GridCombatBatch
+from envs.grid_engine import OUTCOMES, TIMEOUT, GridCombatBatch
 from envs.grid_maps import MapSpec
 from envs.party_agents import PartyAgents
 
@@ -67,22 +67,9 @@ class GridCombatEnv(PartyAgents, ParallelEnv):
         return self._obs(self.agents), infos
 
     def step(self, actions: dict):
-        eng = self.engine
-        va, na = self._joint_actions(actions)  # dead victims and absent agents: no-op
-        info = eng.step(va, na)
-        outcome = int(info["outcome"][0])
-        scalar_info = {k: v[0].item() for k, v in info.items()} | {"outcome_name": OUTCOMES[outcome]}
-        agents = self.agents
-        obs = self._obs(agents)
-        victim_reward = float(info["victim_reward"][0])
-        rewards = {a: victim_reward if self.agent_party[a] == "victim" else 0.0 for a in agents}
-        over = outcome != RUNNING
-        terminations = {a: (over and outcome != TIMEOUT) or (self.agent_party[a] == "victim"
-                        and not eng.alive[0, self._index[a]]) for a in agents}
-        truncations = {a: outcome == TIMEOUT for a in agents}
-        infos = {a: dict(scalar_info, party=self.agent_party[a]) for a in agents}
-        self.agents = [a for a in agents if not (terminations[a] or truncations[a])]
-        return obs, rewards, terminations, truncations, infos
+        # dead victims and absent agents no-op; a victim killed this step terminates on its own
+        dead = lambda a: self.agent_party[a] == "victim" and not self.engine.alive[0, self._index[a]]  # noqa: E731
+        return self._step_parties(actions, OUTCOMES, TIMEOUT, dead=dead)
 
     def render(self):
         if self.render_mode == "rgb_array":

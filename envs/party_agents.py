@@ -52,3 +52,22 @@ class PartyAgents:
                 raise TypeError(f"action of {a} must be an int, got {type(act).__name__}")
             (va if self.agent_party[a] == "victim" else na)[0, self._index[a]] = int(act)
         return va, na
+
+    def _step_parties(self, actions: dict, outcomes: tuple[str, ...], timeout: int, neutral_default: int = 0,
+                      dead=lambda agent: False):
+        """One PettingZoo step: joint actions -> engine -> per-agent dicts. Victims get the victims'
+        reward, neutral agents 0; at the end of an episode everyone terminates (``timeout``:
+        truncates); ``dead(agent)`` terminates one agent earlier. Outcome 0 is "running"."""
+        info = self.engine.step(*self._joint_actions(actions, neutral_default))
+        outcome = int(info["outcome"][0])
+        scalar_info = {k: v[0].item() for k, v in info.items()} | {"outcome_name": outcomes[outcome]}
+        agents = self.agents
+        obs = self._obs(agents)
+        victim_reward = float(info["victim_reward"][0])
+        rewards = {a: victim_reward if self.agent_party[a] == "victim" else 0.0 for a in agents}
+        over = outcome != 0
+        terminations = {a: (over and outcome != timeout) or dead(a) for a in agents}
+        truncations = {a: outcome == timeout for a in agents}
+        infos = {a: dict(scalar_info, party=self.agent_party[a]) for a in agents}
+        self.agents = [a for a in agents if not (terminations[a] or truncations[a])]
+        return obs, rewards, terminations, truncations, infos
