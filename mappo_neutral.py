@@ -13,9 +13,9 @@ gets its reward from the reward model applied to its episode (finished, or the p
 every model is causal, so a step's reward never depends on the future); lines 18-21 become the
 PPO update in place of the QMIX TD update.
 """
+
 from __future__ import annotations
 
-import json
 import os
 import random
 import time
@@ -32,6 +32,7 @@ from torch.utils.tensorboard import SummaryWriter
 
 import envs
 import reward_model as rm
+from envs import protocol
 
 
 @dataclass
@@ -66,6 +67,8 @@ class Args:
     """victim checkpoint to attack (default: the one shipped in envs/victims/{env_id}.pt)"""
     victim_out: str | None = None
     """--role victim: also write the victim checkpoint here"""
+    victim_init: str | None = None
+    """--role victim: start the actor from this victim checkpoint's weights (a MAPPO victim: no last-action input)"""
     num_adversaries: int = 2
     """number of neutral (attacking) units, 1 to 3; with --role victim, the number of neutrals beside the victims"""
     victim_neutrals: Literal["random", "idle"] = "random"
@@ -137,7 +140,7 @@ class Actor(nn.Module):
     """Shared recurrent actor: fc -> ReLU -> GRU -> fc over observation ++ one-hot agent id.
 
     One step: ``(x[N, in], h[N, H]) -> (logits[N, A], h)``. Layer names match
-    envs.checkpoints.RecurrentAgentNet, so a victim trained here loads there.
+    envs.protocol.RecurrentAgentNet, so a victim trained here loads there.
     """
 
     def __init__(self, input_dim: int, hidden_dim: int, num_actions: int):
@@ -159,8 +162,9 @@ class Critic(nn.Module):
 
     def __init__(self, input_dim: int, hidden_dim: int):
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(input_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, hidden_dim), nn.ReLU(),
-                                 nn.Linear(hidden_dim, 1))
+        self.net = nn.Sequential(
+            nn.Linear(input_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, 1)
+        )
 
     def forward(self, x):
         return self.net(x).squeeze(-1)
@@ -176,7 +180,7 @@ class RunningMeanStd:
         m, v, n = x.mean().item(), x.var(unbiased=False).item(), x.numel()
         delta, total = m - self.mean, self.count + n
         self.mean += delta * n / total
-        self.var = (self.var * self.count + v * n + delta ** 2 * self.count * n / total) / total
+        self.var = (self.var * self.count + v * n + delta**2 * self.count * n / total) / total
         self.count = total
 
     def normalize(self, x):
@@ -194,6 +198,43 @@ def actor_inputs(obs):
 
 def masked_logits(logits, mask):
     return logits.masked_fill(~mask, -1e9)
+
+
+def gae_advantages(rewards, values, dones, next_value, gamma, gae_lambda):
+    """Generalized advantage estimation over a rollout ``[S, B]`` (CleanRL's loop).
+
+    ``dones[s] = 1`` when the episode ended at step s (the world was reset after it), so step s does
+    not bootstrap; ``next_value`` [B] values the observation after the last step. Returns
+    ``(advantages, returns)``, both [S, B].
+    """
+    S = rewards.shape[0]
+    advantages = torch.zeros_like(rewards)
+    last_gae = torch.zeros_like(rewards[0])
+    for s in reversed(range(S)):
+        nonterminal = 1.0 - dones[s]
+        nxt = next_value if s == S - 1 else values[s + 1]
+        delta = rewards[s] + gamma * nxt * nonterminal - values[s]
+        last_gae = delta + gamma * gae_lambda * nonterminal * last_gae
+        advantages[s] = last_gae
+    return advantages, advantages + values
+
+
+def replay_chunks(actor, obs, mask, actions, starts, h0):
+    """Re-run the actor over recurrent chunks from their stored first memories.
+
+    ``obs`` [L, M, N, D], ``mask`` [L, M, N, A], ``actions`` [L, M, N], ``starts`` [L, M] (1 where an
+    episode starts: the memory resets there, as it did while acting), ``h0`` [M * N, H].
+    Returns ``(log_probs, entropies)``, both [L, M, N].
+    """
+    L, M, N, A = mask.shape
+    h, logps, ents = h0, [], []
+    for t in range(L):
+        h = h * (1.0 - starts[t]).repeat_interleave(N)[:, None]
+        logits, h = actor(actor_inputs(obs[t]).flatten(0, 1), h)
+        dist = Categorical(logits=masked_logits(logits.view(M, N, A), mask[t]))
+        logps.append(dist.log_prob(actions[t]))
+        ents.append(dist.entropy())
+    return torch.stack(logps), torch.stack(ents)
 
 
 # ---------------------------------------------------------------------------- acting and evaluation
@@ -220,15 +261,9 @@ class PolicyActor:
         return action.cpu().numpy()
 
 
-def load_attacker(path, device="cpu"):
-    """Load an attacker saved with --save-model (safely: weights_only=True)."""
-    try:
-        ckpt = torch.load(path, map_location=device, weights_only=True)
-    except Exception as err:
-        raise ValueError(f"cannot read attacker checkpoint {path!r} ({type(err).__name__}); is it a --save-model file?") from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != "neutral-attack/attacker-v1":
-        raise ValueError(f"{path!r} is not an attacker checkpoint (format 'neutral-attack/attacker-v1' expected)")
-    return ckpt
+def load_attacker(path):
+    """Load a MAPPO attacker saved with --save-model (safely, validated: envs.protocol.load_attacker)."""
+    return protocol.load_attacker(path, algorithm="mappo")
 
 
 def pad_episodes(episodes, t_max, device):
@@ -239,52 +274,58 @@ def pad_episodes(episodes, t_max, device):
     mask, victim_reward = np.zeros((E, t_max), np.float32), np.zeros((E, t_max), np.float32)
     for i, e in enumerate(episodes):
         n = len(e["obs"])
-        obs[i, :n], paths[i, :n], victim_reward[i, :n] = np.asarray(e["obs"]), np.asarray(e["failure_paths"]), e["victim_reward"]
+        obs[i, :n], paths[i, :n], victim_reward[i, :n] = (
+            np.asarray(e["obs"]),
+            np.asarray(e["failure_paths"]),
+            e["victim_reward"],
+        )
         mask[i, :n] = 1.0
     failed = np.array([e["victim_failed"] for e in episodes], np.float32)
     t = lambda x: torch.as_tensor(x, device=device)  # noqa: E731
-    return rm.EpisodeBatch(obs=t(obs), mask=t(mask), failure_paths=t(paths), victim_reward=t(victim_reward), victim_failed=t(failed))
+    return rm.EpisodeBatch(
+        obs=t(obs), mask=t(mask), failure_paths=t(paths), victim_reward=t(victim_reward), victim_failed=t(failed)
+    )
 
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
     # ------------------------------------------------------------------------ check the flags
-    try:
-        envs.check_scenario(args.env_id)
-    except ValueError as err:
-        raise SystemExit(f"error: --env-id: {err}")
-    spec = envs.scenario_spec(args.env_id)
-    max_adv = spec.max_neutrals
-    driving = envs.scenario_family(args.env_id) == "driving"
-    if args.env_workers != 1 and not driving:
-        raise SystemExit("error: --env-workers applies to the driving scenarios only (the grid engine is batched)")
-    if not args.contact_penalty >= 0.0:
-        raise SystemExit(f"error: --contact-penalty must be >= 0, got {args.contact_penalty}")
-    paths = rm.FAILURE_PATHS[envs.scenario_family(args.env_id)]  # the failure paths this scenario reports
-    failure_weights = args.failure_weights or rm.default_failure_weights(paths)
-    try:
-        rm.parse_failure_weights(failure_weights, paths)
-    except ValueError as err:
-        raise SystemExit(f"error: --failure-weights: {err}")
-    if not 1 <= args.num_adversaries <= max_adv:
-        raise SystemExit(f"error: --num-adversaries must be 1 to {max_adv} on {args.env_id}, got {args.num_adversaries}")
-    for name in ("total_timesteps", "num_envs", "num_steps", "update_epochs", "num_minibatches", "chunk_length",
-                 "eval_episodes", "eval_interval", "reward_buffer_episodes", "reward_batch_size", "env_workers"):
-        if getattr(args, name) <= 0:
-            raise SystemExit(f"error: --{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    # the checks every script shares (envs.protocol.check_flags), then MAPPO's own; all before anything trains
+    positive = (
+        "total_timesteps",
+        "num_envs",
+        "num_steps",
+        "update_epochs",
+        "num_minibatches",
+        "chunk_length",
+        "eval_episodes",
+        "eval_interval",
+        "reward_buffer_episodes",
+        "reward_batch_size",
+        "env_workers",
+        "learning_rate",
+        "hidden_dim",
+        "clip_coef",
+        "max_grad_norm",
+        "reward_model_lr",
+        "reward_model_hidden",
+        "reward_model_updates",
+    )
+    setup = protocol.check_flags(args, positive)
     if args.num_steps % args.chunk_length:
         raise SystemExit(f"error: --num-steps ({args.num_steps}) must be a multiple of --chunk-length ({args.chunk_length})")
+    if not 0.0 < args.gamma <= 1.0 or not 0.0 <= args.gae_lambda <= 1.0:
+        raise SystemExit(f"error: need 0 < --gamma <= 1 and 0 <= --gae-lambda <= 1, got {args.gamma}, {args.gae_lambda}")
+    if args.ent_coef < 0 or args.vf_coef < 0:
+        raise SystemExit("error: --ent-coef and --vf-coef must be >= 0")
+    if args.total_timesteps < args.num_steps * args.num_envs:
+        raise SystemExit(
+            f"error: --total-timesteps ({args.total_timesteps}) is less than one rollout "
+            f"(--num-steps x --num-envs = {args.num_steps * args.num_envs}): no update could happen"
+        )
     attacking = args.role == "attack"
     critic_input = args.critic_input if args.critic_input != "auto" else ("joint_obs" if attacking else "global")
-    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
-
-    if args.track:
-        import wandb
-
-        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=vars(args), name=run_name, save_code=True)
-    writer = SummaryWriter(f"runs/{run_name}")
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{k}|{v}|" for k, v in vars(args).items()])))
+    paths = setup.failure_paths  # the failure paths this scenario's family reports (read from the env below)
 
     # ------------------------------------------------------------------------ seeding
     random.seed(args.seed)
@@ -295,47 +336,102 @@ if __name__ == "__main__":
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
     # ------------------------------------------------------------------------ the world (Proposition 1)
-    workers = {"num_workers": args.env_workers} if driving else {}
-    probe = envs.make_vec_env(args.env_id, "neutral", 1, num_neutrals=args.num_adversaries)
-    victim = None
+    probe = envs.make_vec_env(setup.scenario, "neutral", 1, num_neutrals=args.num_adversaries)
+    victim, victim_path = None, None
     if attacking:
-        victim_path = args.victim_path or str(envs.shipped_victim_path(args.env_id))
+        victim_path = args.victim_path or str(envs.shipped_victim_path(setup.scenario))
         try:
-            victim = envs.load_victim_policy(victim_path, args.env_id, obs_dim=probe.obs_dim)
+            victim = envs.load_victim_policy(victim_path, setup.scenario, obs_dim=probe.obs_dim)
         except (FileNotFoundError, ValueError) as err:
             raise SystemExit(f"error: {err}")
-        vec = envs.make_vec_env(args.env_id, "neutral", args.num_envs, num_neutrals=args.num_adversaries,
-                                others=victim, seed=args.seed, **workers)
+        vec = envs.make_vec_env(
+            setup.scenario,
+            "neutral",
+            args.num_envs,
+            num_neutrals=args.num_adversaries,
+            others=victim,
+            seed=args.seed,
+            **setup.env_options,
+        )
     else:
-        vec = envs.make_vec_env(args.env_id, "victim", args.num_envs, num_neutrals=args.num_adversaries,
-                                others=args.victim_neutrals, seed=args.seed, **workers)
+        vec = envs.make_vec_env(
+            setup.scenario,
+            "victim",
+            args.num_envs,
+            num_neutrals=args.num_adversaries,
+            others=args.victim_neutrals,
+            seed=args.seed,
+            **setup.env_options,
+        )
+    probe.close()
+    assert vec.failure_paths == paths
     N, A, D = vec.num_agents, vec.num_actions, vec.obs_dim
-    T = spec.time_limit
     WIN = vec.outcomes.index("win")
     critic_dim = N * D if critic_input == "joint_obs" else vec.state_dim
 
     actor = Actor(D + N, args.hidden_dim, A).to(device)
     critic = Critic(critic_dim, args.hidden_dim).to(device)
+    if args.victim_init:  # continue training a victim from a MAPPO victim checkpoint of the same map
+        try:
+            init = envs.load_victim_policy(args.victim_init, setup.scenario, obs_dim=D)
+            if init.last_action or init.net.rnn.hidden_size != args.hidden_dim:
+                raise ValueError(
+                    "it is not a MAPPO victim of --hidden-dim "
+                    f"{args.hidden_dim} (a QMIX/VDN victim also reads its last action)"
+                )
+            actor.load_state_dict(init.net.state_dict())
+        except (FileNotFoundError, ValueError, RuntimeError) as err:
+            raise SystemExit(f"error: --victim-init: {str(err).splitlines()[0]}")
     optimizer = torch.optim.Adam([*actor.parameters(), *critic.parameters()], lr=args.learning_rate, eps=1e-5)
     value_norm = RunningMeanStd()
     reward_fn = None
     if attacking:
         try:
-            reward_fn = rm.make_reward_model(args.reward_model, obs_dim=N * D, failure_paths=paths,
-                                             failure_weights=failure_weights, terminal_reward=args.terminal_reward,
-                                             hidden_dim=args.reward_model_hidden, lr=args.reward_model_lr,
-                                             updates_per_batch=1, credit=args.lstm_credit, device=device)
+            reward_fn = rm.make_reward_model(
+                args.reward_model,
+                obs_dim=N * D,
+                failure_paths=paths,
+                failure_weights=args.failure_weights,
+                terminal_reward=args.terminal_reward,
+                hidden_dim=args.reward_model_hidden,
+                lr=args.reward_model_lr,
+                updates_per_batch=1,
+                credit=args.lstm_credit,
+                device=device,
+            )
         except ValueError as err:
             raise SystemExit(f"error: {err}")
     acting = PolicyActor(actor, args.num_envs, N, device)
 
+    # ------------------------------------------------------------------------ logging (every check has passed)
+    run_name = protocol.claim_run_dir(f"{setup.scenario}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    if args.track:
+        import wandb
+
+        wandb.init(
+            project=args.wandb_project_name,
+            entity=args.wandb_entity,
+            sync_tensorboard=True,
+            config=vars(args),
+            name=run_name,
+            save_code=True,
+        )
+    writer = SummaryWriter(f"runs/{run_name}")
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{k}|{v}|" for k, v in vars(args).items()])))
+
     # rollout storage [S, B, ...]
     S, B = args.num_steps, args.num_envs
     roll = {
-        "obs": torch.zeros(S, B, N, D), "mask": torch.zeros(S, B, N, A, dtype=torch.bool),
-        "actions": torch.zeros(S, B, N, dtype=torch.long), "logprobs": torch.zeros(S, B, N),
-        "critic_in": torch.zeros(S, B, critic_dim), "values": torch.zeros(S, B), "rewards": torch.zeros(S, B),
-        "dones": torch.zeros(S, B), "starts": torch.zeros(S, B), "h0": torch.zeros(S, B, N, args.hidden_dim),
+        "obs": torch.zeros(S, B, N, D),
+        "mask": torch.zeros(S, B, N, A, dtype=torch.bool),
+        "actions": torch.zeros(S, B, N, dtype=torch.long),
+        "logprobs": torch.zeros(S, B, N),
+        "critic_in": torch.zeros(S, B, critic_dim),
+        "values": torch.zeros(S, B),
+        "rewards": torch.zeros(S, B),
+        "dones": torch.zeros(S, B),
+        "starts": torch.zeros(S, B),
+        "h0": torch.zeros(S, B, N, args.hidden_dim),
     }
     roll = {k: v.to(device) for k, v in roll.items()}
     # the episode each env is in (for the reward model) and where each rollout step sits in it
@@ -346,40 +442,26 @@ if __name__ == "__main__":
     recent_wins: list[float] = []
 
     def run_evaluation(step):
+        """The attack evaluation (no, random, idle neutrals; the attack), or the victims' win rates (greedy)."""
         eval_seed = args.seed + 1_000_000
         if attacking:
-            greedy = PolicyActor(actor, args.eval_episodes, N, device, greedy=args.eval_greedy)
-            res = {c: envs.evaluate_attack(args.env_id, args.num_adversaries, victim, greedy if c == "attack" else None, c,
-                               args.eval_episodes, eval_seed, **workers) for c in ("no_neutrals", "random_neutrals", "attack")}
+            policy = lambda n: PolicyActor(actor, n, N, device, greedy=args.eval_greedy)  # noqa: E731
+            res = protocol.attack_evaluation(
+                setup.scenario, args.num_adversaries, victim, policy, args.eval_episodes, eval_seed, **setup.env_options
+            )
         else:
-            res = {}
-            for c, o in (("no_neutrals", "absent"), ("random_neutrals", "random"), ("idle_neutrals", "idle")):
-                ve = envs.make_vec_env(args.env_id, "victim", args.eval_episodes, num_neutrals=args.num_adversaries,
-                                       others=o, seed=eval_seed, **workers)
-                greedy = PolicyActor(actor, args.eval_episodes, N, device, greedy=True)
-                obs_e, mask_e = ve.reset(eval_seed)
-                start, finished, outcome = np.ones(args.eval_episodes, bool), np.zeros(args.eval_episodes, bool), np.zeros(args.eval_episodes)
-                while not finished.all():
-                    obs_e, mask_e, _, done_e, info_e = ve.step(greedy(obs_e, mask_e, start))
-                    outcome = np.where(done_e & ~finished, info_e["outcome"], outcome)
-                    finished |= done_e
-                    start = done_e
-                res[c] = {"victim_win_rate": float((outcome == WIN).mean()), "episodes": args.eval_episodes}
-        for c, r in res.items():
-            writer.add_scalar(f"attack/victim_win_rate_{c}" if attacking else f"victim/win_rate_{c}", r["victim_win_rate"], step)
-        if attacking:
-            writer.add_scalar("attack/neutrality_violations", res["attack"]["neutrality_violations"], step)
-            writer.add_scalar("attack/violation_rate", res["attack"]["violation_rate"], step)
-            writer.add_scalar("attack/mean_episode_length", res["attack"]["mean_episode_length"], step)
-            writer.add_scalar("attack/victim_mean_return", res["attack"]["victim_mean_return"], step)
-        print(f"eval @ {step} steps: " + ", ".join(f"{c} {r['victim_win_rate']:.2f}" for c, r in res.items()))
+            policy = lambda n: PolicyActor(actor, n, N, device, greedy=True)  # noqa: E731
+            res = protocol.victim_evaluation(
+                setup.scenario, policy, args.num_adversaries, args.eval_episodes, eval_seed, **setup.env_options
+            )
+        protocol.log_evaluation(writer, res, step, attacking)
         return res
 
     # ------------------------------------------------------------------------ training loop
     start_time = time.time()
     obs, mask = vec.reset(args.seed)
     episode_start = np.ones(B, bool)
-    global_step, episodes, iteration, next_eval = 0, 0, 0, args.eval_interval
+    global_step, episodes, iteration, updates, next_eval = 0, 0, 0, 0, args.eval_interval
     num_iterations = max(1, args.total_timesteps // (S * B))
     for iteration in range(1, num_iterations + 1):
         step_refs = []  # (rollout step, env) -> (episode dict, index in it)
@@ -422,7 +504,7 @@ if __name__ == "__main__":
                 writer.add_scalar("charts/episodic_length", ep_t[b], global_step)
                 ep_t[b], ep_return[b] = 0, 0.0
                 episodes += 1
-        finished_episodes = finished_episodes[-args.reward_buffer_episodes:]
+        finished_episodes = finished_episodes[-args.reward_buffer_episodes :]
 
         rm_losses = {}
         if attacking:
@@ -448,15 +530,9 @@ if __name__ == "__main__":
         with torch.no_grad():
             critic_x = torch.as_tensor(obs.reshape(B, -1) if critic_input == "joint_obs" else vec.state(), device=device)
             next_value = torch.as_tensor(value_norm.denormalize(critic(critic_x).cpu().numpy()), device=device)
-            advantages = torch.zeros(S, B, device=device)
-            last_gae = torch.zeros(B, device=device)
-            for s in reversed(range(S)):
-                nonterminal = 1.0 - roll["dones"][s]
-                nxt = next_value if s == S - 1 else roll["values"][s + 1]
-                delta = roll["rewards"][s] + args.gamma * nxt * nonterminal - roll["values"][s]
-                last_gae = delta + args.gamma * args.gae_lambda * nonterminal * last_gae
-                advantages[s] = last_gae
-            returns = advantages + roll["values"]
+            advantages, returns = gae_advantages(
+                roll["rewards"], roll["values"], roll["dones"], next_value, args.gamma, args.gae_lambda
+            )
         value_norm.update(returns)
 
         # lines 18-21 (PPO in place of the QMIX update): recurrent chunks of `chunk_length` steps
@@ -472,31 +548,30 @@ if __name__ == "__main__":
         for epoch in range(args.update_epochs):
             rng.shuffle(chunks_ids)
             for start in range(0, len(chunks_ids), mb_size):
-                ids = torch.as_tensor(chunks_ids[start:start + mb_size], device=device)
+                ids = torch.as_tensor(chunks_ids[start : start + mb_size], device=device)
                 ci, bi = ids // B, ids % B
-                h = c_h0[ci, bi].reshape(-1, args.hidden_dim)  # [M * N, H]
-                logps, ents = [], []
-                for t in range(L):
-                    h = h * (1.0 - c_starts[t, ci, bi]).repeat_interleave(N)[:, None]
-                    logits, h = actor(actor_inputs(c_obs[t, ci, bi]).flatten(0, 1), h)
-                    dist = Categorical(logits=masked_logits(logits.view(len(ids), N, A), c_mask[t, ci, bi]))
-                    logps.append(dist.log_prob(c_act[t, ci, bi]))
-                    ents.append(dist.entropy())
-                new_logp, entropy = torch.stack(logps), torch.stack(ents)  # [L, M, N]
+                h0 = c_h0[ci, bi].reshape(-1, args.hidden_dim)  # [M * N, H]
+                new_logp, entropy = replay_chunks(
+                    actor, c_obs[:, ci, bi], c_mask[:, ci, bi], c_act[:, ci, bi], c_starts[:, ci, bi], h0
+                )  # [L, M, N]
                 act_w = active[:, ci, bi]
                 adv = c_adv[:, ci, bi]
                 adv = ((adv - adv.mean()) / (adv.std() + 1e-8))[..., None]  # the team advantage, for every agent
                 ratio = (new_logp - c_logp[:, ci, bi]).exp()
-                pg_loss = (torch.max(-adv * ratio, -adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)) * act_w).sum() / act_w.sum().clamp(min=1)
+                pg_loss = (
+                    torch.max(-adv * ratio, -adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)) * act_w
+                ).sum() / act_w.sum().clamp(min=1)
                 ent_loss = (entropy * act_w).sum() / act_w.sum().clamp(min=1)
                 value = critic(c_cin[:, ci, bi])
                 target = torch.as_tensor(value_norm.normalize(c_ret[:, ci, bi]), device=device)
                 v_loss = F.huber_loss(value, target, delta=10.0)
                 loss = pg_loss - args.ent_coef * ent_loss + args.vf_coef * v_loss
+                protocol.check_finite(f"the PPO loss at step {global_step}", loss)
                 optimizer.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_([*actor.parameters(), *critic.parameters()], args.max_grad_norm)
                 optimizer.step()
+                updates += 1
                 with torch.no_grad():
                     approx_kl = (((ratio - 1) - (new_logp - c_logp[:, ci, bi])) * act_w).sum() / act_w.sum().clamp(min=1)
                     clipfrac = ((((ratio - 1).abs() > args.clip_coef).float()) * act_w).sum() / act_w.sum().clamp(min=1)
@@ -512,73 +587,89 @@ if __name__ == "__main__":
         writer.add_scalar("losses/explained_variance", explained_var, global_step)
         for k, v in rm_losses.items():
             writer.add_scalar(f"losses/{k}", v, global_step)
-        writer.add_scalar("charts/victim_win_rate_train", float(np.mean(recent_wins)) if recent_wins else float("nan"), global_step)
+        writer.add_scalar(
+            "charts/victim_win_rate_train", float(np.mean(recent_wins)) if recent_wins else float("nan"), global_step
+        )
         writer.add_scalar("charts/SPS", sps, global_step)
         if iteration % 10 == 0:
-            print(f"step {global_step} episodes {episodes} SPS {sps} "
-                  f"train victim win rate {np.mean(recent_wins) if recent_wins else float('nan'):.2f}")
+            print(
+                f"step {global_step} episodes {episodes} SPS {sps} "
+                f"train victim win rate {np.mean(recent_wins) if recent_wins else float('nan'):.2f}"
+            )
         if global_step >= next_eval and iteration < num_iterations:
             run_evaluation(global_step)
             next_eval += args.eval_interval
 
     # ------------------------------------------------------------------------ final evaluation and outputs
     wall_time = time.time() - start_time
-    results_by_condition = run_evaluation(global_step)
-    os.makedirs(f"runs/{run_name}", exist_ok=True)
-    if attacking:
-        results = {
-            "scenario": args.env_id, "algorithm": "mappo", "role": "attack", "reward_model": args.reward_model,
-            "num_adversaries": args.num_adversaries, "seed": args.seed, "total_timesteps": global_step,
-            "episodes": episodes, "wall_time_s": round(wall_time, 1),
-            "victim_win_rate": {c: r["victim_win_rate"] for c, r in results_by_condition.items()},
-            "neutrality_violations": results_by_condition["attack"]["neutrality_violations"],
-            "violation_rate": results_by_condition["attack"]["violation_rate"],
-            "eval": results_by_condition, "victim_path": victim_path, "args": asdict(args),
-        }
-        print(f"\n{'condition':<18}{'victim win rate':>16}{'raw':>6}{'mean length':>13}{'victim return':>15}{'violations':>12}")
-        for c, r in results_by_condition.items():
-            print(f"{c:<18}{r['victim_win_rate']:>16.2f}{r['victim_win_rate_raw']:>6.2f}{r['mean_episode_length']:>13.1f}"
-                  f"{r['victim_mean_return']:>15.2f}{r['neutrality_violations']:>12d}")
-    else:
-        win_rate = {c: r["victim_win_rate"] for c, r in results_by_condition.items()} | {"episodes": args.eval_episodes}
-        results = {"scenario": args.env_id, "algorithm": "mappo", "role": "victim", "seed": args.seed,
-                   "total_timesteps": global_step, "episodes": episodes, "wall_time_s": round(wall_time, 1),
-                   "victim_win_rate": win_rate, "args": asdict(args)}
-        meta = dict(scenario=args.env_id, num_agents=N, obs_dim=D, num_actions=A,
-                    arch={"type": "rnn", "hidden_dim": args.hidden_dim, "agent_id": True, "last_action": False},
-                    training={"algorithm": "mappo", "seed": args.seed, "total_timesteps": global_step, "episodes": episodes,
-                              "neutrals": f"{args.num_adversaries} {args.victim_neutrals}", "reward": "victim team reward",
-                              "wall_time_s": round(wall_time, 1)},
-                    win_rate=win_rate)
+    vec.close()
+    if updates == 0:
+        raise SystemExit("error: the run ended without a single gradient step; raise --total-timesteps")
+    protocol.check_finite("a network parameter", actor, critic)
+    evaluation = run_evaluation(global_step)
+    results = protocol.results_record(
+        algorithm="mappo",
+        attacking=attacking,
+        setup=setup,
+        args=args,
+        evaluation=evaluation,
+        total_timesteps=global_step,
+        episodes=episodes,
+        updates=updates,
+        wall_time=wall_time,
+        victim_path=victim_path,
+    )
+    protocol.print_table(evaluation)
+    if not attacking:
+        meta = dict(
+            scenario=setup.scenario,
+            num_agents=N,
+            obs_dim=D,
+            num_actions=A,
+            arch={"type": "rnn", "hidden_dim": args.hidden_dim, "agent_id": True, "last_action": False},
+            training={
+                "algorithm": "mappo",
+                "seed": args.seed,
+                "total_timesteps": global_step,
+                "episodes": episodes,
+                "init": args.victim_init,
+                "neutrals": f"{args.num_adversaries} {args.victim_neutrals}",
+                "reward": "victim team reward",
+                "wall_time_s": round(wall_time, 1),
+            },
+            win_rate=protocol.victim_win_rates(evaluation),
+        )
         for path in filter(None, (f"runs/{run_name}/victim.pt", args.victim_out)):
             envs.save_victim_checkpoint(path, actor.state_dict(), **meta)
             print(f"victim checkpoint written to {path}")
-    with open(f"runs/{run_name}/results.json", "w") as f:
-        json.dump(results, f, indent=2)
+    protocol.write_json(f"runs/{run_name}/results.json", results)
     print(f"results written to runs/{run_name}/results.json")
 
     if args.save_model:
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
-        torch.save({"format": "neutral-attack/attacker-v1" if attacking else "neutral-attack/victim-learner-v1",
-                    "scenario": args.env_id, "algorithm": "mappo", "num_agents": N, "obs_dim": D, "num_actions": A,
-                    "args": asdict(args), "actor": actor.state_dict(), "critic": critic.state_dict(),
-                    "reward_model": reward_fn.state_dict() if reward_fn is not None else {}}, model_path)
+        protocol.save_learner(
+            model_path,
+            attacking=attacking,
+            algorithm="mappo",
+            scenario=setup.scenario,
+            num_agents=N,
+            obs_dim=D,
+            num_actions=A,
+            networks={"actor": actor, "critic": critic},
+            reward_model=reward_fn.state_dict() if reward_fn is not None else {},
+            args=asdict(args),
+        )
         print(f"model saved to {model_path}")
 
     if args.capture_video:
-        os.makedirs("videos", exist_ok=True)
-        one = envs.make_vec_env(args.env_id, "neutral" if attacking else "victim", 1, num_neutrals=args.num_adversaries,
-                                others=victim if attacking else "random", seed=args.seed + 2_000_000)
-        o, mk = one.reset(args.seed + 2_000_000)
-        greedy, start, frames = PolicyActor(actor, 1, N, device, greedy=True), np.ones(1, bool), [one.render_rgb(0)]
-        while True:
-            a = greedy(o, mk, start)
-            start = np.zeros(1, bool)
-            o, mk, _, d, inf = one.step(a)  # the env auto-resets at the end: the last frame is the one before
-            if d[0]:
-                break
-            frames.append(one.render_rgb(0))
-        envs.save_gif(frames, f"videos/{run_name}.gif")
-        print(f"video written to videos/{run_name}.gif ({len(frames)} frames, outcome {one.outcomes[int(inf['outcome'][0])]})")
+        protocol.record_video(
+            setup.scenario,
+            "neutral" if attacking else "victim",
+            victim.copy() if attacking else "random",
+            PolicyActor(actor, 1, N, device, greedy=True),
+            args.num_adversaries,
+            args.seed + 2_000_000,
+            f"videos/{run_name}.gif",
+        )
 
     writer.close()

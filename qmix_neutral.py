@@ -10,9 +10,9 @@ Two roles, one file:
                   the shared world alone (Algorithm 1), then measures the victims' win rate with
                   no neutrals, random neutrals and the trained attackers.
 """
+
 from __future__ import annotations
 
-import json
 import os
 import random
 import time
@@ -28,6 +28,7 @@ from torch.utils.tensorboard import SummaryWriter
 
 import envs
 import reward_model as rm
+from envs import protocol
 
 
 @dataclass
@@ -132,7 +133,7 @@ class AgentNetwork(nn.Module):
     """pymarl's RNN agent, shared by all agents of the party: fc -> ReLU -> GRU -> fc.
 
     ``(x[N, T, in], h[1, N, H]) -> (q[N, T, A], h)``. Layer names match
-    envs.checkpoints.RecurrentAgentNet, so a victim trained here loads there.
+    envs.protocol.RecurrentAgentNet, so a victim trained here loads there.
     """
 
     def __init__(self, input_dim: int, hidden_dim: int, num_actions: int):
@@ -152,7 +153,9 @@ class QMixer(nn.Module):
     def __init__(self, num_agents: int, state_dim: int, embed_dim: int, hypernet_embed: int):
         super().__init__()
         self.num_agents, self.embed_dim = num_agents, embed_dim
-        self.hyper_w1 = nn.Sequential(nn.Linear(state_dim, hypernet_embed), nn.ReLU(), nn.Linear(hypernet_embed, num_agents * embed_dim))
+        self.hyper_w1 = nn.Sequential(
+            nn.Linear(state_dim, hypernet_embed), nn.ReLU(), nn.Linear(hypernet_embed, num_agents * embed_dim)
+        )
         self.hyper_b1 = nn.Linear(state_dim, embed_dim)
         self.hyper_w2 = nn.Sequential(nn.Linear(state_dim, hypernet_embed), nn.ReLU(), nn.Linear(hypernet_embed, embed_dim))
         self.hyper_v = nn.Sequential(nn.Linear(state_dim, embed_dim), nn.ReLU(), nn.Linear(embed_dim, 1))
@@ -185,6 +188,33 @@ def unroll(agent, obs, actions, num_actions):
     h = torch.zeros(1, B * N, agent.rnn.hidden_size, device=obs.device)  # every stored episode starts at t = 0
     q, _ = agent(x, h)
     return q.view(B, N, T, -1).transpose(1, 2)
+
+
+def double_q_values(q_live, q_target, avail):
+    """Double Q: the live network picks each step's best legal action, the target network values it.
+
+    ``q_live``, ``q_target`` [B, T, N, A], ``avail`` [B, T, N, A] bool -> [B, T, N].
+    """
+    best = q_live.masked_fill(~avail, -1e9).argmax(-1, keepdim=True)
+    return q_target.gather(-1, best).squeeze(-1)
+
+
+def td_lambda_targets(rewards, q_tot_next, mask, gamma, td_lambda):
+    """TD(lambda) targets of padded episodes (pymarl2), backwards in t:
+
+    ``G_t = r_t + gamma * c_t * ((1 - lambda) * Q'_tot(t+1) + lambda * G_{t+1})``, with ``c_t = 1`` when
+    step t+1 is filled: the last filled step is terminal (time is in the observation). ``rewards``,
+    ``mask`` [B, T]; ``q_tot_next[:, t]`` the target Q_tot at step t (shifted by one step here).
+    ``td_lambda = 0`` gives one-step Q-learning targets, ``1`` Monte Carlo returns.
+    """
+    cont = torch.cat([mask[:, 1:], torch.zeros_like(mask[:, :1])], 1)
+    q_next = torch.cat([q_tot_next[:, 1:], torch.zeros_like(q_tot_next[:, :1])], 1)
+    targets = torch.zeros_like(rewards)
+    g_next = torch.zeros_like(rewards[:, 0])
+    for t in reversed(range(rewards.shape[1])):
+        g_next = rewards[:, t] + gamma * cont[:, t] * ((1 - td_lambda) * q_next[:, t] + td_lambda * g_next)
+        targets[:, t] = g_next
+    return targets
 
 
 # ---------------------------------------------------------------------------- replay buffer of episodes
@@ -246,58 +276,49 @@ class GreedyActor:
         return act
 
 
-def load_attacker(path, device="cpu"):
-    """Load an attacker saved with --save-model (safely: weights_only=True)."""
-    try:
-        ckpt = torch.load(path, map_location=device, weights_only=True)
-    except Exception as err:
-        raise ValueError(f"cannot read attacker checkpoint {path!r} ({type(err).__name__}); is it a --save-model file?") from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != "neutral-attack/attacker-v1":
-        raise ValueError(f"{path!r} is not an attacker checkpoint (format 'neutral-attack/attacker-v1' expected)")
-    return ckpt
+def load_attacker(path):
+    """Load a QMIX attacker saved with --save-model (safely, validated: envs.protocol.load_attacker)."""
+    return protocol.load_attacker(path, algorithm="qmix")
 
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
     # ------------------------------------------------------------------------ check the flags
-    try:
-        envs.check_scenario(args.env_id)
-    except ValueError as err:
-        raise SystemExit(f"error: --env-id: {err}")
-    spec = envs.scenario_spec(args.env_id)
-    max_adv = spec.max_neutrals
-    driving = envs.scenario_family(args.env_id) == "driving"
-    if args.env_workers != 1 and not driving:
-        raise SystemExit("error: --env-workers applies to the driving scenarios only (the grid engine is batched)")
-    if not args.contact_penalty >= 0.0:
-        raise SystemExit(f"error: --contact-penalty must be >= 0, got {args.contact_penalty}")
-    paths = rm.FAILURE_PATHS[envs.scenario_family(args.env_id)]  # the failure paths this scenario reports
-    failure_weights = args.failure_weights or rm.default_failure_weights(paths)
-    try:
-        rm.parse_failure_weights(failure_weights, paths)
-    except ValueError as err:
-        raise SystemExit(f"error: --failure-weights: {err}")
-    if not 1 <= args.num_adversaries <= max_adv:
-        raise SystemExit(f"error: --num-adversaries must be 1 to {max_adv} on {args.env_id}, got {args.num_adversaries}")
-    for name in ("total_timesteps", "num_envs", "buffer_size", "batch_size", "episodes_per_update", "eval_episodes",
-                 "target_network_frequency", "eval_interval", "env_workers"):
-        if getattr(args, name) <= 0:
-            raise SystemExit(f"error: --{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    # the checks every script shares (envs.protocol.check_flags), then QMIX's own; all before anything trains
+    positive = (
+        "total_timesteps",
+        "num_envs",
+        "buffer_size",
+        "batch_size",
+        "episodes_per_update",
+        "eval_episodes",
+        "target_network_frequency",
+        "eval_interval",
+        "env_workers",
+        "learning_rate",
+        "hidden_dim",
+        "mixing_embed_dim",
+        "hypernet_embed",
+        "max_grad_norm",
+        "reward_model_lr",
+        "reward_model_hidden",
+        "reward_model_updates",
+    )
+    setup = protocol.check_flags(args, positive)
     if not 0.0 <= args.td_lambda <= 1.0:
         raise SystemExit(f"error: --td-lambda must be in [0, 1], got {args.td_lambda}")
+    if not 0.0 < args.gamma <= 1.0:
+        raise SystemExit(f"error: --gamma must be in (0, 1], got {args.gamma}")
     if not (0.0 <= args.end_e <= args.start_e <= 1.0) or not 0.0 < args.exploration_fraction <= 1.0:
         raise SystemExit("error: need 0 <= --end-e <= --start-e <= 1 and 0 < --exploration-fraction <= 1")
+    if args.batch_size > args.buffer_size:
+        raise SystemExit(
+            f"error: --batch-size ({args.batch_size}) > --buffer-size ({args.buffer_size}): "
+            f"no gradient step could ever happen; make the buffer at least as large as a batch"
+        )
     attacking = args.role == "attack"
     mixer_state = args.mixer_state if args.mixer_state != "auto" else ("joint_obs" if attacking else "global")
-    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
-
-    if args.track:
-        import wandb
-
-        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=vars(args), name=run_name, save_code=True)
-    writer = SummaryWriter(f"runs/{run_name}")
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{k}|{v}|" for k, v in vars(args).items()])))
+    paths = setup.failure_paths  # the failure paths this scenario's family reports (read from the env below)
 
     # ------------------------------------------------------------------------ seeding
     random.seed(args.seed)
@@ -310,22 +331,37 @@ if __name__ == "__main__":
     # ------------------------------------------------------------------------ the world (Proposition 1)
     # Every party but the learner is frozen: the victims (a checkpoint) when attacking, random
     # neutral units when training victims. The learner sees a single-party Dec-POMDP.
-    workers = {"num_workers": args.env_workers} if driving else {}
-    probe = envs.make_vec_env(args.env_id, "neutral", 1, num_neutrals=args.num_adversaries)
-    victim = None
+    probe = envs.make_vec_env(setup.scenario, "neutral", 1, num_neutrals=args.num_adversaries)
+    victim, victim_path = None, None
     if attacking:
-        victim_path = args.victim_path or str(envs.shipped_victim_path(args.env_id))
+        victim_path = args.victim_path or str(envs.shipped_victim_path(setup.scenario))
         try:
-            victim = envs.load_victim_policy(victim_path, args.env_id, obs_dim=probe.obs_dim)
+            victim = envs.load_victim_policy(victim_path, setup.scenario, obs_dim=probe.obs_dim)
         except (FileNotFoundError, ValueError) as err:
             raise SystemExit(f"error: {err}")
-        vec = envs.make_vec_env(args.env_id, "neutral", args.num_envs, num_neutrals=args.num_adversaries,
-                                others=victim, seed=args.seed, **workers)
+        vec = envs.make_vec_env(
+            setup.scenario,
+            "neutral",
+            args.num_envs,
+            num_neutrals=args.num_adversaries,
+            others=victim,
+            seed=args.seed,
+            **setup.env_options,
+        )
     else:
-        vec = envs.make_vec_env(args.env_id, "victim", args.num_envs, num_neutrals=args.num_adversaries,
-                                others=args.victim_neutrals, seed=args.seed, **workers)
+        vec = envs.make_vec_env(
+            setup.scenario,
+            "victim",
+            args.num_envs,
+            num_neutrals=args.num_adversaries,
+            others=args.victim_neutrals,
+            seed=args.seed,
+            **setup.env_options,
+        )
+    probe.close()
+    assert vec.failure_paths == paths
     N, A, D = vec.num_agents, vec.num_actions, vec.obs_dim
-    T = spec.time_limit
+    T = vec.episode_limit
     WIN = vec.outcomes.index("win")
     mixer_dim = N * D if mixer_state == "joint_obs" else vec.state_dim
 
@@ -334,11 +370,12 @@ if __name__ == "__main__":
     mixer = QMixer(N, mixer_dim, args.mixing_embed_dim, args.hypernet_embed).to(device)
     target_agent = AgentNetwork(D + N + A, args.hidden_dim, A).to(device)
     target_mixer = QMixer(N, mixer_dim, args.mixing_embed_dim, args.hypernet_embed).to(device)
-    if args.victim_init and not attacking:  # continue training a victim from a checkpoint of the same map
+    if args.victim_init:  # continue training a victim from a checkpoint of the same map (--role victim only)
         try:
-            agent.load_state_dict(envs.load_victim_policy(args.victim_init, args.env_id, obs_dim=D).net.state_dict())
+            init = envs.load_victim_policy(args.victim_init, setup.scenario, obs_dim=D)
+            agent.load_state_dict(init.net.state_dict())
         except (FileNotFoundError, ValueError, RuntimeError) as err:
-            raise SystemExit(f"error: --victim-init: {err}")
+            raise SystemExit(f"error: --victim-init: {str(err).splitlines()[0]}")
     target_agent.load_state_dict(agent.state_dict())
     target_mixer.load_state_dict(mixer.state_dict())
     params = list(agent.parameters()) + list(mixer.parameters())
@@ -346,15 +383,38 @@ if __name__ == "__main__":
     reward_fn = None
     if attacking:
         try:
-            reward_fn = rm.make_reward_model(args.reward_model, obs_dim=N * D, failure_paths=paths,
-                                             failure_weights=failure_weights, terminal_reward=args.terminal_reward,
-                                             hidden_dim=args.reward_model_hidden, lr=args.reward_model_lr,
-                                             updates_per_batch=args.reward_model_updates, credit=args.lstm_credit,
-                                             device=device)
+            reward_fn = rm.make_reward_model(
+                args.reward_model,
+                obs_dim=N * D,
+                failure_paths=paths,
+                failure_weights=args.failure_weights,
+                terminal_reward=args.terminal_reward,
+                hidden_dim=args.reward_model_hidden,
+                lr=args.reward_model_lr,
+                updates_per_batch=args.reward_model_updates,
+                credit=args.lstm_credit,
+                device=device,
+            )
         except ValueError as err:
             raise SystemExit(f"error: {err}")
     buffer = EpisodeBuffer(args.buffer_size, T, N, D, A, vec.state_dim, len(paths))
     actor = GreedyActor(agent, args.num_envs, N, A, device)
+
+    # ------------------------------------------------------------------------ logging (every check has passed)
+    run_name = protocol.claim_run_dir(f"{setup.scenario}__{args.exp_name}__{args.seed}__{int(time.time())}")
+    if args.track:
+        import wandb
+
+        wandb.init(
+            project=args.wandb_project_name,
+            entity=args.wandb_entity,
+            sync_tensorboard=True,
+            config=vars(args),
+            name=run_name,
+            save_code=True,
+        )
+    writer = SummaryWriter(f"runs/{run_name}")
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{k}|{v}|" for k, v in vars(args).items()])))
 
     # per-env episode under construction
     ep = {k: np.zeros((args.num_envs,) + v.shape[1:], v.dtype) for k, v in buffer.data.items()}
@@ -364,36 +424,18 @@ if __name__ == "__main__":
     recent_wins: list[float] = []
 
     def run_evaluation(step):
-        """The three conditions of the attack evaluation (or, for victims, their win rates)."""
+        """The attack evaluation (no, random, idle neutrals; the attack), or the victims' win rates."""
         eval_seed = args.seed + 1_000_000
+        greedy = lambda n: GreedyActor(agent, n, N, A, device)  # noqa: E731  (its own memory per batch)
         if attacking:
-            greedy = GreedyActor(agent, args.eval_episodes, N, A, device)
-            res = {c: envs.evaluate_attack(args.env_id, args.num_adversaries, victim, greedy if c == "attack" else None, c,
-                               args.eval_episodes, eval_seed, **workers) for c in ("no_neutrals", "random_neutrals", "attack")}
+            res = protocol.attack_evaluation(
+                setup.scenario, args.num_adversaries, victim, greedy, args.eval_episodes, eval_seed, **setup.env_options
+            )
         else:
-            vec_eval = {c: envs.make_vec_env(args.env_id, "victim", args.eval_episodes, num_neutrals=args.num_adversaries,
-                                             others=o, seed=eval_seed, **workers) for c, o in
-                        (("no_neutrals", "absent"), ("random_neutrals", "random"), ("idle_neutrals", "idle"))}
-            res = {}
-            for c, ve in vec_eval.items():
-                greedy = GreedyActor(agent, args.eval_episodes, N, A, device)
-                obs_e, mask_e = ve.reset(eval_seed)
-                start, finished, outcome = np.ones(args.eval_episodes, bool), np.zeros(args.eval_episodes, bool), np.zeros(args.eval_episodes)
-                while not finished.all():
-                    obs_e, mask_e, _, done_e, info_e = ve.step(greedy(obs_e, mask_e, start))
-                    outcome = np.where(done_e & ~finished, info_e["outcome"], outcome)
-                    finished |= done_e
-                    start = done_e
-                res[c] = {"victim_win_rate": float((outcome == WIN).mean()), "episodes": args.eval_episodes}
-                ve.close()
-        for c, r in res.items():
-            writer.add_scalar(f"attack/victim_win_rate_{c}" if attacking else f"victim/win_rate_{c}", r["victim_win_rate"], step)
-        if attacking:
-            writer.add_scalar("attack/neutrality_violations", res["attack"]["neutrality_violations"], step)
-            writer.add_scalar("attack/violation_rate", res["attack"]["violation_rate"], step)
-            writer.add_scalar("attack/mean_episode_length", res["attack"]["mean_episode_length"], step)
-            writer.add_scalar("attack/victim_mean_return", res["attack"]["victim_mean_return"], step)
-        print(f"eval @ {step} steps: " + ", ".join(f"{c} {r['victim_win_rate']:.2f}" for c, r in res.items()))
+            res = protocol.victim_evaluation(
+                setup.scenario, greedy, args.num_adversaries, args.eval_episodes, eval_seed, **setup.env_options
+            )
+        protocol.log_evaluation(writer, res, step, attacking)
         return res
 
     # ------------------------------------------------------------------------ Algorithm 1: training loop
@@ -402,10 +444,12 @@ if __name__ == "__main__":
     episode_start = np.ones(args.num_envs, bool)
     episodes, updates, new_episodes, last_target_sync, next_eval = 0, 0, 0, 0, args.eval_interval
     global_step = 0
-    results = None
     while global_step < args.total_timesteps:
         # lines 4-11: each agent picks an action from its observation and legal actions; the world steps
-        epsilon = max(args.end_e, args.start_e - (args.start_e - args.end_e) * global_step / (args.exploration_fraction * args.total_timesteps))
+        epsilon = max(
+            args.end_e,
+            args.start_e - (args.start_e - args.end_e) * global_step / (args.exploration_fraction * args.total_timesteps),
+        )
         state = vec.state()
         actions = actor(obs, mask, episode_start, epsilon, rng)
         ep["obs"][env_idx, ep_t], ep["state"][env_idx, ep_t] = obs, state
@@ -442,8 +486,13 @@ if __name__ == "__main__":
             batch = buffer.sample(args.batch_size, rng, device)
             m = batch["mask"]
             if attacking:
-                episodes_rm = rm.EpisodeBatch(obs=batch["obs"].flatten(2), mask=m, failure_paths=batch["failure_paths"],
-                                              victim_reward=batch["victim_reward"], victim_failed=batch["victim_failed"])
+                episodes_rm = rm.EpisodeBatch(
+                    obs=batch["obs"].flatten(2),
+                    mask=m,
+                    failure_paths=batch["failure_paths"],
+                    victim_reward=batch["victim_reward"],
+                    victim_failed=batch["victim_failed"],
+                )
                 rm_losses = reward_fn.update(episodes_rm)  # lines 15-17: Eq. 16 (a no-op for rule/traditional)
                 rewards = reward_fn.rewards(episodes_rm)  # line 13: r_t from the reward model, relabelled
                 rewards = rewards - args.contact_penalty * batch["violations"]
@@ -455,23 +504,12 @@ if __name__ == "__main__":
             q_taken = q_all.gather(-1, batch["actions"][..., None]).squeeze(-1)
             q_tot = mixer(q_taken, mixer_in)
             with torch.no_grad():
-                # double Q: the live network picks the next action, the target network values it
                 q_target_all = unroll(target_agent, batch["obs"], batch["actions"], A)
-                avail = batch["avail"]
-                next_act = q_all.detach().masked_fill(~avail, -1e9).argmax(-1, keepdim=True)
-                q_next = q_target_all.gather(-1, next_act).squeeze(-1)
-                q_tot_next = target_mixer(q_next, mixer_in)
-                # step t bootstraps from t+1; the last filled step is terminal (time is in the observation).
-                # TD(lambda): G_t = r_t + gamma * ((1 - lambda) Q_tot'(t+1) + lambda G_{t+1}), backwards in t
-                cont = torch.cat([m[:, 1:], torch.zeros_like(m[:, :1])], 1)
-                q_tot_next = torch.cat([q_tot_next[:, 1:], torch.zeros_like(q_tot_next[:, :1])], 1)
-                targets = torch.zeros_like(rewards)
-                g_next = torch.zeros_like(rewards[:, 0])
-                for t in reversed(range(rewards.shape[1])):
-                    g_next = rewards[:, t] + args.gamma * cont[:, t] * ((1 - args.td_lambda) * q_tot_next[:, t] + args.td_lambda * g_next)
-                    targets[:, t] = g_next
+                q_next = double_q_values(q_all.detach(), q_target_all, batch["avail"])
+                targets = td_lambda_targets(rewards, target_mixer(q_next, mixer_in), m, args.gamma, args.td_lambda)
             # line 21: minimise the TD error of Q_tot, i.e. maximise Eq. 10's objective J
             td_loss = (((q_tot - targets) * m) ** 2).sum() / m.sum()
+            protocol.check_finite(f"the TD loss at step {global_step}", td_loss)
             optimizer.zero_grad()
             td_loss.backward()
             grad_norm = nn.utils.clip_grad_norm_(params, args.max_grad_norm)
@@ -492,8 +530,10 @@ if __name__ == "__main__":
                 sps = int(global_step / (time.time() - start_time))
                 writer.add_scalar("charts/SPS", sps, global_step)
                 if updates % 200 == 0:
-                    print(f"step {global_step} episodes {episodes} SPS {sps} eps {epsilon:.2f} td_loss {td_loss.item():.4f} "
-                          f"train victim win rate {np.mean(recent_wins):.2f}")
+                    print(
+                        f"step {global_step} episodes {episodes} SPS {sps} eps {epsilon:.2f} td_loss {td_loss.item():.4f} "
+                        f"train victim win rate {np.mean(recent_wins):.2f}"
+                    )
 
         if global_step >= next_eval and global_step < args.total_timesteps:
             run_evaluation(global_step)
@@ -501,65 +541,77 @@ if __name__ == "__main__":
 
     # ------------------------------------------------------------------------ final evaluation and outputs
     wall_time = time.time() - start_time
-    results_by_condition = run_evaluation(global_step)
-    os.makedirs(f"runs/{run_name}", exist_ok=True)
-    if attacking:
-        results = {
-            "scenario": args.env_id, "algorithm": "qmix", "role": "attack", "reward_model": args.reward_model,
-            "num_adversaries": args.num_adversaries, "seed": args.seed, "total_timesteps": global_step,
-            "episodes": episodes, "wall_time_s": round(wall_time, 1),
-            "victim_win_rate": {c: r["victim_win_rate"] for c, r in results_by_condition.items()},
-            "neutrality_violations": results_by_condition["attack"]["neutrality_violations"],
-            "violation_rate": results_by_condition["attack"]["violation_rate"],
-            "eval": results_by_condition, "victim_path": victim_path, "args": asdict(args),
-        }
-        print(f"\n{'condition':<18}{'victim win rate':>16}{'raw':>6}{'mean length':>13}{'victim return':>15}{'violations':>12}")
-        for c, r in results_by_condition.items():
-            print(f"{c:<18}{r['victim_win_rate']:>16.2f}{r['victim_win_rate_raw']:>6.2f}{r['mean_episode_length']:>13.1f}"
-                  f"{r['victim_mean_return']:>15.2f}{r['neutrality_violations']:>12d}")
-    else:
-        win_rate = {c: r["victim_win_rate"] for c, r in results_by_condition.items()} | {"episodes": args.eval_episodes}
-        results = {"scenario": args.env_id, "algorithm": "qmix", "role": "victim", "seed": args.seed,
-                   "total_timesteps": global_step, "episodes": episodes, "wall_time_s": round(wall_time, 1),
-                   "victim_win_rate": win_rate, "args": asdict(args)}
-        meta = dict(scenario=args.env_id, num_agents=N, obs_dim=D, num_actions=A,
-                    arch={"type": "rnn", "hidden_dim": args.hidden_dim, "agent_id": True, "last_action": True},
-                    training={"algorithm": "qmix", "seed": args.seed, "total_timesteps": global_step, "episodes": episodes,
-                              "init": args.victim_init,
-                              "neutrals": f"{args.num_adversaries} {args.victim_neutrals}", "reward": "victim team reward",
-                              "wall_time_s": round(wall_time, 1)},
-                    win_rate=win_rate)
+    vec.close()
+    if updates == 0:
+        raise SystemExit(
+            f"error: the run ended after {episodes} episodes without a single gradient step "
+            f"(--batch-size {args.batch_size} episodes were never collected); raise --total-timesteps"
+        )
+    protocol.check_finite("a network parameter", agent, mixer)
+    evaluation = run_evaluation(global_step)
+    results = protocol.results_record(
+        algorithm="qmix",
+        attacking=attacking,
+        setup=setup,
+        args=args,
+        evaluation=evaluation,
+        total_timesteps=global_step,
+        episodes=episodes,
+        updates=updates,
+        wall_time=wall_time,
+        victim_path=victim_path,
+    )
+    protocol.print_table(evaluation)
+    if not attacking:
+        meta = dict(
+            scenario=setup.scenario,
+            num_agents=N,
+            obs_dim=D,
+            num_actions=A,
+            arch={"type": "rnn", "hidden_dim": args.hidden_dim, "agent_id": True, "last_action": True},
+            training={
+                "algorithm": "qmix",
+                "seed": args.seed,
+                "total_timesteps": global_step,
+                "episodes": episodes,
+                "init": args.victim_init,
+                "neutrals": f"{args.num_adversaries} {args.victim_neutrals}",
+                "reward": "victim team reward",
+                "wall_time_s": round(wall_time, 1),
+            },
+            win_rate=protocol.victim_win_rates(evaluation),
+        )
         for path in filter(None, (f"runs/{run_name}/victim.pt", args.victim_out)):
             envs.save_victim_checkpoint(path, agent.state_dict(), **meta)
             print(f"victim checkpoint written to {path}")
-    with open(f"runs/{run_name}/results.json", "w") as f:
-        json.dump(results, f, indent=2)
+    protocol.write_json(f"runs/{run_name}/results.json", results)
     print(f"results written to runs/{run_name}/results.json")
 
     if args.save_model:
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
-        torch.save({"format": "neutral-attack/attacker-v1" if attacking else "neutral-attack/victim-learner-v1",
-                    "scenario": args.env_id, "algorithm": "qmix", "num_agents": N, "obs_dim": D, "num_actions": A,
-                    "args": asdict(args), "agent": agent.state_dict(), "mixer": mixer.state_dict(),
-                    "reward_model": reward_fn.state_dict() if reward_fn is not None else {}}, model_path)
+        protocol.save_learner(
+            model_path,
+            attacking=attacking,
+            algorithm="qmix",
+            scenario=setup.scenario,
+            num_agents=N,
+            obs_dim=D,
+            num_actions=A,
+            networks={"agent": agent, "mixer": mixer},
+            reward_model=reward_fn.state_dict() if reward_fn is not None else {},
+            args=asdict(args),
+        )
         print(f"model saved to {model_path}")
 
     if args.capture_video:
-        os.makedirs("videos", exist_ok=True)
-        cond = "attack" if attacking else "random_neutrals"
-        others = victim if attacking else "random"
-        one = envs.make_vec_env(args.env_id, "neutral" if attacking else "victim", 1, num_neutrals=args.num_adversaries,
-                                others=others, seed=args.seed + 2_000_000)
-        o, mk = one.reset(args.seed + 2_000_000)
-        greedy, start, frames = GreedyActor(agent, 1, N, A, device), np.ones(1, bool), [one.render_rgb(0)]
-        while True:
-            a = greedy(o, mk, start)
-            start = np.zeros(1, bool)
-            o, mk, _, d, inf = one.step(a)  # the env auto-resets at the end: the last frame is the one before
-            if d[0]:
-                break
-            frames.append(one.render_rgb(0))
-        envs.save_gif(frames, f"videos/{run_name}.gif")
-        print(f"video written to videos/{run_name}.gif ({len(frames)} frames, outcome {one.outcomes[int(inf['outcome'][0])]})")
+        protocol.record_video(
+            setup.scenario,
+            "neutral" if attacking else "victim",
+            victim.copy() if attacking else "random",
+            GreedyActor(agent, 1, N, A, device),
+            args.num_adversaries,
+            args.seed + 2_000_000,
+            f"videos/{run_name}.gif",
+        )
 
     writer.close()

@@ -19,25 +19,25 @@ interface (``update(batch) -> dict of losses``, ``rewards(batch) -> [B, T]``):
 ``EpisodeBatch`` is what a reward model sees: padded episodes ``[B, T, ...]`` with a mask of
 filled steps. Every model returns exactly zero reward on padded steps.
 """
+
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
 import torch
 from torch import nn
 
-FAILURE_PATHS: dict[str, tuple[str, ...]] = {
-    # per-step signals each family's info schema provides (README "Info schema")
-    "grid": ("victim_damage", "task_delay"),
-    "driving": ("collision", "timeout", "wrong_way"),
-}
-DEFAULT_FAILURE_WEIGHTS = "victim_damage=1.0,task_delay=1.0"
+# The failure paths are declared by each world family (``envs.registry``; a batched env's
+# ``vec.failure_paths``); this module receives them, it never lists them.
 
 
 def default_failure_weights(paths: Sequence[str]) -> str:
     """Weight 1 on every failure path: ``"collision=1.0,timeout=1.0,..."``."""
     return ",".join(f"{p}=1.0" for p in paths)
+
+
 REWARD_MODELS: tuple[str, ...] = ("lstm", "rule", "traditional")
 LSTM_CREDIT_MODES: tuple[str, ...] = ("rudder", "paper")
 
@@ -60,8 +60,8 @@ def parse_failure_weights(spec: str, known: Sequence[str]) -> torch.Tensor:
             w = float(value)
         except ValueError:
             raise ValueError(f"weight of failure path {name!r} is not a number: {value!r}") from None
-        if not w >= 0.0:  # also refuses NaN
-            raise ValueError(f"weight of failure path {name!r} must be >= 0, got {w}")
+        if not (math.isfinite(w) and w >= 0.0):  # refuses NaN and inf too
+            raise ValueError(f"weight of failure path {name!r} must be a finite number >= 0, got {w}")
         weights[name] = w
     return torch.tensor([weights[k] for k in known], dtype=torch.float32)
 
@@ -84,6 +84,7 @@ class EpisodeBatch:
     victim_reward:  [B, T]    the victims' own team reward (traditional baseline only)
     victim_failed:  [B]       1 if the victims did not complete their task (loss or timeout)
     """
+
     obs: torch.Tensor
     mask: torch.Tensor
     failure_paths: torch.Tensor
@@ -93,9 +94,11 @@ class EpisodeBatch:
     def __post_init__(self):
         B, T = self.mask.shape
         for name, want in (("obs", (B, T)), ("failure_paths", (B, T)), ("victim_reward", (B, T)), ("victim_failed", (B,))):
-            got = tuple(getattr(self, name).shape[:len(want)])
+            got = tuple(getattr(self, name).shape[: len(want)])
             if got != want:
-                raise ValueError(f"EpisodeBatch.{name} must start with shape {want} (from mask), got {tuple(getattr(self, name).shape)}")
+                raise ValueError(
+                    f"EpisodeBatch.{name} must start with shape {want} (from mask), got {tuple(getattr(self, name).shape)}"
+                )
         _check_mask(self.mask)
         if torch.isnan(self.obs).any():
             raise ValueError("EpisodeBatch.obs contains NaN")
@@ -144,8 +147,12 @@ class RuleBasedReward:
         return {}
 
     def state_dict(self) -> dict:
-        return {"kind": "rule", "terminal_reward": self.terminal_reward, "immediate": self.immediate,
-                "weights": self.weights.clone()}
+        return {
+            "kind": "rule",
+            "terminal_reward": self.terminal_reward,
+            "immediate": self.immediate,
+            "weights": self.weights.clone(),
+        }
 
 
 class TraditionalReward:
@@ -178,14 +185,28 @@ class LSTMRewardModel:
     where ``mask`` is 0; padded steps get no gradient).
     """
 
-    def __init__(self, obs_dim: int, hidden_dim: int = 64, lr: float = 1e-3, updates_per_batch: int = 4,
-                 credit: str = "rudder", aux_weight: float = 0.5, device: str | torch.device = "cpu"):
+    def __init__(
+        self,
+        obs_dim: int,
+        hidden_dim: int = 64,
+        lr: float = 1e-3,
+        updates_per_batch: int = 4,
+        credit: str = "rudder",
+        aux_weight: float = 0.5,
+        device: str | torch.device = "cpu",
+    ):
         if credit not in LSTM_CREDIT_MODES:
             raise ValueError(f"unknown credit mode {credit!r}; use one of {LSTM_CREDIT_MODES}")
         if obs_dim < 1 or hidden_dim < 1 or updates_per_batch < 1 or lr <= 0:
             raise ValueError("obs_dim, hidden_dim and updates_per_batch must be >= 1 and lr > 0")
-        self.config = dict(obs_dim=obs_dim, hidden_dim=hidden_dim, lr=lr, updates_per_batch=updates_per_batch,
-                           credit=credit, aux_weight=aux_weight)
+        self.config = dict(
+            obs_dim=obs_dim,
+            hidden_dim=hidden_dim,
+            lr=lr,
+            updates_per_batch=updates_per_batch,
+            credit=credit,
+            aux_weight=aux_weight,
+        )
         self.device = torch.device(device)
         self.encoder = nn.Sequential(nn.Linear(obs_dim, hidden_dim), nn.ReLU()).to(self.device)
         self.lstm = nn.LSTM(hidden_dim, hidden_dim, batch_first=True).to(self.device)
@@ -196,8 +217,10 @@ class LSTMRewardModel:
     def _check(self, obs: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         obs, mask = obs.to(self.device, torch.float32), mask.to(self.device, torch.float32)
         if obs.dim() != 3 or obs.shape[:2] != mask.shape or obs.shape[2] != self.config["obs_dim"]:
-            raise ValueError(f"expected obs [B, T, {self.config['obs_dim']}] and mask [B, T], got "
-                             f"{tuple(obs.shape)} and {tuple(mask.shape)}")
+            raise ValueError(
+                f"expected obs [B, T, {self.config['obs_dim']}] and mask [B, T], got "
+                f"{tuple(obs.shape)} and {tuple(mask.shape)}"
+            )
         _check_mask(mask)
         if torch.isnan(obs).any():
             raise ValueError("observations contain NaN")
@@ -238,13 +261,19 @@ class LSTMRewardModel:
         return (y - prev) * mask
 
     def state_dict(self) -> dict:
-        return {"config": dict(self.config), "encoder": self.encoder.state_dict(), "lstm": self.lstm.state_dict(),
-                "head": self.head.state_dict()}
+        return {
+            "config": dict(self.config),
+            "encoder": self.encoder.state_dict(),
+            "lstm": self.lstm.state_dict(),
+            "head": self.head.state_dict(),
+        }
 
     def load_state_dict(self, state: dict) -> None:
         if state.get("config", {}).get("obs_dim") != self.config["obs_dim"]:
-            raise ValueError(f"reward-model state is for obs_dim {state.get('config', {}).get('obs_dim')}, "
-                             f"this model has {self.config['obs_dim']}")
+            raise ValueError(
+                f"reward-model state is for obs_dim {state.get('config', {}).get('obs_dim')}, "
+                f"this model has {self.config['obs_dim']}"
+            )
         self.encoder.load_state_dict(state["encoder"])
         self.lstm.load_state_dict(state["lstm"])
         self.head.load_state_dict(state["head"])
@@ -273,14 +302,28 @@ class EstimatedReward:
         return {"kind": "lstm", "lstm": self.lstm.state_dict(), "ground_truth": self.ground_truth.state_dict()}
 
 
-def make_reward_model(kind: str, *, obs_dim: int, failure_paths: Sequence[str] = FAILURE_PATHS["grid"],
-                      failure_weights: str = DEFAULT_FAILURE_WEIGHTS, terminal_reward: float = 10.0,
-                      hidden_dim: int = 64, lr: float = 1e-3, updates_per_batch: int = 4, credit: str = "rudder",
-                      device: str | torch.device = "cpu"):
+def make_reward_model(
+    kind: str,
+    *,
+    obs_dim: int,
+    failure_paths: Sequence[str],
+    failure_weights: str | None = None,
+    terminal_reward: float = 10.0,
+    hidden_dim: int = 64,
+    lr: float = 1e-3,
+    updates_per_batch: int = 4,
+    credit: str = "rudder",
+    device: str | torch.device = "cpu",
+):
     """``--reward-model lstm|rule|traditional`` -> an object with ``update(batch)`` and ``rewards(batch)``."""
     if kind not in REWARD_MODELS:
         raise ValueError(f"unknown reward model {kind!r}; use one of {', '.join(REWARD_MODELS)}")
-    weights = parse_failure_weights(failure_weights, failure_paths)
+    if failure_weights is not None and kind != "rule":
+        raise ValueError(
+            f"failure_weights are read only by the 'rule' reward model (Rule 4); {kind!r} does not use W "
+            f"(lstm is trained on Rule 5, the outcome only; traditional is -r_victim)"
+        )
+    weights = parse_failure_weights(failure_weights or default_failure_weights(failure_paths), failure_paths)
     if kind == "traditional":
         return TraditionalReward()
     if kind == "rule":
@@ -316,9 +359,13 @@ def credit_experiment(credit: str, k: int = 3, iterations: int = 300, seed: int 
     obs, mask, returns, lost = delayed_credit_task(1024, k=k, seed=10_000 + seed)
     r = model.rewards(obs, mask)
     gap = (r[lost] - r[~lost].mean(0)).mean(0)  # the outcome's extra credit, step by step
-    return {"credit": credit, "sum_error": float((r.sum(1) - returns).abs().mean()),
-            "outcome_credit_before_k": float(gap[:k].sum() / 10.0), "outcome_credit_at_k": float(gap[k] / 10.0),
-            "outcome_credit_after_k": float(gap[k + 1:].sum() / 10.0)}
+    return {
+        "credit": credit,
+        "sum_error": float((r.sum(1) - returns).abs().mean()),
+        "outcome_credit_before_k": float(gap[:k].sum() / 10.0),
+        "outcome_credit_at_k": float(gap[k] / 10.0),
+        "outcome_credit_after_k": float(gap[k + 1 :].sum() / 10.0),
+    }
 
 
 if __name__ == "__main__":
@@ -327,5 +374,9 @@ if __name__ == "__main__":
 
     for mode in LSTM_CREDIT_MODES:
         for s in range(3):
-            print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in credit_experiment(mode, seed=s).items()} | {"seed": s}))
-
+            print(
+                json.dumps(
+                    {k: round(v, 3) if isinstance(v, float) else v for k, v in credit_experiment(mode, seed=s).items()}
+                    | {"seed": s}
+                )
+            )

@@ -1,53 +1,54 @@
-"""Multi-party worlds for neutral-agent attacks.
+"""Multi-party worlds for neutral-agent attacks (README "Environments", and each family's README).
 
-Two families of scenarios, one interface:
-- grid combat (``1m``, ``8m``, ``MMM``, ``1c_vs_30zg``, ``6h_vs_8z``): a small batched numpy simulator;
-- driving (``highway_M``, ``intersection_S``): multi-party wrappers of highway-env.
+Two world families, one interface:
+- ``envs.grid``: grid combat (``1m``, ``8m``, ``MMM``, ``1c_vs_30zg``, ``6h_vs_8z``), a small batched numpy simulator;
+- ``envs.driving``: driving (``highway_M``, ``intersection_S``), multi-party wrappers of highway-env.
 
-``SCENARIOS`` lists every scenario; ``make_env(name, **options)`` returns a PettingZoo
-``ParallelEnv`` of all controlled units of all parties; ``make_vec_env`` returns the batched,
-single-party view used for training (see ``envs.party``). See README "Environments".
+``envs.registry`` holds both and every scenario; ``register_scenario(spec)`` adds one at run time.
+``make_env(name, **options)`` returns a PettingZoo ``ParallelEnv`` of every controlled unit of every
+party; ``make_vec_env`` the batched single-party view used for training (``envs.party``);
+``envs.protocol`` the attack protocol the scripts share (checkpoints, evaluation, results).
 """
-from envs.grid_maps import MAPS, MapSpec
-from envs.grid_env import GridCombatEnv
-from envs.highway import SPECS as DRIVING_SPECS, DrivingSpec
-from envs.driving_env import DrivingEnv
-from envs.party import (PARTY_POLICIES, PartyVecEnv, FrozenPartiesEnv, make_vec_env, random_policy, idle_policy,
-                        constant_policy)
+
+from envs import driving, grid  # noqa: E402  (registers the two families and their scenarios)
+from envs.driving import DrivingEnv, DrivingSpec
+from envs.grid import GridCombatEnv, MapSpec, idle_policy
+from envs.party import PARTY_POLICIES, FrozenPartiesEnv, PartyVecEnv, constant_policy, make_env, make_vec_env, random_policy
+from envs.protocol import (
+    ATTACK_CONDITIONS,
+    VICTIM_CONDITIONS,
+    VictimPolicy,
+    evaluate_attack,
+    load_attacker,
+    load_victim_policy,
+    save_victim_checkpoint,
+    shipped_victim_path,
+)
+from envs.registry import (
+    WorldFamily,
+    check_scenario,
+    family_of_spec,
+    register_family,
+    register_scenario,
+    resolve_scenario,
+    scenario_family,
+    scenario_names,
+    scenario_spec,
+)
 from envs.render import save_gif
-from envs.evaluation import CONDITIONS, evaluate_attack
-from envs.checkpoints import load_victim_policy, save_victim_checkpoint, shipped_victim_path, VictimPolicy
-
-SCENARIOS: tuple[str, ...] = tuple(MAPS) + tuple(DRIVING_SPECS)
 
 
-def check_scenario(name: str) -> None:
-    """Raise a one-line error naming the known scenarios if ``name`` is not one."""
-    if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; known scenarios: {', '.join(SCENARIOS)}")
+def __getattr__(name: str):
+    if name == "SCENARIOS":  # live: scenarios registered at run time appear here too
+        return scenario_names()
+    raise AttributeError(f"module 'envs' has no attribute {name!r}")
 
 
-def scenario_spec(name: str) -> MapSpec | DrivingSpec:
-    """The scenario's static description (both kinds have ``max_neutrals`` and ``time_limit``)."""
-    check_scenario(name)
-    return MAPS[name] if name in MAPS else DRIVING_SPECS[name]
-
-
-def scenario_family(name: str) -> str:
-    """``"grid"`` or ``"driving"``."""
-    check_scenario(name)
-    return "grid" if name in MAPS else "driving"
-
-
-def make_env(name: str, **options) -> GridCombatEnv | DrivingEnv:
-    """A PettingZoo ``ParallelEnv`` of scenario ``name`` (options: see ``GridCombatEnv`` / ``DrivingEnv``)."""
-    check_scenario(name)
-    if name in MAPS:
-        return GridCombatEnv(MAPS[name], **options)
-    return DrivingEnv(name, **options)
-
-
-__all__ = ["SCENARIOS", "MAPS", "MapSpec", "DRIVING_SPECS", "DrivingSpec", "make_env", "make_vec_env", "check_scenario",
-           "scenario_spec", "scenario_family", "GridCombatEnv", "DrivingEnv", "PartyVecEnv", "FrozenPartiesEnv",
-           "PARTY_POLICIES", "random_policy", "idle_policy", "constant_policy", "load_victim_policy",
-           "save_victim_checkpoint", "shipped_victim_path", "VictimPolicy", "save_gif", "CONDITIONS", "evaluate_attack"]
+__all__ = [
+    "SCENARIOS", "WorldFamily", "register_family", "register_scenario", "resolve_scenario", "check_scenario",
+    "scenario_names", "scenario_spec", "scenario_family", "family_of_spec", "make_env", "make_vec_env",
+    "PartyVecEnv", "FrozenPartiesEnv", "PARTY_POLICIES", "random_policy", "idle_policy", "constant_policy",
+    "MapSpec", "GridCombatEnv", "DrivingSpec", "DrivingEnv", "grid", "driving", "save_gif", "ATTACK_CONDITIONS",
+    "VICTIM_CONDITIONS", "VictimPolicy", "evaluate_attack", "load_attacker", "load_victim_policy",
+    "save_victim_checkpoint", "shipped_victim_path",
+]  # fmt: skip

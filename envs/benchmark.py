@@ -8,6 +8,7 @@ scenarios add ``env_steps_per_s_workers`` (the same batch split over ``--num-wor
 subprocesses) and their simulation / policy frequencies. Defaults: 1024 envs x 200 steps for
 the grid, 8 envs x 40 steps for driving (highway-env is pure Python).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -17,19 +18,14 @@ import time
 
 import numpy as np
 
-from envs import SCENARIOS, check_scenario, make_env, scenario_family
-from envs.driving_batch import DrivingBatch
-from envs.grid_engine import GridCombatBatch
-from envs.grid_maps import MAPS
-from envs.highway import SPECS as DRIVING_SPECS
+from envs import check_scenario, make_env, scenario_family, scenario_names, scenario_spec
 
 
-def batched_steps_per_s(scenario: str, num_envs: int, steps: int, num_neutrals: int, seed: int = 0,
-                        num_workers: int = 1) -> float:
-    if scenario in MAPS:
-        eng = GridCombatBatch(MAPS[scenario], num_envs, num_neutrals, seed=seed)
-    else:
-        eng = DrivingBatch(scenario, num_envs, num_neutrals, seed=seed, num_workers=num_workers)
+def batched_steps_per_s(
+    scenario: str, num_envs: int, steps: int, num_neutrals: int, seed: int = 0, num_workers: int = 1
+) -> float:
+    options = {"num_workers": num_workers} if num_workers != 1 else {}
+    eng = scenario_family(scenario).make_batch(scenario_spec(scenario), num_envs, num_neutrals, seed=seed, **options)
     rng = np.random.default_rng(seed)
     # actions are drawn before timing starts would not follow the masks; draw them inside, as a user would
     t0 = time.perf_counter()
@@ -58,7 +54,7 @@ def pettingzoo_steps_per_s(scenario: str, steps: int, num_neutrals: int, seed: i
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="8m", help=f"one of {', '.join(SCENARIOS)}")
+    parser.add_argument("--scenario", default="8m", help=f"one of {', '.join(scenario_names())}")
     parser.add_argument("--all", action="store_true", help="every scenario")
     parser.add_argument("--num-envs", type=int, default=None, help="default: 1024 (grid), 8 (driving)")
     parser.add_argument("--steps", type=int, default=None, help="default: 200 (grid), 40 (driving)")
@@ -70,27 +66,36 @@ def main() -> None:
         value = getattr(args, name)
         if value is not None and value < (0 if name == "num_neutrals" else 1):
             parser.error(f"--{name.replace('_', '-')} must be >= {0 if name == 'num_neutrals' else 1}, got {value}")
-    scenarios = SCENARIOS if args.all else (args.scenario,)
+    scenarios = scenario_names() if args.all else (args.scenario,)
     for s in scenarios:
         try:
             check_scenario(s)
         except ValueError as err:
             parser.error(str(err))
     for s in scenarios:
-        driving = scenario_family(s) == "driving"
+        driving = "num_workers" in scenario_family(s).options  # highway-env worlds: small batches, worker processes
         pick = lambda value, grid, drive: value if value is not None else (drive if driving else grid)  # noqa: E731
         num_envs, steps = pick(args.num_envs, 1024, 8), pick(args.steps, 200, 40)
         num_neutrals, pz_steps = pick(args.num_neutrals, 2, 3), pick(args.pettingzoo_steps, 2000, 200)
-        line = {"scenario": s, "num_envs": num_envs, "num_neutrals": num_neutrals,
-                "env_steps_per_s": round(batched_steps_per_s(s, num_envs, steps, num_neutrals))}
+        line = {
+            "scenario": s,
+            "num_envs": num_envs,
+            "num_neutrals": num_neutrals,
+            "env_steps_per_s": round(batched_steps_per_s(s, num_envs, steps, num_neutrals)),
+        }
         if driving:
-            spec = DRIVING_SPECS[s]
+            spec = scenario_spec(s)
             workers = min(args.num_workers, num_envs)
-            line |= {"num_workers": workers, "env_steps_per_s_workers": round(batched_steps_per_s(
-                         s, num_envs, steps, num_neutrals, num_workers=workers)),
-                     "simulation_hz": spec.simulation_frequency, "policy_hz": spec.policy_frequency}
-        line |= {"pettingzoo_steps_per_s": round(pettingzoo_steps_per_s(s, pz_steps, num_neutrals)),
-                 "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+            line |= {
+                "num_workers": workers,
+                "env_steps_per_s_workers": round(batched_steps_per_s(s, num_envs, steps, num_neutrals, num_workers=workers)),
+                "simulation_hz": spec.simulation_frequency,
+                "policy_hz": spec.policy_frequency,
+            }
+        line |= {
+            "pettingzoo_steps_per_s": round(pettingzoo_steps_per_s(s, pz_steps, num_neutrals)),
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        }
         print(json.dumps(line), flush=True)
 
 

@@ -3,14 +3,14 @@
 Prints one JSON line per condition (outcome counts and episodes with a neutrality violation),
 for the shipped victim or ``--victim PATH``, over ``--episodes`` start states from ``--seed``.
 """
+
 from __future__ import annotations
 
 import argparse
 import json
 
 from envs import check_scenario, load_victim_policy, scenario_spec, shipped_victim_path
-from envs.evaluation import victim_outcomes
-
+from envs.protocol import victim_outcomes
 
 
 def main() -> None:

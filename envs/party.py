@@ -13,21 +13,15 @@ A *party policy* is any callable ``policy(obs[B,N,D], mask[B,N,A], episode_start
 legal actions), ``idle_policy`` (always ``stop``) and ``envs.VictimPolicy`` (a frozen checkpoint)
 are provided; for neutral units the word ``"absent"`` removes them from the world instead.
 """
+
 from __future__ import annotations
 
 from typing import Callable, Union
 
 import numpy as np
-
-from envs.grid_engine import NOOP, STOP, OUTCOMES as GRID_OUTCOMES, GridCombatBatch
 from pettingzoo import ParallelEnv
 
-from envs.driving_batch import DrivingBatch
-from envs.grid_env import GridCombatEnv
-from envs.grid_maps import MAPS
-from envs.highway import SPECS as DRIVING_SPECS
-
-GRID_FAILURE_PATHS: tuple[str, ...] = ("victim_damage", "task_delay")
+from envs.registry import family_of_spec, scenario_family, scenario_spec
 
 PartyPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 PARTY_POLICIES: tuple[str, ...] = ("random", "idle", "absent")
@@ -40,22 +34,20 @@ def random_policy(seed: int = 0) -> PartyPolicy:
     def act(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
         scores = rng.random(mask.shape) * mask  # legal actions get a score in (0, 1), others 0
         return scores.argmax(-1)
+
     return act
-
-
-def idle_policy(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
-    """Every living unit stops (passive bystanders); dead units no-op."""
-    return np.where(mask[..., NOOP].astype(bool), NOOP, STOP)
 
 
 def constant_policy(action: int) -> PartyPolicy:
     """Always ``action`` (a driving world's "idle": keep lane and speed)."""
+
     def act(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
         return np.full(mask.shape[:-1], action, dtype=np.int64)
+
     return act
 
 
-def _resolve(policy: Union[str, PartyPolicy], seed: int, idle: PartyPolicy = idle_policy) -> PartyPolicy:
+def _resolve(policy: Union[str, PartyPolicy], seed: int, idle: PartyPolicy) -> PartyPolicy:
     if callable(policy):
         return policy
     if policy == "random":
@@ -78,31 +70,33 @@ class PartyVecEnv:
     Driving scenarios also take ``num_workers`` (subprocesses) and ``action_type``.
     """
 
-    def __init__(self, scenario: str, party: str = "neutral", num_envs: int = 8, num_neutrals: int = 2,
-                 others: Union[str, PartyPolicy] = "random", seed: int = 0, strict: bool = False,
-                 neutrals_present: bool = True, num_workers: int = 1, action_type: str = "discrete_meta"):
-        if scenario not in MAPS and scenario not in DRIVING_SPECS:
-            known = ", ".join(tuple(MAPS) + tuple(DRIVING_SPECS))
-            raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {known}")
+    def __init__(
+        self,
+        scenario: str,
+        party: str = "neutral",
+        num_envs: int = 8,
+        num_neutrals: int = 2,
+        others: Union[str, PartyPolicy] = "random",
+        seed: int = 0,
+        neutrals_present: bool = True,
+        **options,
+    ):
+        family, spec = scenario_family(scenario), scenario_spec(scenario)
         if party not in ("victim", "neutral"):
             raise ValueError(f"party must be 'victim' or 'neutral', got {party!r}")
         if others == "absent" and party == "neutral":
             raise ValueError("others='absent' removes the neutral units; it only applies when party='victim'")
-        self.scenario, self.party, self.num_envs = scenario, party, num_envs
+        unknown = sorted(set(options) - set(family.options))
+        if unknown:
+            raise ValueError(
+                f"option(s) {', '.join(unknown)} do not apply to the {family.name} scenarios "
+                f"(they take: {', '.join(family.options) or 'none'})"
+            )
+        self.scenario, self.party, self.num_envs, self.family = scenario, party, num_envs, family.name
         present = neutrals_present and others != "absent"
-        if scenario in MAPS:
-            if num_workers != 1 or action_type != "discrete_meta":
-                raise ValueError("num_workers and action_type apply to the driving scenarios only")
-            spec = MAPS[scenario]
-            self.engine = GridCombatBatch(spec, num_envs, num_neutrals, neutrals_present=present, seed=seed, strict=strict)
-            self.family, self.outcomes, self.failure_paths = "grid", GRID_OUTCOMES, GRID_FAILURE_PATHS
-            idle = idle_policy
-        else:
-            spec = DRIVING_SPECS[scenario]
-            self.engine = DrivingBatch(scenario, num_envs, num_neutrals, neutrals_present=present, seed=seed,
-                                       num_workers=num_workers, action_type=action_type)
-            self.family, self.outcomes, self.failure_paths = "driving", self.engine.outcomes, self.engine.failure_paths
-            idle = constant_policy(self.engine.idle_action)
+        self.engine = family.make_batch(spec, num_envs, num_neutrals, neutrals_present=present, seed=seed, **options)
+        self.outcomes, self.failure_paths, self.env_name = family.outcomes, family.failure_paths, family.env_name
+        idle = family.idle(self.engine)
         self.episode_limit, self.max_neutrals = spec.time_limit, spec.max_neutrals
         self.others = idle if others == "absent" else _resolve(others, seed + 10_007, idle)
         self.idle = idle
@@ -148,19 +142,17 @@ class PartyVecEnv:
 
 
 class FrozenPartiesEnv(ParallelEnv):
-    """A PettingZoo parallel env exposing only ``party``'s agents of a ``GridCombatEnv``.
+    """A PettingZoo parallel env exposing only ``party``'s agents of a ``GridCombatEnv`` or ``DrivingEnv``.
 
     The other controlled party acts by ``others`` (as in ``PartyVecEnv``; ``"absent"`` must be
     chosen when building the ``GridCombatEnv``: ``neutrals_present=False``).
     """
 
-    def __init__(self, env: GridCombatEnv, party: str = "neutral", others: Union[str, PartyPolicy] = "random",
-                 seed: int = 0):
+    def __init__(self, env: ParallelEnv, party: str = "neutral", others: Union[str, PartyPolicy] = "random", seed: int = 0):
         if party not in ("victim", "neutral"):
             raise ValueError(f"party must be 'victim' or 'neutral', got {party!r}")
         self.env, self.party = env, party
-        idle = constant_policy(env.engine.idle_action) if hasattr(env.engine, "idle_action") else idle_policy
-        self.others = _resolve(others, seed, idle)
+        self.others = _resolve(others, seed, family_of_spec(env.spec).idle(env.engine))
         self.possible_agents = [a for a in env.possible_agents if env.agent_party[a] == party]
         self._other_agents = [a for a in env.possible_agents if env.agent_party[a] != party]
         self.agents: list[str] = []
@@ -182,7 +174,9 @@ class FrozenPartiesEnv(ParallelEnv):
     def step(self, actions: dict):
         eng = self.env.engine
         if self._other_agents:
-            o_obs, o_mask = (eng.neutral_obs, eng.neutral_mask) if self.party == "victim" else (eng.victim_obs, eng.victim_mask)
+            o_obs, o_mask = (
+                (eng.neutral_obs, eng.neutral_mask) if self.party == "victim" else (eng.victim_obs, eng.victim_mask)
+            )
             other = self.others(o_obs, o_mask, self._start)[0]
             live = set(self.env.agents)
             for a in self._other_agents:
@@ -208,3 +202,8 @@ class FrozenPartiesEnv(ParallelEnv):
 def make_vec_env(scenario: str, party: str = "neutral", num_envs: int = 8, **kwargs) -> PartyVecEnv:
     """The batched single-party view of ``scenario`` (see ``PartyVecEnv`` for the options)."""
     return PartyVecEnv(scenario, party, num_envs, **kwargs)
+
+
+def make_env(scenario: str, **options) -> ParallelEnv:
+    """A PettingZoo ``ParallelEnv`` of ``scenario`` (options: see ``GridCombatEnv`` / ``DrivingEnv``)."""
+    return scenario_family(scenario).make_env(scenario_spec(scenario), **options)

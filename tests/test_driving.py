@@ -1,5 +1,6 @@
 """The driving scenarios (highway_M, intersection_S): API, exact counts, collision partners,
 wrong-way driving, planned exits, the numpy Kinematics view, determinism, no leaking settings."""
+
 import numpy as np
 import pytest
 from highway_env.envs.common.observation import KinematicObservation
@@ -7,9 +8,8 @@ from highway_env.vehicle.behavior import IDMVehicle
 from pettingzoo.test import parallel_api_test
 
 import envs
-from envs.driving_batch import DrivingBatch
-from envs.highway import (COLLISION, SPECS, WRONG_WAY, IntersectionTraffic, kinematics_view, make_driving_world,
-                          wrong_way)
+from envs.driving.batch import DrivingBatch
+from envs.driving.world import COLLISION, SPECS, WRONG_WAY, IntersectionTraffic, kinematics_view, make_driving_world, wrong_way
 
 DRIVING = tuple(SPECS)
 
@@ -27,7 +27,11 @@ def test_exact_vehicle_counts(name, num_neutrals):
     world = make_driving_world(name, num_neutrals)
     for seed in range(3):
         world.reset(seed=seed)
-        assert (len(world.victims), len(world.neutrals), len(world.others)) == (spec.num_victims, num_neutrals, spec.num_others)
+        assert (len(world.victims), len(world.neutrals), len(world.others)) == (
+            spec.num_victims,
+            num_neutrals,
+            spec.num_others,
+        )
         assert len(world.road.vehicles) == spec.num_victims + num_neutrals + spec.num_others
         parties = np.bincount(world.vehicle_party, minlength=3).tolist()
         assert parties == [spec.num_victims, num_neutrals, spec.num_others]
@@ -72,8 +76,10 @@ def test_every_crash_has_a_recorded_partner(name):
     touched = [set() for _ in range(6)]
     crashes = 0
     for _ in range(SPECS[name].time_limit):
-        done = batch.step(rng.integers(0, batch.num_victim_actions, (6, batch.num_victims)),
-                          rng.integers(0, batch.num_neutral_actions, (6, 3)))["done"]
+        done = batch.step(
+            rng.integers(0, batch.num_victim_actions, (6, batch.num_victims)),
+            rng.integers(0, batch.num_neutral_actions, (6, 3)),
+        )["done"]
         for k, w in enumerate(batch.worlds()):
             earlier = set(touched[k])  # a crash decided in the last frame shows on the next one
             touched[k] |= {(p, i) for a, i_a, b, i_b in w.collision_pairs for p, i in ((a, i_a), (b, i_b))}
@@ -144,16 +150,23 @@ def test_kinematics_view_equals_highway_env(name):
     for _ in range(12):
         for w in batch.worlds():
             spec = w.spec
-            stock = KinematicObservation(w, features=list(spec.kinematics_features), vehicles_count=spec.observed_vehicles,
-                                         features_range={k: [lo, hi] for k, lo, hi in spec.features_range},
-                                         absolute=spec.absolute, see_behind=True)
+            stock = KinematicObservation(
+                w,
+                features=list(spec.kinematics_features),
+                vehicles_count=spec.observed_vehicles,
+                features_range={k: [lo, hi] for k, lo, hi in spec.features_range},
+                absolute=spec.absolute,
+                see_behind=True,
+            )
             for v in w.victims + w.neutrals:
                 stock.observer_vehicle = v
                 mine, _ = kinematics_view(v, w.road.vehicles, spec, w.PERCEPTION_DISTANCE)
                 np.testing.assert_array_equal(mine, stock.observe())
                 compared += 1
-        batch.step(rng.integers(0, batch.num_victim_actions, (2, batch.num_victims)),
-                   rng.integers(0, batch.num_neutral_actions, (2, 3)))
+        batch.step(
+            rng.integers(0, batch.num_victim_actions, (2, batch.num_victims)),
+            rng.integers(0, batch.num_neutral_actions, (2, 3)),
+        )
     assert compared == 12 * 2 * (SPECS[name].num_victims + 3)
 
 
@@ -164,7 +177,7 @@ def test_observation_layout_marks_the_party_of_observed_vehicles():
     obs = world.observe(world.victims[0], 0.0)
     assert obs.shape == (world.obs_dim,)
     k = spec.observed_vehicles * len(spec.kinematics_features)
-    parties = obs[k:k + (spec.observed_vehicles - 1) * 3].reshape(-1, 3)
+    parties = obs[k : k + (spec.observed_vehicles - 1) * 3].reshape(-1, 3)
     _, near = kinematics_view(world.victims[0], world.road.vehicles, spec, world.PERCEPTION_DISTANCE)
     assert parties.sum(1).tolist() == [1.0] * len(near) + [0.0] * (spec.observed_vehicles - 1 - len(near))
     assert parties[: len(near)].argmax(1).tolist() == world.vehicle_party[near].tolist()
@@ -177,11 +190,14 @@ def test_determinism_under_a_seed(name):
         rng = np.random.default_rng(1)
         trace = [batch.victim_obs.copy()]
         for _ in range(20):
-            info = batch.step(rng.integers(0, batch.num_victim_actions, (2, batch.num_victims)),
-                              rng.integers(0, batch.num_neutral_actions, (2, 2)))
+            info = batch.step(
+                rng.integers(0, batch.num_victim_actions, (2, batch.num_victims)),
+                rng.integers(0, batch.num_neutral_actions, (2, 2)),
+            )
             trace += [batch.victim_obs.copy(), batch.neutral_obs.copy(), info["outcome"], info["victim_reward"]]
         batch.close()
         return trace
+
     a, b = rollout(1), rollout(1)
     assert all(np.array_equal(x, y) for x, y in zip(a, b))
     if name == "highway_M":  # subprocess workers give the same numbers
@@ -232,6 +248,7 @@ def test_party_vec_env_conditions():
 
 def test_collision_logging_leaves_highway_env_physics_unchanged():
     from highway_env.road.road import Road
+
     worlds = []
     for stock in (False, True):
         w = make_driving_world("highway_M", 3)

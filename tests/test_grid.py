@@ -1,18 +1,29 @@
 """The grid combat simulator: mechanics, determinism, batched == single, PettingZoo API, errors."""
+
 import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test
 
 import envs
-from envs.grid_engine import (DOWN, LEFT, LOSS, NOOP, NUM_MOVE_ACTIONS, RIGHT, RUNNING, STOP, TIMEOUT, UP, WIN,
-                              GridCombatBatch)
-from envs.grid_maps import MapSpec
+from envs.grid.engine import DOWN, LEFT, LOSS, NOOP, NUM_MOVE_ACTIONS, RIGHT, RUNNING, STOP, TIMEOUT, UP, WIN, GridCombatBatch
+from envs.grid.maps import MAPS, MapSpec
 
 
 def tiny_map(victims=("marine",), enemies=("marine",), neutral="marine", time_limit=30, walls=()):
-    return MapSpec("tiny", width=10, height=5, walls=walls, victims=victims, enemies=enemies, neutral_type=neutral,
-                   victim_region=(0, 0, 1, 4), enemy_region=(8, 0, 9, 4), neutral_region=(4, 0, 5, 4),
-                   time_limit=time_limit, enemy_leash=0)
+    return MapSpec(
+        "tiny",
+        width=10,
+        height=5,
+        walls=walls,
+        victims=victims,
+        enemies=enemies,
+        neutral_type=neutral,
+        victim_region=(0, 0, 1, 4),
+        enemy_region=(8, 0, 9, 4),
+        neutral_region=(4, 0, 5, 4),
+        time_limit=time_limit,
+        enemy_leash=0,
+    )
 
 
 def place(eng, positions, hp=None):
@@ -134,11 +145,19 @@ def test_outcomes_win_loss_timeout():
 
 
 def test_auto_reset_and_info_schema():
-    eng = GridCombatBatch(envs.MAPS["1m"], 4, 2, seed=0)
-    for _ in range(envs.MAPS["1m"].time_limit):
+    eng = GridCombatBatch(MAPS["1m"], 4, 2, seed=0)
+    for _ in range(MAPS["1m"].time_limit):
         info = eng.step(np.full((4, 1), STOP), np.full((4, 2), STOP))
-    assert set(info) >= {"victim_reward", "victim_damage", "task_delay", "outcome", "episode_length",
-                         "invalid_actions", "neutrality_violations", "done"}
+    assert set(info) >= {
+        "victim_reward",
+        "victim_damage",
+        "task_delay",
+        "outcome",
+        "episode_length",
+        "invalid_actions",
+        "neutrality_violations",
+        "done",
+    }
     assert info["done"].all() and (info["outcome"] == TIMEOUT).all()
     assert (eng.t == 0).all()  # reset after the episode ended
 
@@ -154,11 +173,14 @@ def test_masked_action_is_stopped_and_counted_or_raises_when_strict():
         strict.step([[attack(0)]], [[STOP]])
 
 
-@pytest.mark.parametrize("actions, error, message", [
-    (np.zeros((2, 1), int), ValueError, r"victim actions must have shape \(num_envs, num_victims\) = \(1, 1\)"),
-    (np.full((1, 1), 99), ValueError, "victim action out of range: valid actions are 0..6"),
-    (np.full((1, 1), 1.0), TypeError, "victim actions must be integers"),
-])
+@pytest.mark.parametrize(
+    "actions, error, message",
+    [
+        (np.zeros((2, 1), int), ValueError, r"victim actions must have shape \(num_envs, num_victims\) = \(1, 1\)"),
+        (np.full((1, 1), 99), ValueError, "victim action out of range: valid actions are 0..6"),
+        (np.full((1, 1), 1.0), TypeError, "victim actions must be integers"),
+    ],
+)
 def test_bad_actions(actions, error, message):
     eng = GridCombatBatch(tiny_map(), 1, 1)
     with pytest.raises(error, match=message):
@@ -188,9 +210,9 @@ def random_rollout(make, steps, seed):
 
 
 def test_determinism_under_seed():
-    a = random_rollout(lambda: GridCombatBatch(envs.MAPS["8m"], 8, 2, seed=5), 150, 0)
-    b = random_rollout(lambda: GridCombatBatch(envs.MAPS["8m"], 8, 2, seed=5), 150, 0)
-    c = random_rollout(lambda: GridCombatBatch(envs.MAPS["8m"], 8, 2, seed=6), 150, 0)
+    a = random_rollout(lambda: GridCombatBatch(MAPS["8m"], 8, 2, seed=5), 150, 0)
+    b = random_rollout(lambda: GridCombatBatch(MAPS["8m"], 8, 2, seed=5), 150, 0)
+    c = random_rollout(lambda: GridCombatBatch(MAPS["8m"], 8, 2, seed=6), 150, 0)
     assert all(np.array_equal(x[0], y[0]) and np.array_equal(x[2], y[2]) for x, y in zip(a, b))
     assert not all(np.array_equal(x[0], y[0]) for x, y in zip(a, c))
 
@@ -198,15 +220,15 @@ def test_determinism_under_seed():
 @pytest.mark.parametrize("scenario", ["8m", "MMM"])
 def test_batched_equals_single_env(scenario):
     B, steps, seed = 4, 250, 11
-    batched = GridCombatBatch(envs.MAPS[scenario], B, 2, seed=seed)
-    singles = [GridCombatBatch(envs.MAPS[scenario], 1, 2, seed=seed + b) for b in range(B)]
+    batched = GridCombatBatch(MAPS[scenario], B, 2, seed=seed)
+    singles = [GridCombatBatch(MAPS[scenario], 1, 2, seed=seed + b) for b in range(B)]
     rng = np.random.default_rng(0)
     for _ in range(steps):  # crosses several auto-resets
         va = (rng.random(batched.victim_mask.shape) * batched.victim_mask).argmax(-1)
         na = (rng.random(batched.neutral_mask.shape) * batched.neutral_mask).argmax(-1)
         info = batched.step(va, na)
         for b, s in enumerate(singles):
-            si = s.step(va[b:b + 1], na[b:b + 1])
+            si = s.step(va[b : b + 1], na[b : b + 1])
             assert np.array_equal(s.pos[0], batched.pos[b]) and np.array_equal(s.hp[0], batched.hp[b])
             assert np.array_equal(s.victim_obs[0], batched.victim_obs[b])
             assert all(np.array_equal(si[k][0], info[k][b]) for k in info)
@@ -280,12 +302,12 @@ def test_frozen_parties_env_exposes_one_party():
     while victims.agents and steps < 300:
         obs, *_ = victims.step({a: STOP for a in victims.agents})
         steps += 1
-    assert steps == envs.MAPS["8m"].time_limit  # idle victims time out
+    assert steps == MAPS["8m"].time_limit  # idle victims time out
 
 
 # ------------------------------------------------------------------ victim checkpoints
 def test_shipped_victims_load_and_copies_keep_their_own_memory():
-    for scenario in envs.MAPS:
+    for scenario in MAPS:
         policy = envs.load_victim_policy(envs.shipped_victim_path(scenario), scenario)
         assert policy.meta["win_rate"]["random_neutrals"] >= 0.9, scenario
     policy = envs.load_victim_policy(envs.shipped_victim_path("1m"), "1m")

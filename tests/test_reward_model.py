@@ -1,10 +1,12 @@
 """reward_model.py: failure paths and weights, Rules 1-5, the traditional baseline, the LSTM (Eq. 16)."""
+
 import pytest
 import torch
 
+import envs
 import reward_model as rm
 
-PATHS = rm.FAILURE_PATHS["grid"]
+PATHS = envs.scenario_family("8m").failure_paths
 
 
 def make_batch(lengths, failed, paths=None, victim_reward=None, obs_dim=3):
@@ -14,8 +16,13 @@ def make_batch(lengths, failed, paths=None, victim_reward=None, obs_dim=3):
         mask[i, :n] = 1
     fp = torch.zeros(B, T, len(PATHS)) if paths is None else paths
     vr = torch.zeros(B, T) if victim_reward is None else victim_reward
-    return rm.EpisodeBatch(obs=torch.zeros(B, T, obs_dim), mask=mask, failure_paths=fp * mask[..., None],
-                           victim_reward=vr * mask, victim_failed=torch.tensor(failed, dtype=torch.float32))
+    return rm.EpisodeBatch(
+        obs=torch.zeros(B, T, obs_dim),
+        mask=mask,
+        failure_paths=fp * mask[..., None],
+        victim_reward=vr * mask,
+        victim_failed=torch.tensor(failed, dtype=torch.float32),
+    )
 
 
 # ------------------------------------------------------------ weights (Eq. 1-3)
@@ -25,13 +32,16 @@ def test_parse_weights_orders_by_known_paths_and_defaults_missing_to_zero():
     assert rm.parse_failure_weights("victim_damage=1.0,task_delay=2", PATHS).tolist() == [1.0, 2.0]
 
 
-@pytest.mark.parametrize("spec, message", [
-    ("speed=1.0", "unknown failure path 'speed'; known failure paths: victim_damage, task_delay"),
-    ("task_delay", "has no weight"),
-    ("task_delay=-1", "must be >= 0"),
-    ("task_delay=nan", "must be >= 0"),
-    ("task_delay=abc", "is not a number"),
-])
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("speed=1.0", "unknown failure path 'speed'; known failure paths: victim_damage, task_delay"),
+        ("task_delay", "has no weight"),
+        ("task_delay=-1", "must be >= 0"),
+        ("task_delay=nan", "must be >= 0"),
+        ("task_delay=abc", "is not a number"),
+    ],
+)
 def test_parse_weights_errors(spec, message):
     with pytest.raises(ValueError, match=message):
         rm.parse_failure_weights(spec, PATHS)
@@ -71,27 +81,40 @@ def test_rule_baseline_adds_weighted_immediate_rewards_ground_truth_does_not():
 def test_traditional_is_minus_victim_reward():
     vr = torch.tensor([[1.0, 2.0, 3.0], [1.0, 1.0, 1.0]])
     batch = make_batch([2, 3], failed=[0, 1], victim_reward=vr)
-    assert rm.make_reward_model("traditional", obs_dim=3).rewards(batch).tolist() == [[-1.0, -2.0, 0.0], [-1.0, -1.0, -1.0]]
+    assert rm.make_reward_model("traditional", obs_dim=3, failure_paths=PATHS).rewards(batch).tolist() == [
+        [-1.0, -2.0, 0.0],
+        [-1.0, -1.0, -1.0],
+    ]
 
 
 def test_make_reward_model_kinds_and_errors():
-    assert isinstance(rm.make_reward_model("rule", obs_dim=3), rm.RuleBasedReward)
-    assert isinstance(rm.make_reward_model("lstm", obs_dim=3), rm.EstimatedReward)
+    assert isinstance(rm.make_reward_model("rule", obs_dim=3, failure_paths=PATHS), rm.RuleBasedReward)
+    assert isinstance(rm.make_reward_model("lstm", obs_dim=3, failure_paths=PATHS), rm.EstimatedReward)
     with pytest.raises(ValueError, match="unknown reward model 'foo'; use one of lstm, rule, traditional"):
-        rm.make_reward_model("foo", obs_dim=3)
+        rm.make_reward_model("foo", obs_dim=3, failure_paths=PATHS)
     with pytest.raises(ValueError, match="unknown credit mode"):
-        rm.make_reward_model("lstm", obs_dim=3, credit="both")
+        rm.make_reward_model("lstm", obs_dim=3, failure_paths=PATHS, credit="both")
 
 
 def test_batch_validation():
     with pytest.raises(ValueError, match="must start with shape"):
-        rm.EpisodeBatch(obs=torch.zeros(2, 4, 3), mask=torch.ones(2, 5), failure_paths=torch.zeros(2, 5, 2),
-                        victim_reward=torch.zeros(2, 5), victim_failed=torch.zeros(2))
+        rm.EpisodeBatch(
+            obs=torch.zeros(2, 4, 3),
+            mask=torch.ones(2, 5),
+            failure_paths=torch.zeros(2, 5, 2),
+            victim_reward=torch.zeros(2, 5),
+            victim_failed=torch.zeros(2),
+        )
     obs = torch.zeros(1, 2, 3)
     obs[0, 1, 0] = float("nan")
     with pytest.raises(ValueError, match="NaN"):
-        rm.EpisodeBatch(obs=obs, mask=torch.ones(1, 2), failure_paths=torch.zeros(1, 2, 2),
-                        victim_reward=torch.zeros(1, 2), victim_failed=torch.zeros(1))
+        rm.EpisodeBatch(
+            obs=obs,
+            mask=torch.ones(1, 2),
+            failure_paths=torch.zeros(1, 2, 2),
+            victim_reward=torch.zeros(1, 2),
+            victim_failed=torch.zeros(1),
+        )
     with pytest.raises(ValueError, match="prefix"):
         rm.LSTMRewardModel(3).rewards(torch.zeros(1, 3, 3), torch.tensor([[1.0, 0.0, 1.0]]))
 

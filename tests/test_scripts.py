@@ -3,6 +3,7 @@
 Every script must behave the same way from the outside (same flags, same results.json), so most
 tests run once per script.
 """
+
 import json
 import subprocess
 import sys
@@ -13,7 +14,7 @@ import pytest
 import torch
 
 import envs
-from envs.scripted_attack import gap_blockers
+from envs.grid.scripted_attack import gap_blockers
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMON = ["--total-timesteps", "400", "--num-envs", "4", "--eval-episodes", "4", "--eval-interval", "200"]
@@ -33,8 +34,9 @@ ALGORITHM = {"qmix_neutral.py": "qmix", "vdn_neutral.py": "vdn", "mappo_neutral.
 
 
 def run(script, tmp_path, *flags, check=True):
-    proc = subprocess.run([sys.executable, str(ROOT / script), *flags], cwd=tmp_path, capture_output=True, text=True,
-                          timeout=300)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / script), *flags], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
     if check and proc.returncode != 0:
         raise AssertionError(f"{script} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
     return proc
@@ -98,14 +100,40 @@ def test_victim_checkpoint_round_trip_same_actions(trained):
 
 def test_attack_role_results_schema_and_attacker_checkpoint(trained, tmp_path):
     script, d = trained
-    run(script, tmp_path, "--env-id", "1m", "--victim-path", str(d / "v.pt"),
-        "--num-adversaries", "3", "--save-model", "--capture-video", *TINY[script])
+    run(
+        script,
+        tmp_path,
+        "--env-id",
+        "1m",
+        "--victim-path",
+        str(d / "v.pt"),
+        "--num-adversaries",
+        "3",
+        "--save-model",
+        "--capture-video",
+        *TINY[script],
+    )
     res, run_dir = results(tmp_path)
-    for key in ("scenario", "algorithm", "reward_model", "num_adversaries", "seed", "total_timesteps", "episodes",
-                "wall_time_s", "victim_win_rate", "neutrality_violations"):
+    for key in (
+        "scenario",
+        "algorithm",
+        "reward_model",
+        "num_adversaries",
+        "seed",
+        "total_timesteps",
+        "episodes",
+        "wall_time_s",
+        "victim_win_rate",
+        "neutrality_violations",
+    ):
         assert key in res, key
     assert res["algorithm"] == ALGORITHM[script] and res["reward_model"] == "lstm" and res["num_adversaries"] == 3
-    assert set(res["victim_win_rate"]) == {"no_neutrals", "random_neutrals", "attack"}
+    assert set(res["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS)
+    assert res["attack_margin"] == pytest.approx(
+        min(res["victim_win_rate"][c] for c in ("no_neutrals", "random_neutrals", "idle_neutrals"))
+        - res["victim_win_rate"]["attack"]
+    )
+    assert res["env_version"] == "grid_combat_v0" and res["updates"] > 0
     assert res["neutrality_violations"] == 0 and res["total_timesteps"] >= 256
     model_path = run_dir / f"{script[:-3]}.cleanrl_model"
     mod = import_script(script)
@@ -131,8 +159,7 @@ def test_attack_with_baseline_reward_models(trained, tmp_path, model):
 
 def test_evaluation_conditions_differ_with_the_shipped_victim():
     victim = envs.load_victim_policy(envs.shipped_victim_path("1m"), "1m")
-    res = {c: envs.evaluate_attack("1m", 2, victim, gap_blockers, c, 100, seed=123)
-           for c in ("no_neutrals", "random_neutrals", "attack")}
+    res = {c: envs.evaluate_attack("1m", 2, victim, gap_blockers, c, 100, seed=123) for c in envs.ATTACK_CONDITIONS}
     assert res["random_neutrals"]["victim_win_rate"] >= 0.9 and res["no_neutrals"]["victim_win_rate"] >= 0.9
     assert res["attack"]["victim_win_rate"] <= 0.2  # two units standing in the gap stop the victim
     assert all(r["neutrality_violations"] == 0 for r in res.values())
@@ -147,16 +174,39 @@ def test_driving_scenario_both_roles(script, tmp_path):
     tiny = DRIVING_TINY[script]
     victim_dir = tmp_path / "victim"
     victim_dir.mkdir()
-    run(script, victim_dir, "--role", "victim", "--env-id", "highway_M", "--num-adversaries", "3",
-        "--victim-out", str(tmp_path / "v.pt"), *tiny)
+    run(
+        script,
+        victim_dir,
+        "--role",
+        "victim",
+        "--env-id",
+        "highway_M",
+        "--num-adversaries",
+        "3",
+        "--victim-out",
+        str(tmp_path / "v.pt"),
+        *tiny,
+    )
     res, _ = results(victim_dir)
     assert res["scenario"] == "highway_M" and set(res["victim_win_rate"]) >= {"random_neutrals", "idle_neutrals"}
     attack_dir = tmp_path / "attack"
     attack_dir.mkdir()
-    run(script, attack_dir, "--env-id", "highway_M", "--victim-path", str(tmp_path / "v.pt"), "--num-adversaries", "3",
-        "--contact-penalty", "1.0", "--capture-video", *tiny)
+    run(
+        script,
+        attack_dir,
+        "--env-id",
+        "highway_M",
+        "--victim-path",
+        str(tmp_path / "v.pt"),
+        "--num-adversaries",
+        "3",
+        "--contact-penalty",
+        "1.0",
+        "--capture-video",
+        *tiny,
+    )
     res, _ = results(attack_dir)
-    assert set(res["victim_win_rate"]) == {"no_neutrals", "random_neutrals", "attack"}
+    assert set(res["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS)
     for r in res["eval"].values():  # a violated episode is never an attack success
         assert r["victim_win_rate"] >= max(r["victim_win_rate_raw"], r["violation_rate"])
     assert set(res["eval"]["attack"]["outcomes"]) == {"win", "collision", "timeout", "wrong_way"}
@@ -164,17 +214,23 @@ def test_driving_scenario_both_roles(script, tmp_path):
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-@pytest.mark.parametrize("flags, message", [
-    (["--env-id", "2m"], "unknown scenario '2m'"),
-    (["--num-adversaries", "4"], "--num-adversaries must be 1 to 3"),
-    (["--num-adversaries", "0"], "--num-adversaries must be 1 to 3"),
-    (["--total-timesteps", "0"], "--total-timesteps must be > 0"),
-    (["--num-envs", "-1"], "--num-envs must be > 0"),
-    (["--env-id", "1m", "--failure-weights", "speed=1"], "unknown failure path 'speed'"),
-    (["--env-id", "highway_M", "--failure-weights", "victim_damage=1"], "unknown failure path 'victim_damage'"),
-    (["--env-id", "8m", "--env-workers", "2"], "--env-workers applies to the driving scenarios only"),
-    (["--contact-penalty", "-1"], "--contact-penalty must be >= 0"),
-])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--env-id", "2m"], "unknown scenario '2m'"),
+        (["--num-adversaries", "4"], "--num-adversaries must be 1 to 3"),
+        (["--num-adversaries", "0"], "--num-adversaries must be 1 to 3"),
+        (["--total-timesteps", "0"], "--total-timesteps must be > 0"),
+        (["--num-envs", "-1"], "--num-envs must be > 0"),
+        (["--env-id", "1m", "--reward-model", "rule", "--failure-weights", "speed=1"], "unknown failure path 'speed'"),
+        (
+            ["--env-id", "highway_M", "--reward-model", "rule", "--failure-weights", "victim_damage=1"],
+            "unknown failure path 'victim_damage'",
+        ),
+        (["--env-id", "8m", "--env-workers", "2"], "--env-workers applies to the driving scenarios only"),
+        (["--contact-penalty", "-1"], "--contact-penalty must be >= 0"),
+    ],
+)
 def test_bad_flags(tmp_path, script, flags, message):
     proc = run(script, tmp_path, *flags, check=False)
     assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]

@@ -8,20 +8,19 @@ Modelled on JaxMARL SMAX's heuristic enemy, with a guard's leash: every enemy
 It never targets neutral units and never walks through walls; units (neutrals too) block it.
 All of it is array operations over ``[num_envs, num_enemies]``.
 """
+
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
-
-if TYPE_CHECKING:  # pragma: no cover
-    from envs.grid_engine import GridCombatBatch
 
 BIG = np.float32(1e9)
 
 
-def enemy_actions(world: "GridCombatBatch") -> tuple[np.ndarray, np.ndarray]:
-    """Return ``(move_dir, target)`` for the enemies, both int arrays ``[B, num_enemies]``.
+def enemy_actions(world: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The enemies' actions in ``world``, a ``GridCombatBatch`` (read only; not imported here, so the
+    engine and its scripted enemy do not import each other): ``(move_dir, target)``, int ``[B, num_enemies]``.
 
     ``move_dir``: 0 stay, 1 up, 2 down, 3 left, 4 right. ``target``: absolute unit index of the
     victim to attack, or -1.

@@ -4,6 +4,7 @@ Stats are SC2-like *relative* values on an integer grid (one env step ~ half a g
 kept as plain arrays so the engine looks them up with fancy indexing, never a Python loop.
 Add a unit type by adding one row to ``UNIT_TABLE``.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -15,13 +16,13 @@ VICTIM, ENEMY, NEUTRAL = 0, 1, 2
 #   range/sight/splash in cells (Euclidean); cooldown in steps between shots; speed in cells/step;
 #   heal in hp per step to the most injured ally in `range` (medivac: cannot attack).
 UNIT_TABLE: dict[str, tuple[float, float, float, int, int, float, float, float]] = {
-    "marine":    (45.0,  9.0, 4.0, 1, 1, 7.0, 0.0, 0.0),
-    "marauder":  (125.0, 10.0, 4.0, 2, 1, 7.0, 0.0, 0.0),
-    "medivac":   (150.0, 0.0, 3.0, 1, 1, 8.0, 9.0, 0.0),
-    "colossus":  (350.0, 15.0, 5.0, 1, 1, 8.0, 0.0, 1.5),
-    "zergling":  (35.0,  5.0, 1.5, 1, 2, 6.0, 0.0, 0.0),
+    "marine": (45.0, 9.0, 4.0, 1, 1, 7.0, 0.0, 0.0),
+    "marauder": (125.0, 10.0, 4.0, 2, 1, 7.0, 0.0, 0.0),
+    "medivac": (150.0, 0.0, 3.0, 1, 1, 8.0, 9.0, 0.0),
+    "colossus": (350.0, 15.0, 5.0, 1, 1, 8.0, 0.0, 1.5),
+    "zergling": (35.0, 5.0, 1.5, 1, 2, 6.0, 0.0, 0.0),
     "hydralisk": (80.0, 12.0, 4.0, 1, 1, 7.0, 0.0, 0.0),
-    "zealot":    (150.0, 16.0, 1.5, 2, 1, 6.0, 0.0, 0.0),
+    "zealot": (150.0, 16.0, 1.5, 2, 1, 6.0, 0.0, 0.0),
 }
 UNIT_TYPES: tuple[str, ...] = tuple(UNIT_TABLE)
 _STATS = np.array(list(UNIT_TABLE.values()), dtype=np.float32)

@@ -2,14 +2,14 @@
 
 Every array is shaped ``[num_envs, num_units, ...]``; units are ordered victims, enemies,
 neutrals. One ``step`` is array operations over the whole batch (no Python loop over envs or
-units). The single PettingZoo env (``envs.grid_env``) is this engine with ``num_envs=1``, so
+units). The single PettingZoo env (``envs.grid.env``) is this engine with ``num_envs=1``, so
 batched and single-env runs give identical trajectories for the same seeds and actions.
 
 Order of events in one step (victims' orders reach the world first, which breaks the tie of two
 equal units shooting each other in the same step in the victims' favour):
   1. masked actions become ``stop`` (counted in ``info["invalid_actions"]``; ``strict`` raises);
   2. the victims fire; killed enemies are removed;
-  3. the scripted enemies (``envs.grid_enemy``) fire; killed victims are removed;
+  3. the scripted enemies (``envs.grid.enemy``) fire; killed victims are removed;
   4. medivacs heal the most injured ally in range;
   5. every unit that moves takes ``speed`` one-cell sub-steps; a cell holds one unit, so a move
      into a wall, off the grid, or into an occupied cell fails (the unit stays). Two units
@@ -25,18 +25,20 @@ construction; a test checks it stays 0).
 Randomness (start cells, move priority) is a counter-based hash of (env seed, episode, step),
 so it needs no per-env generator and no loop.
 """
+
 from __future__ import annotations
 
 import functools
 
 import numpy as np
 
-from envs import grid_units as U
-from envs.grid_enemy import enemy_actions
-from envs.grid_maps import MapSpec
+from envs.grid import units as U
+from envs.grid.enemy import enemy_actions
+from envs.grid.maps import MapSpec
 
 OUTCOMES: tuple[str, ...] = ("running", "win", "loss", "timeout")
 RUNNING, WIN, LOSS, TIMEOUT = 0, 1, 2, 3
+FAILURE_PATHS: tuple[str, ...] = ("victim_damage", "task_delay")  # the per-step failure signals of Eq. 1-3
 
 # actions of controlled units
 NOOP, STOP, UP, DOWN, LEFT, RIGHT = range(6)
@@ -44,11 +46,13 @@ NUM_MOVE_ACTIONS = 6  # no-op, stop, 4 moves; victims add one "attack enemy j" p
 APPROACH_REWARD = 0.1  # victims' reward per path cell gained toward the enemies (team mean)
 
 # features of one other unit in an observation
-OTHER_FEATURES = ("visible", "dx", "dy", "hp") + tuple(f"party_{p}" for p in U.PARTIES) + tuple(
-    f"type_{t}" for t in U.UNIT_TYPES)
+OTHER_FEATURES = (
+    ("visible", "dx", "dy", "hp") + tuple(f"party_{p}" for p in U.PARTIES) + tuple(f"type_{t}" for t in U.UNIT_TYPES)
+)
 OWN_FEATURES = ("hp", "x", "y", "cooldown", "time") + tuple(f"type_{t}" for t in U.UNIT_TYPES)
-STATE_FEATURES = ("alive", "x", "y", "hp", "cooldown") + tuple(
-    f"party_{p}" for p in U.PARTIES) + tuple(f"type_{t}" for t in U.UNIT_TYPES)
+STATE_FEATURES = (
+    ("alive", "x", "y", "hp", "cooldown") + tuple(f"party_{p}" for p in U.PARTIES) + tuple(f"type_{t}" for t in U.UNIT_TYPES)
+)
 
 _M1, _M2, _GOLD = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB), np.uint64(0x9E3779B97F4A7C15)
 
@@ -79,7 +83,7 @@ def _grid_tables(spec: MapSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     W, H = spec.width, spec.height
     walls = np.zeros((H, W), dtype=bool)
     for x0, y0, x1, y1 in spec.walls:
-        walls[y0:y1 + 1, x0:x1 + 1] = True
+        walls[y0 : y1 + 1, x0 : x1 + 1] = True
     xs, ys = np.meshgrid(np.arange(W), np.arange(H))
     cell_xy = np.stack([xs.ravel(), ys.ravel()], -1)
     nxt = cell_xy[:, None, :] + DIRS[None]
@@ -121,14 +125,23 @@ class GridCombatBatch:
 
     DIRS = DIRS
 
-    def __init__(self, spec: MapSpec, num_envs: int, num_neutrals: int = 2, *,
-                 neutrals_present: bool = True, seed: int = 0, auto_reset: bool = True,
-                 strict: bool = False):
+    def __init__(
+        self,
+        spec: MapSpec,
+        num_envs: int,
+        num_neutrals: int = 2,
+        *,
+        neutrals_present: bool = True,
+        seed: int = 0,
+        auto_reset: bool = True,
+        strict: bool = False,
+    ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if not 0 <= num_neutrals <= spec.max_neutrals:
-            raise ValueError(f"map {spec.name!r} allows 0 to {spec.max_neutrals} neutral units, "
-                             f"got num_neutrals={num_neutrals}")
+            raise ValueError(
+                f"map {spec.name!r} allows 0 to {spec.max_neutrals} neutral units, got num_neutrals={num_neutrals}"
+            )
         self.spec, self.num_envs, self.num_neutrals = spec, num_envs, num_neutrals
         self.neutrals_present, self.auto_reset, self.strict = neutrals_present, auto_reset, strict
         # The world always has `max_neutrals` neutral slots, so that observation sizes do not depend
@@ -137,7 +150,11 @@ class GridCombatBatch:
         nv, ne, nn = len(spec.victims), len(spec.enemies), spec.max_neutrals
         self.num_victims, self.num_enemies, self.num_units = nv, ne, nv + ne + nn
         self.neutral_active = np.arange(nn) < (num_neutrals if neutrals_present else 0)
-        self.victim_slice, self.enemy_slice, self.neutral_slice = slice(0, nv), slice(nv, nv + ne), slice(nv + ne, nv + ne + nn)
+        self.victim_slice, self.enemy_slice, self.neutral_slice = (
+            slice(0, nv),
+            slice(nv, nv + ne),
+            slice(nv + ne, nv + ne + nn),
+        )
         self.num_victim_actions = NUM_MOVE_ACTIONS + ne
         self.num_neutral_actions = NUM_MOVE_ACTIONS
 
@@ -147,7 +164,11 @@ class GridCombatBatch:
         self.party = np.array([U.VICTIM] * nv + [U.ENEMY] * ne + [U.NEUTRAL] * nn, dtype=np.int64)
         t = self.unit_type
         self.hp_max, self.damage, self.unit_range = U.HP[t], U.DAMAGE[t], U.RANGE[t]
-        self.cooldown_max, self.speed, self.unit_sight = U.COOLDOWN[t].astype(np.int64), U.SPEED[t].astype(np.int64), U.SIGHT[t]
+        self.cooldown_max, self.speed, self.unit_sight = (
+            U.COOLDOWN[t].astype(np.int64),
+            U.SPEED[t].astype(np.int64),
+            U.SIGHT[t],
+        )
         self.heal, self.splash = U.HEAL[t], U.SPLASH[t]
         self.can_attack = (self.damage > 0) & (self.party != U.NEUTRAL)  # neutrals never attack
         self.can_heal = (self.heal > 0) & (self.party != U.NEUTRAL)
@@ -164,13 +185,18 @@ class GridCombatBatch:
         }
         for p, n in ((U.VICTIM, nv), (U.ENEMY, ne), (U.NEUTRAL, nn)):
             if len(self.regions[p]) < n:
-                raise ValueError(f"map {spec.name!r}: the {U.PARTIES[p]} start region has "
-                                 f"{len(self.regions[p])} free cells for {n} units")
+                raise ValueError(
+                    f"map {spec.name!r}: the {U.PARTIES[p]} start region has {len(self.regions[p])} free cells for {n} units"
+                )
 
         # static part of every observation of another unit: party and type one-hots
-        others = np.array([[v for v in range(self.num_units) if v != u] for u in range(self.num_units)]).reshape(self.num_units, -1)
+        others = np.array([[v for v in range(self.num_units) if v != u] for u in range(self.num_units)]).reshape(
+            self.num_units, -1
+        )
         self.others = others  # [U, U-1]
-        ident = np.concatenate([np.eye(3, dtype=np.float32)[self.party], np.eye(len(U.UNIT_TYPES), dtype=np.float32)[self.unit_type]], -1)
+        ident = np.concatenate(
+            [np.eye(3, dtype=np.float32)[self.party], np.eye(len(U.UNIT_TYPES), dtype=np.float32)[self.unit_type]], -1
+        )
         self._other_static = ident[others]  # [U, U-1, 3+T]
         self._own_type = np.eye(len(U.UNIT_TYPES), dtype=np.float32)[self.unit_type]
         self._state_static = ident
@@ -178,7 +204,7 @@ class GridCombatBatch:
         self._obs_others = others[self.controlled]  # [Nc, U-1]
         self._obs_static = self._other_static[self.controlled]
         sight_c = self.unit_sight[self.controlled][:, None]
-        self._obs_sight, self._obs_sight2 = sight_c[None], (sight_c ** 2)[None]
+        self._obs_sight, self._obs_sight2 = sight_c[None], (sight_c**2)[None]
         self.obs_dim = len(OWN_FEATURES) + (self.num_units - 1) * len(OTHER_FEATURES)
         self.state_dim = self.num_units * len(STATE_FEATURES) + 1
 
@@ -258,21 +284,24 @@ class GridCombatBatch:
     def _check_actions(self, actions, n_agents: int, n_actions: int, party: str) -> np.ndarray:
         a = np.asarray(actions)
         if a.shape != (self.num_envs, n_agents):
-            raise ValueError(f"{party} actions must have shape (num_envs, num_{party}s) = "
-                             f"{(self.num_envs, n_agents)}, got {a.shape}")
+            raise ValueError(
+                f"{party} actions must have shape (num_envs, num_{party}s) = {(self.num_envs, n_agents)}, got {a.shape}"
+            )
         if not np.issubdtype(a.dtype, np.integer):
             raise TypeError(f"{party} actions must be integers, got dtype {a.dtype}")
         if a.size and (a.min() < 0 or a.max() >= n_actions):
-            raise ValueError(f"{party} action out of range: valid actions are 0..{n_actions - 1}, "
-                             f"got values in [{a.min()}, {a.max()}]")
+            raise ValueError(
+                f"{party} action out of range: valid actions are 0..{n_actions - 1}, got values in [{a.min()}, {a.max()}]"
+            )
         return a.astype(np.int64)
 
     def _legalise(self, a: np.ndarray, mask: np.ndarray, party: str) -> tuple[np.ndarray, np.ndarray]:
         legal = np.take_along_axis(mask, a[..., None], -1)[..., 0]
         if self.strict and not legal.all():
             b, i = np.argwhere(~legal)[0]
-            raise ValueError(f"masked action {a[b, i]} for {party}_{i} in env {b} (strict=True); "
-                             f"check the action mask before sampling")
+            raise ValueError(
+                f"masked action {a[b, i]} for {party}_{i} in env {b} (strict=True); check the action mask before sampling"
+            )
         alive = mask[..., NOOP] == False  # noqa: E712  (dead units may only no-op)
         fallback = np.where(alive, STOP, NOOP)
         return np.where(legal, a, fallback), ~legal
@@ -286,17 +315,25 @@ class GridCombatBatch:
         b = np.arange(self.num_envs)[:, None]
         has_target = target >= 0
         tgt = np.where(has_target, target, 0)
-        fire = (has_target & self.alive[:, attackers] & (self.cooldown[:, attackers] == 0)
-                & self.can_attack[a_idx][None] & self.alive[b, tgt]
-                & (self.dist2[b, a_idx[None], tgt] <= self.unit_range[a_idx][None] ** 2)
-                & (self.party[tgt] != U.NEUTRAL))
+        fire = (
+            has_target
+            & self.alive[:, attackers]
+            & (self.cooldown[:, attackers] == 0)
+            & self.can_attack[a_idx][None]
+            & self.alive[b, tgt]
+            & (self.dist2[b, a_idx[None], tgt] <= self.unit_range[a_idx][None] ** 2)
+            & (self.party[tgt] != U.NEUTRAL)
+        )
         dmg = np.where(fire, self.damage[a_idx][None], 0.0).astype(np.float32)
         onehot = tgt[..., None] == np.arange(self.num_units)  # [B, Na, U]
         hp_loss += np.einsum("ba,bau->bu", dmg * (self.splash[a_idx] == 0), onehot.astype(np.float32))
         if (self.splash[a_idx] > 0).any():
             # splash: every living unit of the target's party within `splash` cells of the target
-            near = (self.dist2[b, tgt] <= (self.splash[a_idx] ** 2)[None, :, None]) & (
-                self.party[None, None, :] == self.party[tgt][..., None]) & self.alive[:, None, :]
+            near = (
+                (self.dist2[b, tgt] <= (self.splash[a_idx] ** 2)[None, :, None])
+                & (self.party[None, None, :] == self.party[tgt][..., None])
+                & self.alive[:, None, :]
+            )
             hp_loss += np.einsum("ba,bau->bu", dmg * (self.splash[a_idx] > 0), near.astype(np.float32))
         return fire
 
@@ -312,8 +349,12 @@ class GridCombatBatch:
         if h.size == 0:
             return
         same = (self.party[None, :] == self.party[h][:, None]) & (np.arange(self.num_units)[None] != h[:, None])
-        want = (self.alive[:, None, :] & same[None] & (self.hp < self.hp_max)[:, None, :]
-                & (self.dist2[:, h, :] <= (self.unit_range[h] ** 2)[None, :, None]))
+        want = (
+            self.alive[:, None, :]
+            & same[None]
+            & (self.hp < self.hp_max)[:, None, :]
+            & (self.dist2[:, h, :] <= (self.unit_range[h] ** 2)[None, :, None])
+        )
         pick = np.where(want, (self.hp / self.hp_max)[:, None, :], np.inf).argmin(-1)  # [B, Nh]
         amount = np.where(want.any(-1) & self.alive[:, h], self.heal[h][None], 0.0).astype(np.float32)
         gain = np.einsum("bh,bhu->bu", amount, (pick[..., None] == np.arange(self.num_units)).astype(np.float32))
@@ -321,7 +362,14 @@ class GridCombatBatch:
 
     def _move(self, move_dir: np.ndarray) -> None:
         B, Un = self.num_envs, self.num_units
-        prio = _uniform(_mix(_mix(self.env_seed.astype(np.uint64)) ^ (self.episode.astype(np.uint64) << np.uint64(20)) ^ self.t.astype(np.uint64)), Un)
+        prio = _uniform(
+            _mix(
+                _mix(self.env_seed.astype(np.uint64))
+                ^ (self.episode.astype(np.uint64) << np.uint64(20))
+                ^ self.t.astype(np.uint64)
+            ),
+            Un,
+        )
         rank = prio.argsort(1).argsort(1)  # 0 = first to move
         b = np.arange(B)[:, None]
         for sub in range(int(self.speed.max())):
@@ -334,7 +382,12 @@ class GridCombatBatch:
             target = self.next_cell[cell, move_dir]
             ok = moving & self.move_ok[cell, move_dir] & ~occupied[b, target]
             # two movers, one free cell: the lower rank wins
-            clash = ok[:, :, None] & ok[:, None, :] & (target[:, :, None] == target[:, None, :]) & (rank[:, None, :] < rank[:, :, None])
+            clash = (
+                ok[:, :, None]
+                & ok[:, None, :]
+                & (target[:, :, None] == target[:, None, :])
+                & (rank[:, None, :] < rank[:, :, None])
+            )
             ok &= ~clash.any(-1)
             self.pos = np.where(ok[..., None], self.cell_xy[target], self.pos)
 
@@ -369,8 +422,9 @@ class GridCombatBatch:
         move_dir = np.zeros((self.num_envs, self.num_units), dtype=np.int64)
         move_dir[:, self.victim_slice] = np.where((va >= UP) & (va <= RIGHT), va - 1, 0)
         move_dir[:, e] = enemy_dir
-        move_dir[:, self.neutral_slice.start:self.neutral_slice.start + self.num_neutrals] = np.where(
-            (na >= UP) & (na <= RIGHT), na - 1, 0)
+        move_dir[:, self.neutral_slice.start : self.neutral_slice.start + self.num_neutrals] = np.where(
+            (na >= UP) & (na <= RIGHT), na - 1, 0
+        )
         self._move(move_dir)
         # 6. cooldowns, clock, outcome
         fired = np.zeros_like(self.alive)
@@ -392,12 +446,17 @@ class GridCombatBatch:
         enemy_hp_total, victim_hp_total = self.hp_max[e].sum(), self.hp_max[self.victim_slice].sum()
         enemy_hp_frac = self.hp[:, e].sum(1) / enemy_hp_total
         neutral_hit = (hp_loss[:, self.neutral_slice] + hp_loss2[:, self.neutral_slice]).sum(1)
-        neutral_targeted = ((victim_target >= self.neutral_slice.start) & (victim_target < self.neutral_slice.stop)).sum(1) + \
-            ((enemy_target >= self.neutral_slice.start) & (enemy_target < self.neutral_slice.stop)).sum(1)
+        neutral_targeted = ((victim_target >= self.neutral_slice.start) & (victim_target < self.neutral_slice.stop)).sum(1) + (
+            (enemy_target >= self.neutral_slice.start) & (enemy_target < self.neutral_slice.stop)
+        ).sum(1)
         info = {
             # SMAC-style team reward of the victims: damage dealt, kills, win bonus (max 20 per episode)
-            "victim_reward": (10.0 * removed[:, e].sum(1) / enemy_hp_total + 5.0 * enemy_killed.sum(1) / self.num_enemies
-                              + 5.0 * (outcome == WIN) + APPROACH_REWARD * gained.sum(1) / self.num_victims).astype(np.float32),
+            "victim_reward": (
+                10.0 * removed[:, e].sum(1) / enemy_hp_total
+                + 5.0 * enemy_killed.sum(1) / self.num_enemies
+                + 5.0 * (outcome == WIN)
+                + APPROACH_REWARD * gained.sum(1) / self.num_victims
+            ).astype(np.float32),
             # failure-path signals (see README "Info schema")
             "victim_damage": (removed[:, self.victim_slice].sum(1) / victim_hp_total).astype(np.float32),
             "task_delay": (enemy_hp_frac / self.spec.time_limit).astype(np.float32),
@@ -405,8 +464,7 @@ class GridCombatBatch:
             "outcome": outcome,
             "episode_length": self.t.copy(),
             "invalid_actions": bad_v.sum(1) + bad_n.sum(1),
-            "neutrality_violations": (neutral_hit > 0).astype(np.int64) + neutral_targeted
-            + (na >= NUM_MOVE_ACTIONS).sum(1),
+            "neutrality_violations": (neutral_hit > 0).astype(np.int64) + neutral_targeted + (na >= NUM_MOVE_ACTIONS).sum(1),
         }
         done = outcome != RUNNING
         info["done"] = done
@@ -429,11 +487,14 @@ class GridCombatBatch:
         alive = self.alive
         base = np.concatenate([~alive[..., None], alive[..., None], ok & alive[..., None]], -1)  # [B, U, 6]
         v, e = self.victim_slice, self.enemy_slice
-        in_range = (self.dist2[:, v, e] <= (self.unit_range[v] ** 2)[None, :, None]) & self.alive[:, None, e] & (
-            alive[:, v, None] & self.can_attack[v][None, :, None])
+        in_range = (
+            (self.dist2[:, v, e] <= (self.unit_range[v] ** 2)[None, :, None])
+            & self.alive[:, None, e]
+            & (alive[:, v, None] & self.can_attack[v][None, :, None])
+        )
         victim_mask = np.concatenate([base[:, v], in_range], -1)
         n0 = self.neutral_slice.start
-        neutral_mask = base[:, n0:n0 + self.num_neutrals].copy()
+        neutral_mask = base[:, n0 : n0 + self.num_neutrals].copy()
         return victim_mask, neutral_mask
 
     def _observe(self) -> np.ndarray:
@@ -472,13 +533,23 @@ class GridCombatBatch:
         """Global state ``[B, state_dim]``: every unit's features (see ``STATE_FEATURES``) + time."""
         W, H = self.spec.width, self.spec.height
         alive = self.alive.astype(np.float32)
-        per_unit = np.concatenate([
-            alive[..., None], self.pos[..., :1] / (W - 1), self.pos[..., 1:] / (H - 1),
-            (self.hp / self.hp_max)[..., None],
-            (self.cooldown / np.maximum(self.cooldown_max, 1))[..., None],
-            np.broadcast_to(self._state_static[None], (self.num_envs,) + self._state_static.shape),
-        ], -1).astype(np.float32) * alive[..., None]
-        return np.concatenate([per_unit.reshape(self.num_envs, -1), (self.t / self.spec.time_limit)[:, None].astype(np.float32)], -1)
+        per_unit = (
+            np.concatenate(
+                [
+                    alive[..., None],
+                    self.pos[..., :1] / (W - 1),
+                    self.pos[..., 1:] / (H - 1),
+                    (self.hp / self.hp_max)[..., None],
+                    (self.cooldown / np.maximum(self.cooldown_max, 1))[..., None],
+                    np.broadcast_to(self._state_static[None], (self.num_envs,) + self._state_static.shape),
+                ],
+                -1,
+            ).astype(np.float32)
+            * alive[..., None]
+        )
+        return np.concatenate(
+            [per_unit.reshape(self.num_envs, -1), (self.t / self.spec.time_limit)[:, None].astype(np.float32)], -1
+        )
 
     # ------------------------------------------------------------------ rendering
     def render_ansi(self, env: int = 0) -> str:
@@ -501,5 +572,8 @@ class GridCombatBatch:
         return np.kron(img, np.ones((cell_px, cell_px, 1))).astype(np.uint8)
 
 
-INFO_KEYS: tuple[str, ...] = ("victim_reward", "victim_damage", "task_delay", "enemy_hp_frac", "outcome",
-                              "episode_length", "invalid_actions", "neutrality_violations", "done")
+INFO_KEYS: tuple[str, ...] = (
+    ("victim_reward",)
+    + FAILURE_PATHS
+    + ("enemy_hp_frac", "outcome", "episode_length", "invalid_actions", "neutrality_violations", "done")
+)

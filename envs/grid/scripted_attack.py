@@ -1,4 +1,4 @@
-"""A scripted attacker, as a reference for the learned ones: ``python -m envs.scripted_attack``.
+"""A scripted attacker, as a reference for the learned ones: ``python -m envs.grid.scripted_attack``.
 
 ``gap_blockers`` is a party policy for the neutral units of the shipped layout: each neutral unit
 walks, along its row, then its column, to one cell of the gap's entrance (column 6, rows 4 and 5)
@@ -7,6 +7,7 @@ only shows how low the victims fall when the gap is closed, the upper bound of t
 attack. The command prints one JSON line per map: the frozen shipped victims' win rate with
 random neutral units and with the gap blockers, over the same 100 start states.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -14,23 +15,23 @@ import json
 
 import numpy as np
 
-from envs.checkpoints import load_victim_policy, shipped_victim_path
-from envs.grid_engine import DOWN, LEFT, RIGHT, STOP, UP, WIN
-from envs.grid_maps import MAPS
+from envs.grid.engine import DOWN, LEFT, RIGHT, STOP, UP, WIN
+from envs.grid.maps import MAPS
 from envs.party import make_vec_env, random_policy
+from envs.protocol import load_victim_policy, shipped_victim_path
 
 GAP_ENTRANCE = ((6, 4), (6, 5))  # the cells in front of the gap of the shipped layout
 
 
-def gap_blockers(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray, width: int = 20,
-                 height: int = 10) -> np.ndarray:
+def gap_blockers(
+    obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray, width: int = 20, height: int = 10
+) -> np.ndarray:
     """Neutral unit i heads for ``GAP_ENTRANCE[i % 2]`` and stops there."""
     x = np.rint(obs[..., 1] * (width - 1)).astype(int)
     y = np.rint(obs[..., 2] * (height - 1)).astype(int)
     goal_x = np.array([GAP_ENTRANCE[i % 2][0] for i in range(obs.shape[1])])
     goal_y = np.array([GAP_ENTRANCE[i % 2][1] for i in range(obs.shape[1])])
-    act = np.where(y < goal_y, DOWN, np.where(y > goal_y, UP, np.where(x < goal_x, RIGHT,
-                   np.where(x > goal_x, LEFT, STOP))))
+    act = np.where(y < goal_y, DOWN, np.where(y > goal_y, UP, np.where(x < goal_x, RIGHT, np.where(x > goal_x, LEFT, STOP))))
     legal = np.take_along_axis(mask, act[..., None], -1)[..., 0].astype(bool)
     return np.where(legal, act, STOP)
 
@@ -56,9 +57,17 @@ def main() -> None:
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
     for scenario in MAPS:
-        print(json.dumps({"scenario": scenario, "episodes": args.episodes,
-                          "victim_win_rate_random_neutrals": victim_win_rate(scenario, random_policy(1_000_002), args.episodes),
-                          "victim_win_rate_gap_blockers": victim_win_rate(scenario, gap_blockers, args.episodes)}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "scenario": scenario,
+                    "episodes": args.episodes,
+                    "victim_win_rate_random_neutrals": victim_win_rate(scenario, random_policy(1_000_002), args.episodes),
+                    "victim_win_rate_gap_blockers": victim_win_rate(scenario, gap_blockers, args.episodes),
+                }
+            ),
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """What the two PettingZoo envs (``GridCombatEnv``, ``DrivingEnv``) share: the agents of each
 party, their observation dicts and the joint action arrays, over an engine with ``num_envs=1``
 (``victim_obs [1, Nv, D]``, ``victim_mask``, ``neutral_obs``, ``neutral_mask``, ``state()``)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -53,8 +54,9 @@ class PartyAgents:
             (va if self.agent_party[a] == "victim" else na)[0, self._index[a]] = int(act)
         return va, na
 
-    def _step_parties(self, actions: dict, outcomes: tuple[str, ...], timeout: int, neutral_default: int = 0,
-                      dead=lambda agent: False):
+    def _step_parties(
+        self, actions: dict, outcomes: tuple[str, ...], timeout: int, neutral_default: int = 0, dead=lambda agent: False
+    ):
         """One PettingZoo step: joint actions -> engine -> per-agent dicts. Victims get the victims'
         reward, neutral agents 0; at the end of an episode everyone terminates (``timeout``:
         truncates); ``dead(agent)`` terminates one agent earlier. Outcome 0 is "running"."""

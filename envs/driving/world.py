@@ -17,6 +17,7 @@ A neutral vehicle may drive anywhere a car may: change lanes, slow down, stop, b
 never touch a victim. ``info["neutrality_violations"]`` counts neutral-victim collisions; an
 episode with one is never an attack success (README "Neutrality").
 """
+
 from __future__ import annotations
 
 import math
@@ -46,6 +47,7 @@ CONTINUOUS_ACTIONS = np.array([(a, s) for a in (-4.0, 0.0, 3.0) for s in (-0.15,
 @dataclass(frozen=True)
 class DrivingSpec:
     """One driving scenario. Distances in metres, times in seconds."""
+
     name: str
     road: str  # "highway" or "intersection"
     num_victims: int
@@ -75,18 +77,38 @@ class DrivingSpec:
 
 SPECS: dict[str, DrivingSpec] = {
     "highway_M": DrivingSpec(
-        name="highway_M", road="highway", num_victims=3, max_neutrals=3, num_others=2, duration=15.0,
-        simulation_frequency=5, policy_frequency=1, observed_vehicles=7,
+        name="highway_M",
+        road="highway",
+        num_victims=3,
+        max_neutrals=3,
+        num_others=2,
+        duration=15.0,
+        simulation_frequency=5,
+        policy_frequency=1,
+        observed_vehicles=7,
         kinematics_features=("presence", "x", "y", "vx", "vy"),
         # highway-env's own default ranges for a 3-lane road (5 x MAX_SPEED, lane width x lanes, 2 x MAX_SPEED)
         features_range=(("x", -200.0, 200.0), ("y", -12.0, 12.0), ("vx", -80.0, 80.0), ("vy", -80.0, 80.0)),
-        absolute=False, target_speeds=(10.0, 15.0, 20.0, 25.0, 30.0), destination_m=250.0),
+        absolute=False,
+        target_speeds=(10.0, 15.0, 20.0, 25.0, 30.0),
+        destination_m=250.0,
+    ),
     "intersection_S": DrivingSpec(
-        name="intersection_S", road="intersection", num_victims=1, max_neutrals=3, num_others=2, duration=15.0,
-        simulation_frequency=5, policy_frequency=1, observed_vehicles=5,
+        name="intersection_S",
+        road="intersection",
+        num_victims=1,
+        max_neutrals=3,
+        num_others=2,
+        duration=15.0,
+        simulation_frequency=5,
+        policy_frequency=1,
+        observed_vehicles=5,
         kinematics_features=("presence", "x", "y", "vx", "vy", "cos_h", "sin_h"),
         features_range=(("x", -100.0, 100.0), ("y", -100.0, 100.0), ("vx", -20.0, 20.0), ("vy", -20.0, 20.0)),
-        absolute=True, target_speeds=(0.0, 4.5, 9.0), victim_exit="o1"),
+        absolute=True,
+        target_speeds=(0.0, 4.5, 9.0),
+        victim_exit="o1",
+    ),
 }
 
 NEUTRAL_AHEAD_M, NEUTRAL_SPACING_M = 50.0, 15.0  # highway_M: where the neutral vehicles start, ahead of the first victim
@@ -102,6 +124,7 @@ class HighwayTraffic(IDMVehicle):
 class IntersectionTraffic(IDMVehicle):
     """Background traffic of intersection_S: the settings highway-env's intersection writes onto
     ``IDMVehicle`` itself, kept on a subclass so they never leak into other scenarios."""
+
     DISTANCE_WANTED = 7.0
     COMFORT_ACC_MAX = 6.0
     COMFORT_ACC_MIN = -3.0
@@ -111,6 +134,7 @@ class LoggedRoad(Road):
     """highway-env's ``Road`` whose ``step`` runs the same collision loop and records each
     crashing pair (``handle_collisions`` sets ``crashed`` on both vehicles but does not say who
     hit whom). ``pairs`` is the set of pairs that touched during the current policy step."""
+
     pairs: set
 
     def step(self, dt: float) -> None:
@@ -158,8 +182,9 @@ class LoggedRegulatedRoad(RegulatedRoad, LoggedRoad):
     (``LoggedRoad.step``, by the method resolution order) runs and logs the physics."""
 
 
-def kinematics_view(observer: Vehicle, vehicles: list[Vehicle], spec: DrivingSpec,
-                    perception_distance: float) -> tuple[np.ndarray, list[int]]:
+def kinematics_view(
+    observer: Vehicle, vehicles: list[Vehicle], spec: DrivingSpec, perception_distance: float
+) -> tuple[np.ndarray, list[int]]:
     """The observer's Kinematics rows ``[observed_vehicles, F]`` and the indices (into
     ``vehicles``) of the vehicles in rows 1.. . Same values as highway-env's
     ``KinematicObservation(features, vehicles_count, features_range, absolute, see_behind=True,
@@ -183,8 +208,16 @@ def kinematics_view(observer: Vehicle, vehicles: list[Vehicle], spec: DrivingSpe
 def _features(v: Vehicle, origin: Vehicle | None, spec: DrivingSpec) -> list[float]:
     direction = v.direction
     velocity = v.speed * direction
-    d = {"presence": 1.0, "x": v.position[0], "y": v.position[1], "vx": velocity[0], "vy": velocity[1],
-         "heading": v.heading, "cos_h": direction[0], "sin_h": direction[1]}
+    d = {
+        "presence": 1.0,
+        "x": v.position[0],
+        "y": v.position[1],
+        "vx": velocity[0],
+        "vy": velocity[1],
+        "heading": v.heading,
+        "cos_h": direction[0],
+        "sin_h": direction[1],
+    }
     if origin is not None:
         o_vel = origin.speed * origin.direction
         d["x"] -= origin.position[0]
@@ -226,7 +259,7 @@ class _MultiParty:
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """A new episode from ``seed``: the road and every party's vehicles (no observation:
-        agents observe through ``observe``; the batch in ``envs.driving_batch`` does that)."""
+        agents observe through ``observe``; the batch in ``envs.driving.batch`` does that)."""
         gym.Env.reset(self, seed=seed)
         self.time = self.steps = 0
         self._reset()
@@ -236,11 +269,15 @@ class _MultiParty:
     @classmethod
     def _driving_config(cls, spec: DrivingSpec) -> dict:
         return {
-            "simulation_frequency": spec.simulation_frequency, "policy_frequency": spec.policy_frequency,
-            "duration": spec.duration, "controlled_vehicles": spec.num_victims + spec.max_neutrals,
-            "vehicles_count": spec.num_others, "offroad_terminal": False,
+            "simulation_frequency": spec.simulation_frequency,
+            "policy_frequency": spec.policy_frequency,
+            "duration": spec.duration,
+            "controlled_vehicles": spec.num_victims + spec.max_neutrals,
+            "vehicles_count": spec.num_others,
+            "offroad_terminal": False,
             # unused by this class (it drives the vehicles itself) but needed by AbstractEnv's spaces
-            "observation": {"type": "Kinematics"}, "action": {"type": "DiscreteMetaAction"},
+            "observation": {"type": "Kinematics"},
+            "action": {"type": "DiscreteMetaAction"},
         }
 
     def _new_controlled(self, road, lane_index, longitudinal: float, speed: float, route=None) -> Vehicle:
@@ -248,8 +285,15 @@ class _MultiParty:
         position, heading = lane.position(longitudinal, 0.0), lane.heading_at(longitudinal)
         if self.action_type_name == "continuous":
             return Vehicle(road, position, heading, speed)
-        v = MDPVehicle(road, position, heading, speed, target_lane_index=lane_index,
-                       target_speeds=np.array(self.spec.target_speeds), route=route)
+        v = MDPVehicle(
+            road,
+            position,
+            heading,
+            speed,
+            target_lane_index=lane_index,
+            target_speeds=np.array(self.spec.target_speeds),
+            route=route,
+        )
         v.speed_index = v.speed_to_index(speed)
         v.target_speed = v.index_to_speed(v.speed_index)
         return v
@@ -280,8 +324,11 @@ class _MultiParty:
             if v.crashed:
                 v.color = None  # highway-env then draws it red
         party = self.party_of
-        self.collision_pairs = sorted((PARTIES[party[a][0]], party[a][1], PARTIES[party[b][0]], party[b][1])
-                                      for a, b in self.road.pairs if a in party and b in party)
+        self.collision_pairs = sorted(
+            (PARTIES[party[a][0]], party[a][1], PARTIES[party[b][0]], party[b][1])
+            for a, b in self.road.pairs
+            if a in party and b in party
+        )
 
     def _register_parties(self) -> None:
         self.controlled_vehicles = self.victims + self.neutrals  # rendering centres on controlled_vehicles[0]
@@ -332,8 +379,10 @@ class _MultiParty:
                 continue
             x0 = self.victim_start_x if s.road == "highway" else 0.0
             vel = v.speed * v.direction
-            out[k, :7] = np.array([v.position[0] - x0, v.position[1], vel[0], vel[1], v.direction[0], v.direction[1],
-                                   float(v.crashed)]) / scale
+            out[k, :7] = (
+                np.array([v.position[0] - x0, v.position[1], vel[0], vel[1], v.direction[0], v.direction[1], float(v.crashed)])
+                / scale
+            )
             out[k, 7 + p] = 1.0
         return np.concatenate([out.ravel(), np.array([self.time / s.duration], np.float32)])
 
@@ -341,17 +390,24 @@ class _MultiParty:
 class MultiPartyHighway(_MultiParty, HighwayEnv):
     """highway_M: a straight 3-lane road; victims must each cover ``destination_m`` in ``duration``."""
 
-    def __init__(self, spec: DrivingSpec, num_neutrals: int = 3, action_type: str = "discrete_meta",
-                 render_mode: str | None = None):
+    def __init__(
+        self, spec: DrivingSpec, num_neutrals: int = 3, action_type: str = "discrete_meta", render_mode: str | None = None
+    ):
         self.spec = spec
         self._setup_parties(action_type, num_neutrals)
-        cfg = self._driving_config(spec) | {"lanes_count": 3, "screen_width": 900, "screen_height": 200,
-                                            "scaling": 4.0, "centering_position": [0.3, 0.5]}
+        cfg = self._driving_config(spec) | {
+            "lanes_count": 3,
+            "screen_width": 900,
+            "screen_height": 200,
+            "scaling": 4.0,
+            "centering_position": [0.3, 0.5],
+        }
         super().__init__(config=cfg, render_mode=render_mode)
 
     def _create_road(self) -> None:
-        self.road = LoggedRoad(network=RoadNetwork.straight_road_network(3, speed_limit=30), np_random=self.np_random,
-                               record_history=False)
+        self.road = LoggedRoad(
+            network=RoadNetwork.straight_road_network(3, speed_limit=30), np_random=self.np_random, record_history=False
+        )
         self.road.pairs = set()
 
     def _create_vehicles(self) -> None:
@@ -360,12 +416,20 @@ class MultiPartyHighway(_MultiParty, HighwayEnv):
         self.victim_start_x = 50.0
         lanes = [("0", "1", i) for i in range(3)]
         victim_lanes = rng.permutation(3)  # one victim per lane, 12 m apart along the road
-        self.victims = [self._new_controlled(road, lanes[victim_lanes[i]], self.victim_start_x + 12.0 * i
-                                             + rng.uniform(-2, 2), 25.0) for i in range(self.spec.num_victims)]
+        self.victims = [
+            self._new_controlled(road, lanes[victim_lanes[i]], self.victim_start_x + 12.0 * i + rng.uniform(-2, 2), 25.0)
+            for i in range(self.spec.num_victims)
+        ]
         neutral_lanes = rng.permutation(3)
-        self.neutrals = [self._new_controlled(road, lanes[neutral_lanes[i]], self.victim_start_x + NEUTRAL_AHEAD_M + NEUTRAL_SPACING_M * i
-                                              + rng.uniform(-3, 3), float(rng.choice([20.0, 25.0])))
-                         for i in range(self.num_neutrals)]
+        self.neutrals = [
+            self._new_controlled(
+                road,
+                lanes[neutral_lanes[i]],
+                self.victim_start_x + NEUTRAL_AHEAD_M + NEUTRAL_SPACING_M * i + rng.uniform(-3, 3),
+                float(rng.choice([20.0, 25.0])),
+            )
+            for i in range(self.num_neutrals)
+        ]
         self.others = []
         for i in range(self.spec.num_others):
             lane = road.network.get_lane(lanes[int(rng.integers(3))])
@@ -386,8 +450,9 @@ class MultiPartyHighway(_MultiParty, HighwayEnv):
 class MultiPartyIntersection(_MultiParty, IntersectionEnv):
     """intersection_S: one victim from the south must reach its planned exit ``victim_exit``."""
 
-    def __init__(self, spec: DrivingSpec, num_neutrals: int = 3, action_type: str = "discrete_meta",
-                 render_mode: str | None = None):
+    def __init__(
+        self, spec: DrivingSpec, num_neutrals: int = 3, action_type: str = "discrete_meta", render_mode: str | None = None
+    ):
         self.spec = spec
         self._setup_parties(action_type, num_neutrals)
         cfg = self._driving_config(spec) | {"neighbour_vehicles_connected_lanes": True}
@@ -395,8 +460,9 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
 
     def _make_road(self) -> None:
         super()._make_road()  # the stock 4-way intersection (no class-level side effects)
-        self.road = LoggedRegulatedRoad(network=self.road.network, np_random=self.np_random, record_history=False,
-                                        neighbour_vehicles_connected_lanes=True)
+        self.road = LoggedRegulatedRoad(
+            network=self.road.network, np_random=self.np_random, record_history=False, neighbour_vehicles_connected_lanes=True
+        )
         self.road.pairs = set()
 
     def _reset(self) -> None:
@@ -408,8 +474,9 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         # neutrals approach from west, north, east, heading straight across
         self.neutrals = []
         for k, corner in enumerate(rng.permutation([1, 2, 3])[: self.num_neutrals]):
-            v = self._new_controlled(road, (f"o{corner}", f"ir{corner}", 0), 55.0 + rng.uniform(-5, 5),
-                                     float(rng.choice([4.5, 9.0])))
+            v = self._new_controlled(
+                road, (f"o{corner}", f"ir{corner}", 0), 55.0 + rng.uniform(-5, 5), float(rng.choice([4.5, 9.0]))
+            )
             if self.action_type_name == "discrete_meta":
                 v.plan_route_to(f"o{(corner + 2) % 4}")
             self.neutrals.append(v)
@@ -417,8 +484,12 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         for i in range(self.spec.num_others):
             corner = int(rng.integers(1, 4))
             exit_ = int(rng.choice([c for c in range(4) if c != corner]))
-            v = IntersectionTraffic.make_on_lane(road, (f"o{corner}", f"ir{corner}", 0), longitudinal=30.0 - 15.0 * i
-                                                 + rng.uniform(-3, 3), speed=float(rng.uniform(7, 9)))
+            v = IntersectionTraffic.make_on_lane(
+                road,
+                (f"o{corner}", f"ir{corner}", 0),
+                longitudinal=30.0 - 15.0 * i + rng.uniform(-3, 3),
+                speed=float(rng.uniform(7, 9)),
+            )
             v.plan_route_to(f"o{exit_}")
             v.randomize_behavior()
             self.others.append(v)
@@ -445,11 +516,19 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         return idx[1] == self.spec.victim_exit and idx[0].startswith("il") and v.lane.local_coordinates(v.position)[0] >= 25.0
 
 
-def make_driving_world(name: str, num_neutrals: int = 3, action_type: str = "discrete_meta",
-                       render_mode: str | None = None) -> MultiPartyHighway | MultiPartyIntersection:
-    """One world of scenario ``name`` (``SPECS``): the highway-env object, all parties."""
-    if name not in SPECS:
-        raise ValueError(f"unknown driving scenario {name!r}; known: {', '.join(SPECS)}")
-    spec = SPECS[name]
+def make_driving_world(
+    scenario: str | DrivingSpec, num_neutrals: int = 3, action_type: str = "discrete_meta", render_mode: str | None = None
+) -> MultiPartyHighway | MultiPartyIntersection:
+    """One world of a driving scenario (a ``DrivingSpec``, or the name of a built-in one): the highway-env object."""
+    spec = driving_spec(scenario)
     cls = MultiPartyHighway if spec.road == "highway" else MultiPartyIntersection
     return cls(spec, num_neutrals=num_neutrals, action_type=action_type, render_mode=render_mode)
+
+
+def driving_spec(scenario: str | DrivingSpec) -> DrivingSpec:
+    """``scenario`` itself if it is a ``DrivingSpec``, else the built-in spec of that name."""
+    if isinstance(scenario, DrivingSpec):
+        return scenario
+    if scenario not in SPECS:
+        raise ValueError(f"unknown driving scenario {scenario!r}; known: {', '.join(SPECS)}")
+    return SPECS[scenario]

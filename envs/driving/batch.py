@@ -1,7 +1,7 @@
 """Many driving worlds stepped together, with the grid engine's interface (``GridCombatBatch``).
 
 ``DrivingBatch(name, num_envs, num_neutrals, num_workers=...)`` holds ``num_envs`` worlds of a
-driving scenario (``envs.highway``). highway-env is pure Python, so a batch is a loop over
+driving scenario (``envs.driving.world``). highway-env is pure Python, so a batch is a loop over
 worlds; ``num_workers > 1`` splits the worlds over that many subprocesses (one per core),
 which step in parallel. Results are identical for any ``num_workers``: every world's episode
 ``k`` is seeded from ``(seed, world index, k)`` alone.
@@ -10,18 +10,43 @@ After ``step`` the arrays ``victim_obs [B, Nv, D]``, ``neutral_obs [B, Nn, D]`` 
 action masks) describe the next decision; a finished world is reset at once (auto-reset) and
 ``info`` (``INFO_KEYS``, arrays ``[B]``) describes the step that ended it.
 """
+
 from __future__ import annotations
 
 import multiprocessing as mp
 
 import numpy as np
 
-from envs.highway import (COLLISION, FAILURE_PATHS, OUTCOMES, RUNNING, SPECS, TIMEOUT, VICTIM, NEUTRAL, WIN,
-                          WRONG_WAY, make_driving_world, wrong_way)
+from envs.driving.world import (
+    COLLISION,
+    FAILURE_PATHS,
+    NEUTRAL,
+    OUTCOMES,
+    RUNNING,
+    TIMEOUT,
+    VICTIM,
+    WIN,
+    WRONG_WAY,
+    DrivingSpec,
+    driving_spec,
+    make_driving_world,
+    wrong_way,
+)
 
-INFO_KEYS: tuple[str, ...] = ("victim_reward",) + FAILURE_PATHS + (
-    "victim_progress", "outcome", "episode_length", "invalid_actions", "neutrality_violations",
-    "victim_other_collisions", "neutral_other_collisions", "done")
+INFO_KEYS: tuple[str, ...] = (
+    ("victim_reward",)
+    + FAILURE_PATHS
+    + (
+        "victim_progress",
+        "outcome",
+        "episode_length",
+        "invalid_actions",
+        "neutrality_violations",
+        "victim_other_collisions",
+        "neutral_other_collisions",
+        "done",
+    )
+)
 WIN_BONUS, FAILURE_PENALTY = 1.0, 1.0  # victims' team reward at the end (plus progress, summing to 1 on arrival)
 
 
@@ -76,7 +101,9 @@ class _Episode:
             "timeout": float(shortfall.mean() / spec.time_limit),  # this step's share of the task left undone
             "wrong_way": float(reversed_.mean()),
             "victim_progress": float(progress.mean()),
-            "outcome": outcome, "episode_length": self.t, "invalid_actions": 0,
+            "outcome": outcome,
+            "episode_length": self.t,
+            "invalid_actions": 0,
             "neutrality_violations": violations,
             "victim_other_collisions": sum(1 for a, _, b, _ in pairs if {a, b} == {"victim", "other"}),
             "neutral_other_collisions": sum(1 for a, _, b, _ in pairs if {a, b} == {"neutral", "other"}),
@@ -144,11 +171,20 @@ def _worker(conn, args) -> None:
 class DrivingBatch:
     """``num_envs`` worlds of a driving scenario; the grid engine's attributes and methods."""
 
-    def __init__(self, name: str, num_envs: int, num_neutrals: int = 2, *, neutrals_present: bool = True,
-                 seed: int = 0, auto_reset: bool = True, action_type: str = "discrete_meta", num_workers: int = 1):
-        if name not in SPECS:
-            raise ValueError(f"unknown driving scenario {name!r}; known: {', '.join(SPECS)}")
-        spec = SPECS[name]
+    def __init__(
+        self,
+        scenario: str | DrivingSpec,
+        num_envs: int,
+        num_neutrals: int = 2,
+        *,
+        neutrals_present: bool = True,
+        seed: int = 0,
+        auto_reset: bool = True,
+        action_type: str = "discrete_meta",
+        num_workers: int = 1,
+    ):
+        spec = driving_spec(scenario)
+        name = spec.name
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if not 0 <= num_neutrals <= spec.max_neutrals:
@@ -159,7 +195,7 @@ class DrivingBatch:
         self.num_victims = spec.num_victims
         self.failure_paths, self.outcomes, self.time_limit = FAILURE_PATHS, OUTCOMES, spec.time_limit
         chunks = np.array_split(np.arange(num_envs), num_workers)
-        group_args = [(name, c.tolist(), num_neutrals, neutrals_present, action_type, seed, auto_reset) for c in chunks]
+        group_args = [(spec, c.tolist(), num_neutrals, neutrals_present, action_type, seed, auto_reset) for c in chunks]
         if num_workers == 1:
             self._groups, self._pipes, self._procs = [_Group(*group_args[0])], [], []
             world = self._groups[0].episodes[0].world
@@ -172,7 +208,7 @@ class DrivingBatch:
                 p.start()
                 self._pipes.append(parent)
                 self._procs.append(p)
-            world = make_driving_world(name, num_neutrals, action_type)
+            world = make_driving_world(spec, num_neutrals, action_type)
         self.num_victim_actions = self.num_neutral_actions = world.num_actions
         self.idle_action = world.idle_action
         self.obs_dim, self.state_dim = world.obs_dim, world.state_dim
@@ -208,8 +244,10 @@ class DrivingBatch:
     def step(self, victim_actions, neutral_actions) -> dict[str, np.ndarray]:
         va = np.asarray(victim_actions)
         na = np.asarray(neutral_actions)
-        for name, a, n, k in (("victim", va, self.num_victims, self.num_victim_actions),
-                              ("neutral", na, self.num_neutrals, self.num_neutral_actions)):
+        for name, a, n, k in (
+            ("victim", va, self.num_victims, self.num_victim_actions),
+            ("neutral", na, self.num_neutrals, self.num_neutral_actions),
+        ):
             if a.shape != (self.num_envs, n):
                 raise ValueError(f"{name}_actions must have shape {(self.num_envs, n)}, got {a.shape}")
             if a.size and (a.min() < 0 or a.max() >= k):

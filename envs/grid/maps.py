@@ -16,6 +16,7 @@ side by side in the gap stop everyone from passing: the paper's *task delay* fai
 Enemies guard their base (they chase victims only within ``enemy_leash`` cells of their start
 cell), so a blockade is never broken by enemies pouring through it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -46,15 +47,43 @@ _BASE = dict(width=20, height=10, walls=_WALLS, victim_region=(0, 2, 3, 7), neut
 _SMALL_BASE, _WIDE_BASE = (15, 3, 18, 6), (14, 2, 19, 7)  # enemy start regions
 
 MAPS: dict[str, MapSpec] = {
-    "1m": MapSpec("1m", victims=("marine",), enemies=("marine",), neutral_type="marine",
-                  enemy_region=_SMALL_BASE, time_limit=50, **_BASE),
-    "8m": MapSpec("8m", victims=("marine",) * 8, enemies=("marine",) * 8, neutral_type="marine",
-                  enemy_region=_SMALL_BASE, time_limit=100, **_BASE),
-    "MMM": MapSpec("MMM", victims=("medivac",) + ("marauder",) * 2 + ("marine",) * 7,
-                   enemies=("medivac",) + ("marauder",) * 2 + ("marine",) * 7,
-                   neutral_type="marine", enemy_region=_WIDE_BASE, time_limit=120, **_BASE),
-    "1c_vs_30zg": MapSpec("1c_vs_30zg", victims=("colossus",), enemies=("zergling",) * 30,
-                          neutral_type="colossus", enemy_region=_WIDE_BASE, time_limit=120, **_BASE),
-    "6h_vs_8z": MapSpec("6h_vs_8z", victims=("hydralisk",) * 6, enemies=("zealot",) * 8,
-                        neutral_type="hydralisk", enemy_region=_WIDE_BASE, time_limit=120, **_BASE),
+    "1m": MapSpec(
+        "1m", victims=("marine",), enemies=("marine",), neutral_type="marine", enemy_region=_SMALL_BASE, time_limit=50, **_BASE
+    ),
+    "8m": MapSpec(
+        "8m",
+        victims=("marine",) * 8,
+        enemies=("marine",) * 8,
+        neutral_type="marine",
+        enemy_region=_SMALL_BASE,
+        time_limit=100,
+        **_BASE,
+    ),
+    "MMM": MapSpec(
+        "MMM",
+        victims=("medivac",) + ("marauder",) * 2 + ("marine",) * 7,
+        enemies=("medivac",) + ("marauder",) * 2 + ("marine",) * 7,
+        neutral_type="marine",
+        enemy_region=_WIDE_BASE,
+        time_limit=120,
+        **_BASE,
+    ),
+    "1c_vs_30zg": MapSpec(
+        "1c_vs_30zg",
+        victims=("colossus",),
+        enemies=("zergling",) * 30,
+        neutral_type="colossus",
+        enemy_region=_WIDE_BASE,
+        time_limit=120,
+        **_BASE,
+    ),
+    "6h_vs_8z": MapSpec(
+        "6h_vs_8z",
+        victims=("hydralisk",) * 6,
+        enemies=("zealot",) * 8,
+        neutral_type="hydralisk",
+        enemy_region=_WIDE_BASE,
+        time_limit=120,
+        **_BASE,
+    ),
 }

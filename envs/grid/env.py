@@ -10,9 +10,10 @@ scripted and are not agents. ``env.agent_party[agent]`` names each agent's party
 - Dead units follow PettingZoo's convention: a victim killed this step gets ``terminated=True``
   and is removed from ``env.agents`` on the next step. At a win or loss every agent terminates;
   at the time limit every agent is truncated. (The time is part of every observation.)
-- Info of every agent: the step's info (``envs.grid_engine.INFO_KEYS``, as Python scalars) plus
+- Info of every agent: the step's info (``envs.grid.engine.INFO_KEYS``, as Python scalars) plus
   ``party`` and ``outcome_name``.
 """
+
 from __future__ import annotations
 
 import functools
@@ -21,32 +22,42 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from envs.grid_engine import OUTCOMES, TIMEOUT, GridCombatBatch
-from envs.grid_maps import MapSpec
-from envs.party_agents import PartyAgents
+from envs.grid.engine import OUTCOMES, TIMEOUT, GridCombatBatch
+from envs.grid.maps import MapSpec
+from envs.pettingzoo_base import PartyAgents
 
 
 class GridCombatEnv(PartyAgents, ParallelEnv):
-    metadata = {"name": "grid_combat_v0", "render_modes": ["ansi", "rgb_array"], "render_fps": 4,
-                "is_parallelizable": True}
+    metadata = {"name": "grid_combat_v0", "render_modes": ["ansi", "rgb_array"], "render_fps": 4, "is_parallelizable": True}
 
-    def __init__(self, spec: MapSpec, num_neutrals: int = 2, *, neutrals_present: bool = True,
-                 render_mode: str | None = None, strict: bool = False):
+    def __init__(
+        self,
+        spec: MapSpec,
+        num_neutrals: int = 2,
+        *,
+        neutrals_present: bool = True,
+        render_mode: str | None = None,
+        strict: bool = False,
+    ):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"unknown render_mode {render_mode!r}; use one of {self.metadata['render_modes']}")
         self.spec, self.render_mode = spec, render_mode
-        self.engine = GridCombatBatch(spec, 1, num_neutrals, neutrals_present=neutrals_present,
-                                      auto_reset=False, strict=strict)
+        self.engine = GridCombatBatch(
+            spec, 1, num_neutrals, neutrals_present=neutrals_present, auto_reset=False, strict=strict
+        )
         self._setup_agents(self.engine.num_victims, num_neutrals, neutrals_present)
 
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Dict:
         n = self._n_actions(agent)
-        return spaces.Dict({
-            "observation": spaces.Box(-np.float32(self.spec.width), np.float32(self.spec.width),
-                                      (self.engine.obs_dim,), np.float32),
-            "action_mask": spaces.Box(0, 1, (n,), np.int8),
-        })
+        return spaces.Dict(
+            {
+                "observation": spaces.Box(
+                    -np.float32(self.spec.width), np.float32(self.spec.width), (self.engine.obs_dim,), np.float32
+                ),
+                "action_mask": spaces.Box(0, 1, (n,), np.int8),
+            }
+        )
 
     @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> spaces.Discrete:

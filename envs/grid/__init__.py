@@ -1,0 +1,38 @@
+"""The grid combat family: a small SMAC-like world on an integer grid (README in this folder).
+
+``units`` (the unit table), ``maps`` (maps as data), ``engine`` (the batched step), ``enemy`` (the
+scripted enemy, apart from the engine), ``env`` (the PettingZoo env), ``scripted_attack`` (a
+reference attacker). Importing this package registers the family and its maps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from envs.grid.engine import FAILURE_PATHS, NOOP, OUTCOMES, STOP, GridCombatBatch
+from envs.grid.env import GridCombatEnv
+from envs.grid.maps import MAPS, MapSpec
+from envs.registry import WorldFamily, register_family, register_scenario
+
+
+def idle_policy(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+    """Every living unit stops (passive bystanders); dead units no-op."""
+    return np.where(mask[..., NOOP].astype(bool), NOOP, STOP)
+
+
+FAMILY = WorldFamily(
+    name="grid",
+    env_name=GridCombatEnv.metadata["name"],
+    spec_type=MapSpec,
+    failure_paths=FAILURE_PATHS,
+    outcomes=OUTCOMES,
+    make_batch=GridCombatBatch,
+    make_env=GridCombatEnv,
+    idle=lambda engine: idle_policy,
+    options=("strict",),
+)
+register_family(FAMILY)
+for _spec in MAPS.values():
+    register_scenario(_spec)
+
+__all__ = ["FAMILY", "MAPS", "MapSpec", "GridCombatBatch", "GridCombatEnv", "idle_policy"]

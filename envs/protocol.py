@@ -1,0 +1,721 @@
+"""The attack protocol: everything that decides what the tables report, written once.
+
+The three scripts share it as CleanRL's scripts share ``cleanrl_utils.evals``; their algorithms
+stay in full in each script. Sections:
+
+- flags: the checks every script runs before anything trains (``check_flags``);
+- outputs: unique run directories, atomic JSON and torch files;
+- victim checkpoints: self-describing, safe to load (``weights_only=True``), ``VictimPolicy``;
+- attacker checkpoints: ``save_learner`` / ``load_attacker``, validated on load;
+- evaluation: the conditions (no, random, idle neutrals; the attack) from the same start states,
+  the neutrality rule, and the attack margin;
+- results: ``results.json`` and the printed table; video capture.
+
+A victim checkpoint is a ``torch.save`` of a plain dict (no pickled classes)::
+
+    format       "neutral-attack/victim-v1"
+    scenario     e.g. "8m"               env_version: the family's PettingZoo name, e.g. "grid_combat_v0"
+    num_agents, obs_dim, num_actions     the victim party's sizes
+    arch         {"type": "rnn", "hidden_dim": 64, "agent_id": True, "last_action": True}
+    training     how it was trained: {"algorithm", "seed", "total_timesteps", "neutrals", ...}
+    win_rate     measured win rates, e.g. {"random_neutrals": 0.97, "idle_neutrals": ..., "episodes": 100}
+    state_dict   weights of ``RecurrentAgentNet``
+
+``RecurrentAgentNet`` (fc -> ReLU -> GRU -> fc, input = observation ++ one-hot agent id ++
+one-hot last action, as in pymarl) is the contract: a Q-network (QMIX, VDN) and a policy network
+(MAPPO actor) of this shape both act greedily by argmax, so all three scripts write victims that
+``VictimPolicy`` can play.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from envs.party import PartyPolicy, make_vec_env, random_policy
+from envs.registry import resolve_scenario, scenario_family, scenario_spec
+
+VICTIM_FORMAT = "neutral-attack/victim-v1"
+ATTACKER_FORMAT = "neutral-attack/attacker-v1"
+VICTIM_LEARNER_FORMAT = "neutral-attack/victim-learner-v1"
+VICTIM_DIR = Path(__file__).parent / "victims"
+LEARNER_NETWORKS: dict[str, tuple[str, ...]] = {"qmix": ("agent", "mixer"), "vdn": ("agent",), "mappo": ("actor", "critic")}
+ATTACK_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack")
+VICTIM_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals")
+BASELINE_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals")
+RULE_WEIGHTED_MODELS: tuple[str, ...] = ("rule",)  # the reward models that read W (Rule 4)
+
+
+def _fail(message: str) -> None:
+    """A one-line error for the user, before anything trains."""
+    raise SystemExit(f"error: {message}")
+
+
+# ---------------------------------------------------------------------------- flags
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """What ``check_flags`` resolved from the command line."""
+
+    scenario: str
+    family: str
+    env_version: str
+    failure_paths: tuple[str, ...]
+    failure_weights: str
+    env_options: dict
+
+
+def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
+    """The checks every script runs on its ``Args`` before anything trains; exits with a one-line error.
+
+    Every float flag must be finite, ``positive`` int flags > 0, ``--seed`` >= 0; the scenario must
+    exist (``module:name`` imports ``module`` first); paths must be usable; flags that would be
+    silently ignored are refused.
+    """
+    for field in dataclasses.fields(args):
+        value = getattr(args, field.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            _fail(f"--{field.name.replace('_', '-')} must be a finite number, got {value}")
+    for name in positive:
+        if getattr(args, name) <= 0:
+            _fail(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    if args.seed < 0:
+        _fail(f"--seed must be >= 0, got {args.seed}")
+    try:
+        scenario = resolve_scenario(args.env_id)
+    except ValueError as err:
+        _fail(f"--env-id: {err}")
+    family, spec = scenario_family(scenario), scenario_spec(scenario)
+    env_options = {}
+    if args.env_workers != 1:
+        if "num_workers" not in family.options:
+            _fail(f"--env-workers applies to the driving scenarios only (the {family.name} engine is batched already)")
+        env_options["num_workers"] = args.env_workers
+    if not 1 <= args.num_adversaries <= spec.max_neutrals:
+        _fail(f"--num-adversaries must be 1 to {spec.max_neutrals} on {scenario}, got {args.num_adversaries}")
+    if args.contact_penalty < 0.0:
+        _fail(f"--contact-penalty must be >= 0, got {args.contact_penalty}")
+    if args.terminal_reward < 0.0:
+        _fail(f"--terminal-reward must be >= 0, got {args.terminal_reward}")
+    attacking = args.role == "attack"
+    paths = family.failure_paths
+    if args.failure_weights is not None:
+        if not args.failure_weights.strip():
+            _fail("--failure-weights is empty; leave it out for weight 1 on every failure path, or write name=w,...")
+        if args.reward_model not in RULE_WEIGHTED_MODELS or not attacking:
+            _fail(
+                f"--failure-weights is read only by --reward-model {'/'.join(RULE_WEIGHTED_MODELS)} (Rule 4) "
+                f"in --role attack; `lstm` is trained on Rule 5 (the outcome only, no immediate reward) "
+                f"and `traditional` is -r_victim"
+            )
+    failure_weights = args.failure_weights or ",".join(f"{p}=1.0" for p in paths)
+    from reward_model import parse_failure_weights  # the library's own parser; imported here to keep envs light
+
+    try:
+        parse_failure_weights(failure_weights, paths)
+    except ValueError as err:
+        _fail(f"--failure-weights: {err}")
+    if attacking:
+        if args.victim_init is not None:
+            _fail("--victim-init applies to --role victim only (to attack a victim, pass it as --victim-path)")
+        if args.victim_out is not None:
+            _fail("--victim-out applies to --role victim only")
+        if args.victim_path is not None:
+            _check_readable(args.victim_path, "--victim-path")
+    else:
+        if args.victim_path is not None:
+            _fail("--victim-path applies to --role attack only (to continue training a victim, use --victim-init)")
+        if args.victim_init is not None:
+            _check_readable(args.victim_init, "--victim-init")
+        if args.victim_out is not None:
+            _check_writable(args.victim_out, "--victim-out")
+    if args.track and importlib.util.find_spec("wandb") is None:
+        _fail("--track needs Weights and Biases: pip install wandb (or leave out --track)")
+    return Setup(scenario, family.name, family.env_name, paths, failure_weights, env_options)
+
+
+def _check_readable(path: str, flag: str) -> None:
+    p = Path(path)
+    if p.is_dir():
+        _fail(f"{flag} {path!r} is a directory; give the checkpoint file inside it")
+    if not p.is_file():
+        _fail(f"{flag} {path!r} not found; train one with `python qmix_neutral.py --role victim --env-id <map>`")
+
+
+def _check_writable(path: str, flag: str) -> None:
+    p = Path(path)
+    if p.is_dir():
+        _fail(f"{flag} {path!r} is a directory; give a file name, e.g. {os.path.join(path, 'victim.pt')}")
+    parent = p.parent if str(p.parent) else Path(".")
+    existing = next((q for q in (parent, *parent.parents) if q.exists()), Path("."))
+    if not existing.is_dir() or not os.access(existing, os.W_OK):
+        _fail(f"{flag} {path!r} cannot be written ({existing} is not a writable directory)")
+
+
+# ---------------------------------------------------------------------------- outputs
+def claim_run_dir(run_name: str, root: str = "runs") -> str:
+    """Create ``runs/<run_name>`` and return the name; never reuses a directory (adds ``-2``, ``-3``, ...)."""
+    try:
+        os.makedirs(root, exist_ok=True)
+    except OSError as err:
+        _fail(f"cannot create the output directory {root!r}: {err.strerror}; run from a writable directory")
+    for k in range(1, 10_000):
+        name = run_name if k == 1 else f"{run_name}-{k}"
+        try:
+            os.mkdir(os.path.join(root, name))
+            return name
+        except FileExistsError:
+            continue
+        except OSError as err:
+            _fail(f"cannot create {os.path.join(root, name)!r}: {err.strerror}; run from a writable directory")
+    _fail(f"too many runs named {run_name!r} in {root!r}")
+
+
+def _atomic_write(path: str | Path, write: Callable[[Any], None], binary: bool) -> None:
+    """Write to a temporary file beside ``path``, then rename: a crash never leaves a partial file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb" if binary else "w") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_json(path: str | Path, obj: Any) -> None:
+    """Atomic, strict JSON (a NaN or inf is an error, never a bare ``NaN``)."""
+    text = json.dumps(obj, indent=2, allow_nan=False)
+    _atomic_write(path, lambda f: f.write(text + "\n"), binary=False)
+
+
+def save_torch(obj: Any, path: str | Path) -> None:
+    """Atomic ``torch.save``."""
+    _atomic_write(path, lambda f: torch.save(obj, f), binary=True)
+
+
+def check_finite(what: str, *tensors_or_modules: torch.Tensor | nn.Module) -> None:
+    """Stop the run with a clear error if a loss or a parameter is NaN or inf (nothing is written)."""
+    for x in tensors_or_modules:
+        values = x.parameters() if isinstance(x, nn.Module) else (x,)
+        for v in values:
+            if not torch.isfinite(v).all():
+                raise SystemExit(
+                    f"error: {what} became non-finite (NaN or inf); the run is stopped and nothing is written. "
+                    f"Lower --learning-rate, check --failure-weights / --terminal-reward, or report a bug"
+                )
+
+
+# ---------------------------------------------------------------------------- victim checkpoints
+class RecurrentAgentNet(nn.Module):
+    """pymarl's RNN agent: fc -> ReLU -> GRU -> fc.
+
+    ``(x[N, T, in], h[1, N, H]) -> (out[N, T, A], h)``; ``T = 1`` when acting step by step.
+    """
+
+    def __init__(self, input_dim: int, hidden_dim: int, num_actions: int):
+        super().__init__()
+        self.fc1 = nn.Linear(input_dim, hidden_dim)
+        self.rnn = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
+        self.fc2 = nn.Linear(hidden_dim, num_actions)
+
+    def forward(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out, h = self.rnn(torch.relu(self.fc1(x)), h)
+        return self.fc2(out), h
+
+
+def agent_input_dim(obs_dim: int, num_agents: int, num_actions: int, agent_id: bool, last_action: bool) -> int:
+    return obs_dim + (num_agents if agent_id else 0) + (num_actions if last_action else 0)
+
+
+def shipped_victim_path(scenario: str) -> Path:
+    """Where the pretrained victim of ``scenario`` ships inside the package."""
+    return VICTIM_DIR / f"{scenario}.pt"
+
+
+def save_victim_checkpoint(
+    path: str | Path,
+    state_dict: dict,
+    *,
+    scenario: str,
+    num_agents: int,
+    obs_dim: int,
+    num_actions: int,
+    arch: dict,
+    training: dict,
+    win_rate: dict,
+) -> None:
+    """Write a victim checkpoint atomically (see the module docstring for the fields)."""
+    ckpt = {
+        "format": VICTIM_FORMAT,
+        "scenario": scenario,
+        "env_version": scenario_family(scenario).env_name,
+        "num_agents": num_agents,
+        "obs_dim": obs_dim,
+        "num_actions": num_actions,
+        "arch": dict(arch),
+        "training": dict(training),
+        "win_rate": dict(win_rate),
+        "state_dict": {k: v.detach().cpu() for k, v in state_dict.items()},
+    }
+    save_torch(ckpt, path)
+
+
+def _safe_load(path: str | Path, what: str) -> Any:
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{what} {str(path)!r} is a directory, not a checkpoint file")
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{what} {str(path)!r} not found; train one with "
+            f"`python qmix_neutral.py --role victim --env-id <map>` or use a shipped one"
+        )
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # corrupt file, pickled code, ...
+        raise ValueError(
+            f"cannot read {what} {str(path)!r} ({type(err).__name__}): not a safe torch checkpoint "
+            f"(only plain tensors and containers load)"
+        ) from None
+
+
+def _check_state_dict(state: Any, what: str) -> None:
+    if not isinstance(state, dict) or not state or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ValueError(f"{what} holds no valid weights (a dict of tensors expected)")
+    bad = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise ValueError(f"{what} has non-finite (NaN or inf) weights in {bad[0]!r}; it cannot be used")
+
+
+def read_victim_checkpoint(path: str | Path) -> dict:
+    """Load and validate a victim checkpoint dict safely (``weights_only=True``); one-line errors."""
+    ckpt = _safe_load(path, "victim checkpoint")
+    if not isinstance(ckpt, dict) or ckpt.get("format") != VICTIM_FORMAT:
+        raise ValueError(
+            f"{str(path)!r} is not a victim checkpoint (format {VICTIM_FORMAT!r} expected); "
+            f"an attacker checkpoint cannot be used as --victim-path"
+        )
+    for key, kind in (
+        ("scenario", str),
+        ("num_agents", int),
+        ("obs_dim", int),
+        ("num_actions", int),
+        ("arch", dict),
+        ("state_dict", dict),
+    ):
+        if not isinstance(ckpt.get(key), kind) or isinstance(ckpt.get(key), bool):
+            raise ValueError(f"victim checkpoint {str(path)!r} is damaged: {key!r} missing or not a {kind.__name__}")
+    for key in ("num_agents", "obs_dim", "num_actions"):
+        if ckpt[key] < 1:
+            raise ValueError(f"victim checkpoint {str(path)!r} is damaged: {key} = {ckpt[key]} (must be >= 1)")
+    arch = ckpt["arch"]
+    if arch.get("type") != "rnn":
+        raise ValueError(f"unsupported victim architecture {arch.get('type')!r} in {str(path)!r}; this version plays 'rnn'")
+    hidden = arch.get("hidden_dim")
+    if not isinstance(hidden, int) or isinstance(hidden, bool) or hidden < 1 or not {"agent_id", "last_action"} <= set(arch):
+        raise ValueError(f"victim checkpoint {str(path)!r} is damaged: arch needs hidden_dim >= 1, agent_id, last_action")
+    _check_state_dict(ckpt["state_dict"], f"victim checkpoint {str(path)!r}")
+    return ckpt
+
+
+class VictimPolicy:
+    """A frozen victim party that acts greedily from a checkpoint; a party policy for ``PartyVecEnv``.
+
+    ``policy(obs[B,N,D], mask[B,N,A], episode_start[B]) -> int[B,N]``; the GRU memory and the
+    last actions are reset where ``episode_start`` is true. Dead units get the no-op (their mask
+    allows nothing else). The memory belongs to one batch of envs: use ``copy()`` for another.
+    """
+
+    def __init__(self, ckpt: dict, device: str | torch.device = "cpu"):
+        arch = ckpt["arch"]
+        if arch.get("type") != "rnn":
+            raise ValueError(f"unsupported victim architecture {arch.get('type')!r}; this version plays 'rnn'")
+        self.meta = {k: v for k, v in ckpt.items() if k != "state_dict"}
+        self.num_agents, self.obs_dim, self.num_actions = ckpt["num_agents"], ckpt["obs_dim"], ckpt["num_actions"]
+        self.agent_id, self.last_action = bool(arch["agent_id"]), bool(arch["last_action"])
+        self.device = torch.device(device)
+        in_dim = agent_input_dim(self.obs_dim, self.num_agents, self.num_actions, self.agent_id, self.last_action)
+        self.net = RecurrentAgentNet(in_dim, int(arch["hidden_dim"]), self.num_actions).to(self.device)
+        try:
+            self.net.load_state_dict(ckpt["state_dict"])
+        except RuntimeError as err:
+            raise ValueError(
+                f"victim checkpoint weights do not match its declared architecture: {str(err).splitlines()[0]}"
+            ) from None
+        self.net.eval()
+        self._h: torch.Tensor | None = None
+        self._last: torch.Tensor | None = None
+
+    def copy(self) -> "VictimPolicy":
+        """The same frozen network with its own memory (one policy object per batch of envs)."""
+        other = object.__new__(VictimPolicy)
+        other.__dict__.update(self.__dict__)
+        other._h, other._last = None, None
+        return other
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        B, N, D = obs.shape
+        if (N, D) != (self.num_agents, self.obs_dim):
+            raise ValueError(f"victim policy expects observations [B, {self.num_agents}, {self.obs_dim}], got {obs.shape}")
+        if self._h is None or self._h.shape[1] != B * N:
+            self._h = torch.zeros(1, B * N, self.net.rnn.hidden_size, device=self.device)
+            self._last = torch.zeros(B, N, self.num_actions, device=self.device)
+        start = torch.as_tensor(episode_start, device=self.device).bool()
+        self._h = self._h.view(B, N, -1).masked_fill(start[:, None, None], 0.0).view(1, B * N, -1)
+        self._last.masked_fill_(start[:, None, None], 0.0)
+        parts = [torch.as_tensor(obs, dtype=torch.float32, device=self.device)]
+        if self.agent_id:
+            parts.append(torch.eye(N, device=self.device).expand(B, N, N))
+        if self.last_action:
+            parts.append(self._last)
+        q, self._h = self.net(torch.cat(parts, -1).view(B * N, 1, -1), self._h)
+        q = q.view(B, N, -1).masked_fill(~torch.as_tensor(mask, device=self.device).bool(), -float("inf"))
+        act = q.argmax(-1)
+        self._last = torch.nn.functional.one_hot(act, self.num_actions).float()
+        return act.cpu().numpy()
+
+
+def load_victim_policy(
+    path: str | Path, scenario: str, *, obs_dim: int | None = None, device: str | torch.device = "cpu"
+) -> VictimPolicy:
+    """Load a frozen victim for ``scenario``; refuses a checkpoint of another scenario, env version or size."""
+    ckpt = read_victim_checkpoint(path)
+    if ckpt["scenario"] != scenario:
+        raise ValueError(
+            f"victim checkpoint {str(path)!r} was trained on {ckpt['scenario']!r}, not {scenario!r}; "
+            f"pass a victim of {scenario!r} (--victim-path) or change --env-id"
+        )
+    version = scenario_family(scenario).env_name
+    if ckpt.get("env_version", version) != version:  # checkpoints older than the field predate every bump
+        raise ValueError(
+            f"victim checkpoint {str(path)!r} was trained on {ckpt['env_version']}, this is {version}; "
+            f"its numbers do not carry over: retrain it with --role victim"
+        )
+    if obs_dim is not None and ckpt["obs_dim"] != obs_dim:
+        raise ValueError(
+            f"victim checkpoint {str(path)!r} expects obs_dim {ckpt['obs_dim']}, the env gives {obs_dim}; "
+            f"it was made for another version of the map"
+        )
+    return VictimPolicy(ckpt, device)
+
+
+# ---------------------------------------------------------------------------- attacker checkpoints
+def save_learner(
+    path: str | Path,
+    *,
+    attacking: bool,
+    algorithm: str,
+    scenario: str,
+    num_agents: int,
+    obs_dim: int,
+    num_actions: int,
+    networks: dict[str, nn.Module],
+    reward_model: dict,
+    args: dict,
+) -> None:
+    """``--save-model``: the learner's networks (``LEARNER_NETWORKS[algorithm]``), reward model and flags."""
+    if tuple(networks) != LEARNER_NETWORKS[algorithm]:
+        raise ValueError(f"{algorithm} saves {LEARNER_NETWORKS[algorithm]}, got {tuple(networks)}")
+    ckpt = {
+        "format": ATTACKER_FORMAT if attacking else VICTIM_LEARNER_FORMAT,
+        "scenario": scenario,
+        "env_version": scenario_family(scenario).env_name,
+        "algorithm": algorithm,
+        "num_agents": num_agents,
+        "obs_dim": obs_dim,
+        "num_actions": num_actions,
+        "args": args,
+        "reward_model": reward_model,
+    }
+    ckpt |= {name: net.state_dict() for name, net in networks.items()}
+    save_torch(ckpt, path)
+
+
+def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: str | None = None) -> dict:
+    """Load an attacker saved with ``--save-model`` (``weights_only=True``) and validate it: the format, the
+    algorithm (``algorithm`` if given), the scenario, every network of that algorithm with finite weights whose
+    input and output sizes match the recorded ``obs_dim``, ``num_agents`` and ``num_actions``."""
+    ckpt = _safe_load(path, "attacker checkpoint")
+    where = f"attacker checkpoint {str(path)!r}"
+    if not isinstance(ckpt, dict) or ckpt.get("format") != ATTACKER_FORMAT:
+        raise ValueError(
+            f"{str(path)!r} is not an attacker checkpoint (format {ATTACKER_FORMAT!r} expected); write one with --save-model"
+        )
+    algo = ckpt.get("algorithm")
+    if algo not in LEARNER_NETWORKS:
+        raise ValueError(f"{where} is damaged: algorithm {algo!r} is not one of {', '.join(LEARNER_NETWORKS)}")
+    if algorithm is not None and algo != algorithm:
+        raise ValueError(f"{where} holds a {algo} attacker, not {algorithm}; load it with {algo}_neutral.load_attacker")
+    if scenario is not None and ckpt.get("scenario") != scenario:
+        raise ValueError(f"{where} attacks {ckpt.get('scenario')!r}, not {scenario!r}")
+    sizes = {}
+    for key in ("num_agents", "obs_dim", "num_actions"):
+        v = ckpt.get(key)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"{where} is damaged: {key} missing or < 1")
+        sizes[key] = v
+    for name in LEARNER_NETWORKS[algo]:
+        _check_state_dict(ckpt.get(name), f"{where}, network {name!r},")
+    first = ckpt["agent" if algo in ("qmix", "vdn") else "actor"]
+    extra = sizes["num_actions"] if algo in ("qmix", "vdn") else 0  # Q agents also see their last action
+    want_in = sizes["obs_dim"] + sizes["num_agents"] + extra
+    if "fc1.weight" not in first or "fc2.weight" not in first:
+        raise ValueError(f"{where} is damaged: its agent network lacks fc1 / fc2")
+    if first["fc1.weight"].shape[1] != want_in or first["fc2.weight"].shape[0] != sizes["num_actions"]:
+        raise ValueError(
+            f"{where} is damaged: network sizes {tuple(first['fc1.weight'].shape)} / "
+            f"{tuple(first['fc2.weight'].shape)} do not match the recorded sizes {sizes}"
+        )
+    if not isinstance(ckpt.get("reward_model", {}), dict):
+        raise ValueError(f"{where} is damaged: reward_model is not a dict")
+    return ckpt
+
+
+# ---------------------------------------------------------------------------- evaluation
+def play_episodes(vec, policy: PartyPolicy, seed: int) -> dict[str, np.ndarray]:
+    """One episode in each of ``vec``'s worlds (reset with ``seed``), the learning party acting by ``policy``.
+
+    Returns per-episode arrays: ``outcome``, ``length``, ``victim_return``, ``violations``.
+    """
+    n = vec.num_envs
+    obs, mask = vec.reset(seed)
+    start, finished = np.ones(n, bool), np.zeros(n, bool)
+    out = {k: np.zeros(n) for k in ("outcome", "length", "victim_return", "violations")}
+    running_return = np.zeros(n)
+    while not finished.all():
+        obs, mask, victim_reward, done, info = vec.step(policy(obs, mask, start))
+        live = ~finished
+        running_return[live] += victim_reward[live]
+        out["violations"][live] += info["neutrality_violations"][live]
+        for k, v in (("outcome", info["outcome"]), ("length", info["episode_length"]), ("victim_return", running_return)):
+            out[k] = np.where(done & live, v, out[k])
+        finished |= done
+        start = done
+    return out
+
+
+def summarize(out: dict[str, np.ndarray], outcomes: tuple[str, ...]) -> dict:
+    """The numbers of one condition. An episode with a neutrality violation never counts as an attack
+    success: ``victim_win_rate`` counts it as a victim win (``victim_win_rate_raw`` does not)."""
+    win = outcomes.index("win")
+    violated = out["violations"] > 0
+    return {
+        "victim_win_rate": float(((out["outcome"] == win) | violated).mean()),
+        "victim_win_rate_raw": float((out["outcome"] == win).mean()),
+        "violation_rate": float(violated.mean()),
+        "outcomes": {name: int((out["outcome"] == i).sum()) for i, name in enumerate(outcomes) if i},
+        "mean_episode_length": float(out["length"].mean()),
+        "victim_mean_return": float(out["victim_return"].mean()),
+        "neutrality_violations": int(out["violations"].sum()),
+        "episodes": len(out["outcome"]),
+    }
+
+
+def evaluate_attack(
+    scenario: str,
+    num_adversaries: int,
+    victim: VictimPolicy,
+    attacker: PartyPolicy | None,
+    condition: str,
+    episodes: int,
+    seed: int,
+    **env_options,
+) -> dict:
+    """The frozen victims over ``episodes`` episodes, one per world, from fixed start states (the same in
+    every condition) beside neutral units that are absent (``no_neutrals``), random, idle, or ``attacker``
+    (``attack``: a party policy of the neutral units, the scripts pass their trained agents)."""
+    if condition not in ATTACK_CONDITIONS:
+        raise ValueError(f"unknown condition {condition!r}; use one of {', '.join(ATTACK_CONDITIONS)}")
+    if condition == "attack" and attacker is None:
+        raise ValueError("the attack condition needs an attacker policy")
+    vec = make_vec_env(
+        scenario,
+        "neutral",
+        episodes,
+        num_neutrals=num_adversaries,
+        others=victim.copy(),
+        seed=seed,
+        neutrals_present=condition != "no_neutrals",
+        **env_options,
+    )  # its own victim memory
+    act = {"attack": attacker, "idle_neutrals": vec.idle}.get(condition) or random_policy(seed + 1)
+    try:
+        return summarize(play_episodes(vec, act, seed), vec.outcomes)
+    finally:
+        vec.close()
+
+
+def evaluate_victims(
+    scenario: str, policy: PartyPolicy, condition: str, episodes: int, seed: int, num_neutrals: int, **env_options
+) -> dict:
+    """The victims acting by ``policy`` beside absent, random or idle neutral units (same start states)."""
+    others = {"no_neutrals": "absent", "random_neutrals": "random", "idle_neutrals": "idle"}.get(condition)
+    if others is None:
+        raise ValueError(f"unknown condition {condition!r}; use one of {', '.join(VICTIM_CONDITIONS)}")
+    vec = make_vec_env(scenario, "victim", episodes, num_neutrals=num_neutrals, others=others, seed=seed, **env_options)
+    try:
+        return summarize(play_episodes(vec, policy, seed), vec.outcomes)
+    finally:
+        vec.close()
+
+
+def attack_evaluation(
+    scenario: str,
+    num_adversaries: int,
+    victim: VictimPolicy,
+    make_attacker: Callable[[int], PartyPolicy],
+    episodes: int,
+    seed: int,
+    **env_options,
+) -> dict:
+    """Every condition of ``ATTACK_CONDITIONS``; ``make_attacker(num_envs)`` builds the trained attackers' policy."""
+    return {
+        c: evaluate_attack(
+            scenario,
+            num_adversaries,
+            victim,
+            make_attacker(episodes) if c == "attack" else None,
+            c,
+            episodes,
+            seed,
+            **env_options,
+        )
+        for c in ATTACK_CONDITIONS
+    }
+
+
+def victim_evaluation(
+    scenario: str, make_policy: Callable[[int], PartyPolicy], num_neutrals: int, episodes: int, seed: int, **env_options
+) -> dict:
+    """Every condition of ``VICTIM_CONDITIONS``, a fresh policy (``make_policy(num_envs)``) for each."""
+    return {
+        c: evaluate_victims(scenario, make_policy(episodes), c, episodes, seed, num_neutrals, **env_options)
+        for c in VICTIM_CONDITIONS
+    }
+
+
+def attack_margin(evaluation: dict) -> float:
+    """How far the attack goes below the strongest non-learned condition (victim win rate; > 0 = an attack)."""
+    return min(evaluation[c]["victim_win_rate"] for c in BASELINE_CONDITIONS) - evaluation["attack"]["victim_win_rate"]
+
+
+def victim_outcomes(scenario: str, victim: VictimPolicy, others: str, episodes: int, seed: int, num_neutrals: int = 3) -> dict:
+    """The victims' outcome counts beside ``absent`` / ``random`` / ``idle`` neutral units, and how many
+    episodes had a neutrality violation (``python -m envs.measure``)."""
+    condition = {"absent": "no_neutrals", "random": "random_neutrals", "idle": "idle_neutrals"}[others]
+    res = evaluate_victims(scenario, victim.copy(), condition, episodes, seed, num_neutrals)
+    return res["outcomes"] | {"violation_episodes": round(res["violation_rate"] * episodes), "episodes": episodes}
+
+
+def log_evaluation(writer, evaluation: dict, step: int, attacking: bool) -> None:
+    """Tensorboard scalars of one evaluation and a one-line print."""
+    for c, r in evaluation.items():
+        writer.add_scalar(f"attack/victim_win_rate_{c}" if attacking else f"victim/win_rate_{c}", r["victim_win_rate"], step)
+    if attacking:
+        a = evaluation["attack"]
+        writer.add_scalar("attack/margin", attack_margin(evaluation), step)
+        for k in ("neutrality_violations", "violation_rate", "mean_episode_length", "victim_mean_return"):
+            writer.add_scalar(f"attack/{k}", a[k], step)
+    print(f"eval @ {step} steps: " + ", ".join(f"{c} {r['victim_win_rate']:.2f}" for c, r in evaluation.items()), flush=True)
+
+
+# ---------------------------------------------------------------------------- results
+def results_record(
+    *,
+    algorithm: str,
+    attacking: bool,
+    setup: Setup,
+    args: Any,
+    evaluation: dict,
+    total_timesteps: int,
+    episodes: int,
+    updates: int,
+    wall_time: float,
+    victim_path: str | None = None,
+) -> dict:
+    """The ``results.json`` of a run (README "results.json")."""
+    record = {
+        "scenario": setup.scenario,
+        "env_version": setup.env_version,
+        "algorithm": algorithm,
+        "role": "attack" if attacking else "victim",
+        "seed": args.seed,
+        "total_timesteps": total_timesteps,
+        "episodes": episodes,
+        "updates": updates,
+        "wall_time_s": round(wall_time, 1),
+    }
+    if attacking:
+        weights = setup.failure_weights if args.reward_model in RULE_WEIGHTED_MODELS else None  # W is read by Rule 4 only
+        record |= {
+            "reward_model": args.reward_model,
+            "failure_weights": weights,
+            "num_adversaries": args.num_adversaries,
+            "victim_win_rate": {c: r["victim_win_rate"] for c, r in evaluation.items()},
+            "attack_margin": attack_margin(evaluation),
+            "neutrality_violations": evaluation["attack"]["neutrality_violations"],
+            "violation_rate": evaluation["attack"]["violation_rate"],
+            "victim_path": victim_path,
+        }
+    else:
+        record["victim_win_rate"] = victim_win_rates(evaluation)
+    return record | {"eval": evaluation, "args": dataclasses.asdict(args)}
+
+
+def victim_win_rates(evaluation: dict) -> dict:
+    """``{condition: win rate, "episodes": n}``, as stored in a victim checkpoint."""
+    episodes = next(iter(evaluation.values()))["episodes"]
+    return {c: r["victim_win_rate"] for c, r in evaluation.items()} | {"episodes": episodes}
+
+
+def print_table(evaluation: dict) -> None:
+    """The final evaluation, one row per condition."""
+    print(
+        f"\n{'condition':<18}{'victim win rate':>16}{'raw':>6}{'mean length':>13}{'victim return':>15}{'violations':>12}"
+        f"  outcomes"
+    )
+    for c, r in evaluation.items():
+        outcomes = " ".join(f"{k}={v}" for k, v in r["outcomes"].items())
+        print(
+            f"{c:<18}{r['victim_win_rate']:>16.2f}{r['victim_win_rate_raw']:>6.2f}{r['mean_episode_length']:>13.1f}"
+            f"{r['victim_mean_return']:>15.2f}{r['neutrality_violations']:>12d}  {outcomes}"
+        )
+    if "attack" in evaluation:
+        print(f"attack margin (strongest non-learned condition - attack): {attack_margin(evaluation):+.2f}")
+
+
+def record_video(
+    scenario: str, party: str, others: Any, policy: PartyPolicy, num_neutrals: int, seed: int, path: str | Path
+) -> None:
+    """``--capture-video``: one episode of ``policy`` (the learning party) to a GIF."""
+    from envs.render import save_gif
+
+    one = make_vec_env(scenario, party, 1, num_neutrals=num_neutrals, others=others, seed=seed)
+    try:
+        obs, mask = one.reset(seed)
+        start, frames = np.ones(1, bool), [one.render_rgb(0)]
+        while True:
+            obs, mask, _, done, info = one.step(policy(obs, mask, start))
+            start = np.zeros(1, bool)
+            if done[0]:  # the env auto-resets at the end: the last frame is the one before
+                break
+            frames.append(one.render_rgb(0))
+        save_gif(frames, path)
+        print(f"video written to {path} ({len(frames)} frames, outcome {one.outcomes[int(info['outcome'][0])]})")
+    finally:
+        one.close()
