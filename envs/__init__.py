@@ -10,7 +10,13 @@ party; ``make_vec_env`` the batched single-party view used for training (``envs.
 ``envs.protocol`` the attack protocol the scripts share (checkpoints, evaluation, results).
 """
 
-from envs import driving, grid  # noqa: E402  (registers the two families and their scenarios)
+# importing a family registers it and its scenarios: the grid maps first (they lead envs.SCENARIOS), then the roads
+from envs import grid
+
+# isort: split
+from envs import driving
+
+# isort: split
 from envs.driving import DrivingEnv, DrivingSpec
 from envs.grid import GridCombatEnv, MapSpec, idle_policy
 from envs.party import PARTY_POLICIES, FrozenPartiesEnv, PartyVecEnv, constant_policy, make_env, make_vec_env, random_policy

@@ -21,6 +21,7 @@ from typing import Callable, Union
 import numpy as np
 from pettingzoo import ParallelEnv
 
+from envs.pettingzoo_base import require_int
 from envs.registry import family_of_spec, scenario_family, scenario_spec
 
 PartyPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -82,6 +83,7 @@ class PartyVecEnv:
         **options,
     ):
         family, spec = scenario_family(scenario), scenario_spec(scenario)
+        num_envs, num_neutrals = require_int(num_envs, "num_envs"), require_int(num_neutrals, "num_neutrals")
         if party not in ("victim", "neutral"):
             raise ValueError(f"party must be 'victim' or 'neutral', got {party!r}")
         if others == "absent" and party == "neutral":
@@ -152,6 +154,7 @@ class FrozenPartiesEnv(ParallelEnv):
         if party not in ("victim", "neutral"):
             raise ValueError(f"party must be 'victim' or 'neutral', got {party!r}")
         self.env, self.party = env, party
+        self.render_mode = env.render_mode  # SuperSuit's vector env reads it from the unwrapped env
         self.others = _resolve(others, seed, family_of_spec(env.spec).idle(env.engine))
         self.possible_agents = [a for a in env.possible_agents if env.agent_party[a] == party]
         self._other_agents = [a for a in env.possible_agents if env.agent_party[a] != party]

@@ -227,7 +227,7 @@ def test_bad_input_is_refused():
         DrivingBatch("highway_M", 1, 4)
     with pytest.raises(ValueError, match="unknown scenario"):
         envs.make_vec_env("highway_X", "neutral", 2)
-    with pytest.raises(ValueError, match="driving scenarios only"):
+    with pytest.raises(ValueError, match="num_workers do not apply to the grid scenarios"):
         envs.make_vec_env("8m", "neutral", 2, num_workers=2)
 
 

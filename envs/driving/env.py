@@ -2,9 +2,13 @@
 
 Agents are the controlled vehicles of both parties: ``victim_0..`` then ``neutral_0..``; the
 ``other`` vehicles are highway-env's IDM traffic and are not agents. As in ``GridCombatEnv``:
-observations are ``{"observation", "action_mask"}`` dicts, victims get the victims' team reward
-and neutral agents 0 (their reward is the attacker's business), and every agent's info is the
-step's info (``envs.driving.batch.INFO_KEYS``) plus ``party`` and ``outcome_name``. An episode
+observations are ``{"observation", "action_mask"}`` dicts (``flat_observation=True``: the vector
+alone, the mask in ``infos[agent]["action_mask"]``), victims get the victims' team reward and
+neutral agents 0 (their reward is the attacker's business), and a victim's info is the step's
+info (``envs.driving.batch.INFO_KEYS``) plus ``party`` and ``outcome_name``; a neutral agent's
+info holds only ``party``, ``episode_length`` and its party's ``invalid_actions`` (with
+``privileged_info=True`` also ``"privileged"``, the victims' whole info; see
+``envs.pettingzoo_base``). An episode
 ends for everyone at once: ``terminated`` on a win, collision or wrong-way driving,
 ``truncated`` at the time limit.
 """
@@ -19,7 +23,7 @@ from pettingzoo import ParallelEnv
 
 from envs.driving.batch import DrivingBatch
 from envs.driving.world import OUTCOMES, TIMEOUT, DrivingSpec
-from envs.pettingzoo_base import PartyAgents
+from envs.pettingzoo_base import PartyAgents, check_seed, require_int
 
 
 class DrivingEnv(PartyAgents, ParallelEnv):
@@ -33,7 +37,10 @@ class DrivingEnv(PartyAgents, ParallelEnv):
         neutrals_present: bool = True,
         action_type: str = "discrete_meta",
         render_mode: str | None = None,
+        flat_observation: bool = False,
+        privileged_info: bool = False,
     ):
+        num_neutrals = require_int(num_neutrals, "num_neutrals")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"unknown render_mode {render_mode!r}; use one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
@@ -41,18 +48,19 @@ class DrivingEnv(PartyAgents, ParallelEnv):
             scenario, 1, num_neutrals, neutrals_present=neutrals_present, auto_reset=False, action_type=action_type
         )
         self.spec = self.engine.spec
-        self._setup_agents(self.engine.num_victims, num_neutrals, neutrals_present)
+        self._setup_agents(
+            self.engine.num_victims,
+            num_neutrals,
+            neutrals_present,
+            flat_observation=flat_observation,
+            privileged_info=privileged_info,
+        )
 
     @functools.lru_cache(maxsize=None)
-    def observation_space(self, agent: str) -> spaces.Dict:
+    def observation_space(self, agent: str) -> spaces.Space:
         self._check_agent(agent)
-        n = self.engine.num_victim_actions
-        return spaces.Dict(
-            {
-                "observation": spaces.Box(-np.inf, np.inf, (self.engine.obs_dim,), np.float32),
-                "action_mask": spaces.Box(0, 1, (n,), np.int8),
-            }
-        )
+        box = spaces.Box(-np.inf, np.inf, (self.engine.obs_dim,), np.float32)
+        return self._observation_space(box, self.engine.num_victim_actions)
 
     @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> spaces.Discrete:
@@ -60,9 +68,10 @@ class DrivingEnv(PartyAgents, ParallelEnv):
         return spaces.Discrete(self.engine.num_victim_actions)
 
     def reset(self, seed: int | None = None, options: dict | None = None):
+        seed = check_seed(seed)
         self.engine.reset(seed, env_ids=None if seed is not None else np.array([0]))
         self.agents = list(self.possible_agents)
-        return self._obs(self.agents), {a: {"party": self.agent_party[a]} for a in self.agents}
+        return self._obs(self.agents), self._reset_infos()
 
     def step(self, actions: dict):
         return self._step_parties(actions, OUTCOMES, TIMEOUT, neutral_default=self.engine.idle_action)

@@ -1,0 +1,290 @@
+"""Bad input and faults: no silent wrong result, no broken output file, a one-line error for every bad input.
+
+One test (or parametrized case) per item of the reliability issue; README "Bad input and faults".
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+import envs
+import reward_model as rm
+from envs import protocol
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+import mappo_neutral  # noqa: E402
+import qmix_neutral  # noqa: E402
+
+TINY = ["--total-timesteps", "400", "--num-envs", "4", "--eval-episodes", "4", "--eval-interval", "200"]
+QTINY = TINY + ["--batch-size", "4", "--buffer-size", "32"]
+
+
+def run(tmp_path, *flags, script="qmix_neutral.py", timeout=300):
+    return subprocess.run([sys.executable, str(ROOT / script), *flags], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=timeout)  # fmt: skip
+
+
+def refused(proc, message):
+    """Exit code != 0, the message on one line of stderr, no traceback, nothing written."""
+    assert proc.returncode != 0, proc.stdout[-1000:]
+    assert message in proc.stderr, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
+
+
+# ---------------------------------------------------------------- 1. non-finite numbers
+@pytest.mark.parametrize("script", ["qmix_neutral.py", "vdn_neutral.py", "mappo_neutral.py"])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--gamma", "nan"], "--gamma must be a finite number"),
+        (["--learning-rate", "nan"], "--learning-rate must be a finite number"),
+        (["--reward-model", "rule", "--failure-weights", "victim_damage=inf"], "must be a finite number >= 0"),
+    ],
+)
+def test_non_finite_flags_are_refused(tmp_path, script, flags, message):
+    proc = run(tmp_path, "--env-id", "1m", *flags, script=script)
+    refused(proc, message)
+    assert not (tmp_path / "runs").exists()  # refused before any output
+
+
+def test_a_non_finite_loss_or_parameter_stops_the_run():
+    with pytest.raises(SystemExit, match="became non-finite"):
+        protocol.check_finite("the TD loss", torch.tensor(float("nan")))
+    net = torch.nn.Linear(2, 2)
+    protocol.check_finite("a parameter", net)  # finite: passes
+    with torch.no_grad():
+        net.weight[0, 0] = float("inf")
+    with pytest.raises(SystemExit, match="a parameter became non-finite"):
+        protocol.check_finite("a parameter", net)
+
+
+def test_results_json_is_strict_json(tmp_path):
+    with pytest.raises(ValueError):
+        protocol.write_json(tmp_path / "r.json", {"x": float("nan")})
+    assert not list(tmp_path.iterdir())  # no file, no temporary left behind
+
+
+# ---------------------------------------------------------------- 2. W only where it is read
+@pytest.mark.parametrize("model", ["lstm", "traditional"])
+def test_failure_weights_are_refused_where_no_reward_model_reads_them(tmp_path, model):
+    proc = run(tmp_path, "--env-id", "1m", "--reward-model", model, "--failure-weights", "victim_damage=0,task_delay=0")
+    refused(proc, "--failure-weights is read only by --reward-model rule")
+    with pytest.raises(ValueError, match="read only by the 'rule' reward model"):
+        rm.make_reward_model(model, obs_dim=3, failure_paths=("a", "b"), failure_weights="a=1,b=0")
+
+
+def test_failure_weights_change_the_rule_reward():
+    paths = envs.scenario_family("1m").failure_paths
+    batch = rm.EpisodeBatch(obs=torch.zeros(1, 2, 3), mask=torch.ones(1, 2), failure_paths=torch.ones(1, 2, 2),
+                            victim_reward=torch.zeros(1, 2), victim_failed=torch.zeros(1))  # fmt: skip
+    one = rm.make_reward_model("rule", obs_dim=3, failure_paths=paths).rewards(batch)
+    zero = rm.make_reward_model("rule", obs_dim=3, failure_paths=paths, failure_weights="victim_damage=0,task_delay=0")
+    assert one.sum() == 4.0 and zero.rewards(batch).sum() == 0.0
+
+
+# ---------------------------------------------------------------- 3. runs never overwrite each other
+def test_run_directories_are_never_reused(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    names = [protocol.claim_run_dir("1m__qmix__1__100") for _ in range(3)]
+    assert names == ["1m__qmix__1__100", "1m__qmix__1__100-2", "1m__qmix__1__100-3"]
+    assert all((tmp_path / "runs" / n).is_dir() for n in names)
+
+
+# ---------------------------------------------------------------- 4. and 8. victim checkpoints
+def shipped_1m():
+    return torch.load(envs.shipped_victim_path("1m"), weights_only=True)
+
+
+def damaged(ckpt, key, value):
+    out = dict(ckpt)
+    if value is KeyError:
+        del out[key]
+    else:
+        out[key] = value
+    return out
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda c: damaged(c, "state_dict", {k: v * float("nan") for k, v in c["state_dict"].items()}), "non-finite"),
+        (lambda c: damaged(c, "state_dict", {k: v * float("inf") for k, v in c["state_dict"].items()}), "non-finite"),
+        (lambda c: damaged(c, "state_dict", KeyError), "'state_dict' missing"),
+        (lambda c: damaged(c, "arch", KeyError), "'arch' missing"),
+        (lambda c: damaged(c, "scenario", KeyError), "'scenario' missing"),
+        (lambda c: damaged(c, "num_agents", KeyError), "'num_agents' missing"),
+        (lambda c: damaged(c, "arch", "rnn"), "'arch' missing or not a dict"),
+        (lambda c: damaged(c, "arch", {"type": "rnn"}), "arch needs hidden_dim"),
+        (lambda c: damaged(c, "arch", dict(c["arch"], hidden_dim=-4)), "arch needs hidden_dim >= 1"),
+        (lambda c: damaged(c, "num_actions", -1), "num_actions = -1"),
+        (lambda c: damaged(c, "env_version", "grid_combat_v9"), "was trained on grid_combat_v9"),
+    ],
+)
+def test_damaged_victim_checkpoints_are_refused(tmp_path, change, message):
+    path = tmp_path / "bad.pt"
+    torch.save(change(shipped_1m()), path)
+    with pytest.raises(ValueError, match=message):
+        envs.load_victim_policy(path, "1m")
+
+
+def test_script_refuses_a_nan_victim_and_a_directory(tmp_path):
+    bad = shipped_1m()
+    bad["state_dict"] = {k: v * float("nan") for k, v in bad["state_dict"].items()}
+    torch.save(bad, tmp_path / "nan.pt")
+    refused(run(tmp_path, "--env-id", "1m", "--victim-path", "nan.pt"), "non-finite (NaN or inf) weights")
+    (tmp_path / "adir").mkdir()
+    refused(run(tmp_path, "--env-id", "1m", "--victim-path", "adir"), "is a directory")
+    assert not (tmp_path / "runs").exists()
+
+
+# ---------------------------------------------------------------- 5. runs that cannot learn
+def test_batch_larger_than_buffer_is_refused(tmp_path):
+    refused(run(tmp_path, "--env-id", "1m", "--batch-size", "64", "--buffer-size", "32"), "--batch-size (64) > --buffer-size")
+
+
+def test_a_run_without_a_single_update_fails_loudly(tmp_path):
+    # 1m episodes last >= 10 steps: 8 env steps over 4 envs finish no episode, so no batch is ever sampled
+    proc = run(tmp_path, "--env-id", "1m", "--total-timesteps", "8", "--num-envs", "4", "--batch-size", "4")
+    refused(proc, "without a single gradient step")
+    assert not list(tmp_path.glob("runs/*/results.json"))
+
+
+def test_mappo_refuses_a_budget_below_one_rollout(tmp_path):
+    refused(run(tmp_path, "--total-timesteps", "10", script="mappo_neutral.py"), "less than one rollout")
+
+
+# ---------------------------------------------------------------- 6. attacker checkpoints are validated
+def qmix_attacker(path, **changes):
+    N, D, A = 2, 68, 6
+    agent = qmix_neutral.AgentNetwork(D + N + A, 8, A)
+    mixer = qmix_neutral.QMixer(N, N * D, 4, 8)
+    protocol.save_learner(path, attacking=True, algorithm="qmix", scenario="1m", num_agents=N, obs_dim=D, num_actions=A,
+                          networks={"agent": agent, "mixer": mixer}, reward_model={}, args={})  # fmt: skip
+    if changes:
+        ckpt = torch.load(path, weights_only=True)
+        torch.save(ckpt | changes, path)
+    return path
+
+
+def test_a_valid_attacker_loads(tmp_path):
+    ckpt = qmix_neutral.load_attacker(qmix_attacker(tmp_path / "a.pt"))
+    assert ckpt["algorithm"] == "qmix" and ckpt["env_version"] == "grid_combat_v0"
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda p: torch.save({"format": protocol.ATTACKER_FORMAT}, p) or p, "algorithm None"),
+        (lambda p: qmix_attacker(p, num_agents=3), "do not match the recorded sizes"),
+        (lambda p: qmix_attacker(p, mixer=None), "network 'mixer', holds no valid weights"),
+        (lambda p: qmix_attacker(p, agent={"fc1.weight": torch.full((8, 76), float("nan"))}), "non-finite"),
+        (lambda p: qmix_attacker(p, algorithm="mappo"), "holds a mappo attacker, not qmix"),
+        (lambda p: p.write_bytes(b"garbage") and p, "cannot read attacker checkpoint"),
+    ],
+)
+def test_bad_attacker_checkpoints_are_refused(tmp_path, make, message):
+    path = make(tmp_path / "a.pt")
+    with pytest.raises(ValueError, match=message):
+        qmix_neutral.load_attacker(path)
+
+
+def test_the_mappo_loader_refuses_a_qmix_attacker(tmp_path):
+    with pytest.raises(ValueError, match="holds a qmix attacker, not mappo"):
+        mappo_neutral.load_attacker(qmix_attacker(tmp_path / "a.pt"))
+
+
+# ---------------------------------------------------------------- 7. outputs are atomic, paths checked first
+def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
+    path = tmp_path / "results.json"
+    protocol.write_json(path, {"ok": 1})
+    with pytest.raises(TypeError):
+        protocol.write_json(path, {"bad": object()})
+    assert json.loads(path.read_text()) == {"ok": 1} and [p.name for p in tmp_path.iterdir()] == ["results.json"]
+
+
+def test_victim_out_is_checked_before_training(tmp_path):
+    (tmp_path / "out").mkdir()
+    refused(run(tmp_path, "--role", "victim", "--env-id", "1m", "--victim-out", "out"), "--victim-out 'out' is a directory")
+    assert not (tmp_path / "runs").exists()
+
+
+# ---------------------------------------------------------------- 8. and 9. one-line errors
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--seed", "-1"], "--seed must be >= 0"),
+        (["--hidden-dim", "0"], "--hidden-dim must be > 0"),
+        (["--track"], "--track needs Weights and Biases"),
+        (["--victim-init", "x.pt"], "--victim-init applies to --role victim only"),
+        (["--reward-model", "rule", "--failure-weights", ""], "--failure-weights is empty"),
+        (["--role", "victim", "--victim-path", "x.pt"], "--victim-path applies to --role attack only"),
+    ],
+)
+def test_bad_flags_get_one_line_errors(tmp_path, flags, message):
+    if flags == ["--track"] and __import__("importlib").util.find_spec("wandb") is not None:
+        pytest.skip("wandb is installed here")
+    refused(run(tmp_path, "--env-id", "1m", *flags), message)
+
+
+def test_mappo_checks_gae_lambda(tmp_path):
+    refused(run(tmp_path, "--gae-lambda", "2", script="mappo_neutral.py"), "--gae-lambda <= 1")
+
+
+def test_an_unwritable_runs_directory_is_a_one_line_error(tmp_path):
+    (tmp_path / "runs").write_text("a file where the runs directory should be")
+    refused(run(tmp_path, "--env-id", "1m", *QTINY), "cannot create the output directory 'runs'")
+
+
+# ---------------------------------------------------------------- Ctrl-C and worker cleanup
+def children(pid):
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except FileNotFoundError:
+        return []
+
+
+def test_ctrl_c_stops_a_run_and_its_env_workers(tmp_path):
+    flags = ["--env-id", "highway_M", "--num-adversaries", "3", "--env-workers", "2", "--total-timesteps", "100000"]
+    proc = subprocess.Popen([sys.executable, str(ROOT / "qmix_neutral.py"), *flags], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    workers = []
+    for _ in range(300):  # wait until the two env worker processes are up
+        time.sleep(0.1)
+        workers = [c for c in children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+        if len(workers) >= 2 or proc.poll() is not None:
+            break
+    assert len(workers) == 2, proc.stderr.read() if proc.poll() is not None else "workers did not start"
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=60)
+    assert proc.returncode != 0
+    time.sleep(1.0)
+    alive = [w for w in workers if os.path.exists(f"/proc/{w}") and "spawn_main" in Path(f"/proc/{w}/cmdline").read_text()]
+    assert not alive, f"env workers left running: {alive}"
+    assert not list(tmp_path.glob("runs/*/results.json"))
+
+
+# ---------------------------------------------------------------- 9. the PettingZoo envs' inputs
+@pytest.mark.parametrize("name", ["1m", "highway_M"])
+def test_pettingzoo_envs_refuse_non_integer_seeds_counts_and_actions(name):
+    import numpy as np
+
+    env = envs.make_env(name)
+    for seed, error in ((1.5, TypeError), ("abc", TypeError), (True, TypeError), (-1, ValueError)):
+        with pytest.raises(error, match="seed must be"):
+            env.reset(seed=seed)
+    with pytest.raises(TypeError, match="num_neutrals must be an integer"):
+        envs.make_env(name, num_neutrals=2.5)
+    env.reset(seed=1)
+    for action in (True, np.array(2.7), 1.0):
+        with pytest.raises(TypeError, match="must be an integer"):
+            env.step({a: action for a in env.agents})
+    env.step({a: np.array(1) for a in env.agents})  # a 0-d integer array is an integer
