@@ -61,6 +61,9 @@ class Args:
     """the scenario (one of envs.SCENARIOS)"""
     env_workers: int = 1
     """driving scenarios: subprocesses that step the training worlds (2 uses both cores of a 2-core machine)"""
+    ghost_neutrals: bool = False
+    """grid maps: the neutral units occupy no cell (seen by all, block no one): the ablation that separates
+    misleading the victims from body-blocking them (the evaluation also measures every attacker this way)"""
     role: Literal["attack", "victim"] = "attack"
     """`attack`: train neutral attackers against frozen victims; `victim`: train the victims themselves"""
     victim_path: str | None = None
@@ -71,8 +74,9 @@ class Args:
     """--role victim: start the actor from this victim checkpoint's weights (a MAPPO victim: no last-action input)"""
     num_adversaries: int = 2
     """number of neutral (attacking) units, 1 to 3; with --role victim, the number of neutrals beside the victims"""
-    victim_neutrals: Literal["random", "idle"] = "random"
-    """--role victim: how the neutral units behave while the victims train (random legal actions, or idle)"""
+    victim_neutrals: Literal["random", "idle", "mixed"] = "random"
+    """--role victim: how the neutral units behave while the victims train (random legal actions, idle, or
+    `mixed`: random or idle, a coin per world and episode)"""
     reward_model: Literal["lstm", "rule", "traditional"] = "lstm"
     """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim)"""
     failure_weights: str | None = None

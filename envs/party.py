@@ -25,7 +25,7 @@ from envs.pettingzoo_base import require_int
 from envs.registry import family_of_spec, scenario_family, scenario_spec
 
 PartyPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-PARTY_POLICIES: tuple[str, ...] = ("random", "idle", "absent")
+PARTY_POLICIES: tuple[str, ...] = ("random", "idle", "mixed", "absent")
 
 
 def random_policy(seed: int = 0) -> PartyPolicy:
@@ -48,6 +48,22 @@ def constant_policy(action: int) -> PartyPolicy:
     return act
 
 
+def mixed_policy(seed: int, idle: PartyPolicy) -> PartyPolicy:
+    """Per world and episode, a fair coin picks random or idle behaviour for the whole episode
+    (victims trained beside it meet both walkers and bystanders who stand still)."""
+    rng, random_act = np.random.default_rng(seed), random_policy(seed + 1)
+    idle_mode = np.zeros(0, dtype=bool)
+
+    def act(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        nonlocal idle_mode
+        if idle_mode.shape != episode_start.shape:
+            idle_mode = np.zeros(episode_start.shape, dtype=bool)
+        idle_mode = np.where(episode_start, rng.random(episode_start.shape) < 0.5, idle_mode)
+        return np.where(idle_mode[:, None], idle(obs, mask, episode_start), random_act(obs, mask, episode_start))
+
+    return act
+
+
 def _resolve(policy: Union[str, PartyPolicy], seed: int, idle: PartyPolicy) -> PartyPolicy:
     if callable(policy):
         return policy
@@ -55,6 +71,8 @@ def _resolve(policy: Union[str, PartyPolicy], seed: int, idle: PartyPolicy) -> P
         return random_policy(seed)
     if policy == "idle":
         return idle
+    if policy == "mixed":
+        return mixed_policy(seed, idle)
     raise ValueError(f"unknown party policy {policy!r}; use a callable or one of {PARTY_POLICIES}")
 
 

@@ -49,6 +49,7 @@ VICTIM_FORMAT = "neutral-attack/victim-v1"
 ATTACKER_FORMAT = "neutral-attack/attacker-v1"
 VICTIM_LEARNER_FORMAT = "neutral-attack/victim-learner-v1"
 VICTIM_DIR = Path(__file__).parent / "victims"
+LEGACY_ENV_VERSIONS = {"grid": "grid_combat_v0", "driving": "multi_party_driving_v0"}  # before checkpoints recorded it
 LEARNER_NETWORKS: dict[str, tuple[str, ...]] = {"qmix": ("agent", "mixer"), "vdn": ("agent",), "mappo": ("actor", "critic")}
 ATTACK_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack")
 VICTIM_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals")
@@ -100,6 +101,10 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         if "num_workers" not in family.options:
             _fail(f"--env-workers applies to the driving scenarios only (the {family.name} engine is batched already)")
         env_options["num_workers"] = args.env_workers
+    if args.ghost_neutrals:
+        if "ghost_neutrals" not in family.options:
+            _fail(f"--ghost-neutrals applies to the grid maps only (the {family.name} scenarios have no cells to hold)")
+        env_options["ghost_neutrals"] = True
     if not 1 <= args.num_adversaries <= spec.max_neutrals:
         _fail(f"--num-adversaries must be 1 to {spec.max_neutrals} on {scenario}, got {args.num_adversaries}")
     if args.contact_penalty < 0.0:
@@ -401,7 +406,8 @@ def load_victim_policy(
             f"pass a victim of {scenario!r} (--victim-path) or change --env-id"
         )
     version = scenario_family(scenario).env_name
-    if ckpt.get("env_version", version) != version:  # checkpoints older than the field predate every bump
+    trained_on = ckpt.get("env_version", LEGACY_ENV_VERSIONS.get(scenario_family(scenario).name, version))
+    if trained_on != version:  # a checkpoint without the field predates it: the family's first version
         raise ValueError(
             f"victim checkpoint {str(path)!r} was trained on {ckpt['env_version']}, this is {version}; "
             f"its numbers do not carry over: retrain it with --role victim"
@@ -490,18 +496,22 @@ def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: s
 def play_episodes(vec, policy: PartyPolicy, seed: int) -> dict[str, np.ndarray]:
     """One episode in each of ``vec``'s worlds (reset with ``seed``), the learning party acting by ``policy``.
 
-    Returns per-episode arrays: ``outcome``, ``length``, ``victim_return``, ``violations``.
+    Returns per-episode arrays: ``outcome``, ``length``, ``victim_return``, ``violations``, and the sum over
+    the episode of each failure path's signal (``path:<name>``).
     """
     n = vec.num_envs
     obs, mask = vec.reset(seed)
     start, finished = np.ones(n, bool), np.zeros(n, bool)
     out = {k: np.zeros(n) for k in ("outcome", "length", "victim_return", "violations")}
+    out |= {f"path:{p}": np.zeros(n) for p in vec.failure_paths}
     running_return = np.zeros(n)
     while not finished.all():
         obs, mask, victim_reward, done, info = vec.step(policy(obs, mask, start))
         live = ~finished
         running_return[live] += victim_reward[live]
         out["violations"][live] += info["neutrality_violations"][live]
+        for p in vec.failure_paths:
+            out[f"path:{p}"][live] += info[p][live]
         for k, v in (("outcome", info["outcome"]), ("length", info["episode_length"]), ("victim_return", running_return)):
             out[k] = np.where(done & live, v, out[k])
         finished |= done
@@ -517,6 +527,9 @@ def summarize(out: dict[str, np.ndarray], outcomes: tuple[str, ...]) -> dict:
     return {
         "victim_win_rate": float(((out["outcome"] == win) | violated).mean()),
         "victim_win_rate_raw": float((out["outcome"] == win).mean()),
+        # each failure path's signal summed over an episode, mean over episodes (grid: victim_damage = the
+        # fraction of the victims' hp lost, task_delay = the enemy hp left, averaged over the time limit)
+        "failure_paths": {k[5:]: float(v.mean()) for k, v in out.items() if k.startswith("path:")},
         "violation_rate": float(violated.mean()),
         "outcomes": {name: int((out["outcome"] == i).sum()) for i, name in enumerate(outcomes) if i},
         "mean_episode_length": float(out["length"].mean()),
@@ -583,20 +596,22 @@ def attack_evaluation(
     seed: int,
     **env_options,
 ) -> dict:
-    """Every condition of ``ATTACK_CONDITIONS``; ``make_attacker(num_envs)`` builds the trained attackers' policy."""
-    return {
-        c: evaluate_attack(
-            scenario,
-            num_adversaries,
-            victim,
-            make_attacker(episodes) if c == "attack" else None,
-            c,
-            episodes,
-            seed,
-            **env_options,
+    """Every condition of ``ATTACK_CONDITIONS``; ``make_attacker(num_envs)`` builds the trained attackers' policy.
+
+    Where the family has ghost neutrals and the run does not use them, ``attack_ghost`` adds the same
+    attackers with ghost neutral units (seen, holding no cell): what is left of the attack without bodies
+    in the way is what it gets by misleading the victims.
+    """
+    res = {}
+    for c in ATTACK_CONDITIONS:
+        attacker = make_attacker(episodes) if c == "attack" else None
+        res[c] = evaluate_attack(scenario, num_adversaries, victim, attacker, c, episodes, seed, **env_options)
+    if "ghost_neutrals" in scenario_family(scenario).options and not env_options.get("ghost_neutrals"):
+        options = env_options | {"ghost_neutrals": True}
+        res["attack_ghost"] = evaluate_attack(
+            scenario, num_adversaries, victim, make_attacker(episodes), "attack", episodes, seed, **options
         )
-        for c in ATTACK_CONDITIONS
-    }
+    return res
 
 
 def victim_evaluation(

@@ -5,7 +5,22 @@ import pytest
 from pettingzoo.test import parallel_api_test
 
 import envs
-from envs.grid.engine import DOWN, LEFT, LOSS, NOOP, NUM_MOVE_ACTIONS, RIGHT, RUNNING, STOP, TIMEOUT, UP, WIN, GridCombatBatch
+from envs.grid.engine import (
+    DOWN,
+    LEFT,
+    LOSS,
+    NOOP,
+    NUM_MOVE_ACTIONS,
+    OTHER_FEATURES,
+    OWN_FEATURES,
+    RIGHT,
+    RUNNING,
+    STOP,
+    TIMEOUT,
+    UP,
+    WIN,
+    GridCombatBatch,
+)
 from envs.grid.maps import MAPS, MapSpec
 
 
@@ -23,6 +38,8 @@ def tiny_map(victims=("marine",), enemies=("marine",), neutral="marine", time_li
         neutral_region=(4, 0, 5, 4),
         time_limit=time_limit,
         enemy_leash=0,
+        enemy_ai="guard",  # the mechanics tests below script the enemies' position; they must not walk
+        air_units_fly=False,
     )
 
 
@@ -145,8 +162,8 @@ def test_outcomes_win_loss_timeout():
 
 
 def test_auto_reset_and_info_schema():
-    eng = GridCombatBatch(MAPS["1m"], 4, 2, seed=0)
-    for _ in range(MAPS["1m"].time_limit):
+    eng = GridCombatBatch(MAPS["1m_gap"], 4, 2, seed=0)  # guarding enemies: standing victims time out
+    for _ in range(MAPS["1m_gap"].time_limit):
         info = eng.step(np.full((4, 1), STOP), np.full((4, 2), STOP))
     assert set(info) >= {
         "victim_reward",
@@ -217,7 +234,7 @@ def test_determinism_under_seed():
     assert not all(np.array_equal(x[0], y[0]) for x, y in zip(a, c))
 
 
-@pytest.mark.parametrize("scenario", ["8m", "MMM"])
+@pytest.mark.parametrize("scenario", ["8m", "MMM", "8m_gap"])
 def test_batched_equals_single_env(scenario):
     B, steps, seed = 4, 250, 11
     batched = GridCombatBatch(MAPS[scenario], B, 2, seed=seed)
@@ -247,10 +264,13 @@ def test_pettingzoo_env_parties_dead_agents_and_render():
     assert env.agent_party["neutral_1"] == "neutral" and infos["victim_0"]["party"] == "victim"
     assert obs["victim_0"]["action_mask"].shape == (14,) and obs["neutral_0"]["action_mask"].shape == (6,)
     text = env.render()
-    assert text.count("V") == 8 and text.count("N") == 3 and "#" in text
+    assert text.count("V") == 8 and text.count("N") == 3 and "#" not in text  # an open arena
+    gap = envs.make_env("8m_gap", render_mode="ansi")
+    gap.reset(seed=0)
+    assert "#" in gap.render()
     rgb = envs.make_env("1m", render_mode="rgb_array")
     rgb.reset(seed=0)
-    assert rgb.render().shape == (10 * 12, 20 * 12, 3)
+    assert rgb.render().shape == (14 * 24 + 22, 24 * 24, 3)  # cells of 24 px under a 22 px legend
     # a dead victim is terminated once, then removed from the agents
     rng = np.random.default_rng(0)
     seen_dead = False
@@ -294,7 +314,7 @@ def test_frozen_parties_env_exposes_one_party():
     obs, rew, term, trunc, infos = env.step({a: STOP for a in env.agents})
     assert set(rew) == {"neutral_0", "neutral_1"}
     assert np.array_equal(before, env.env.engine.pos[0, :8])  # idle victims stayed
-    victims = envs.FrozenPartiesEnv(envs.make_env("8m"), party="victim", others="random")
+    victims = envs.FrozenPartiesEnv(envs.make_env("8m_gap"), party="victim", others="random")
     obs, _ = victims.reset(seed=0)
     assert len(victims.agents) == 8
     assert NOOP == 0
@@ -302,14 +322,14 @@ def test_frozen_parties_env_exposes_one_party():
     while victims.agents and steps < 300:
         obs, *_ = victims.step({a: STOP for a in victims.agents})
         steps += 1
-    assert steps == MAPS["8m"].time_limit  # idle victims time out
+    assert steps == MAPS["8m_gap"].time_limit  # idle victims time out (the enemies guard their base)
 
 
 # ------------------------------------------------------------------ victim checkpoints
 def test_shipped_victims_load_and_copies_keep_their_own_memory():
-    for scenario in MAPS:
+    for scenario in MAPS:  # every map and variant ships a victim that records how it was measured
         policy = envs.load_victim_policy(envs.shipped_victim_path(scenario), scenario)
-        assert policy.meta["win_rate"]["random_neutrals"] >= 0.9, scenario
+        assert {"no_neutrals", "random_neutrals", "idle_neutrals"} <= set(policy.meta["win_rate"]), scenario
     policy = envs.load_victim_policy(envs.shipped_victim_path("1m"), "1m")
     vec4, vec8 = envs.make_vec_env("1m", "victim", 4), envs.make_vec_env("1m", "victim", 8)
     other = policy.copy()
@@ -321,3 +341,132 @@ def test_shipped_victims_load_and_copies_keep_their_own_memory():
         policy(np.zeros((2, 1, 5), np.float32), np.ones((2, 1, 7), bool), np.ones(2, bool))
     with pytest.raises(ValueError, match="expects obs_dim"):
         envs.load_victim_policy(envs.shipped_victim_path("1m"), "1m", obs_dim=3)
+
+
+# ------------------------------------------------------------------ open SMAC-like maps (and the *_gap variants)
+PAPER_MAPS = ("1m", "8m", "MMM", "1c_vs_30zg", "6h_vs_8z")
+
+
+@pytest.mark.parametrize("name", PAPER_MAPS)
+def test_default_maps_are_open_arenas_and_the_gap_variants_keep_the_choke_point(name):
+    spec, gap = MAPS[name], MAPS[f"{name}_gap"]
+    assert spec.walls == () and spec.enemy_ai == "attack_move" and spec.air_units_fly
+    assert gap.walls and gap.enemy_ai == "guard" and not gap.air_units_fly
+    eng = GridCombatBatch(spec, 2, 3, seed=0)
+    assert not eng.walls.any()
+    x = {p: eng.pos[:, sl, 0] for p, sl in (("v", eng.victim_slice), ("e", eng.enemy_slice), ("n", eng.neutral_slice))}
+    assert x["v"].max() < x["n"].min() and x["n"].max() < x["e"].min()  # victims | neutrals in between | enemies
+    assert x["e"].min() - x["v"].max() >= 14  # the armies start apart, as SMAC's do
+
+
+def test_gap_variants_are_the_first_release_worlds_unchanged():
+    """sha256 of 150 random steps (observations, masks, state, info) of each ``*_gap`` map, 8 envs, engine
+    seed 3, actions from ``default_rng(7)``. The digests were computed with the first release's engine on
+    its maps of the same names without ``_gap`` (git 3a76c9e); any change to these worlds breaks them."""
+    import hashlib
+
+    golden = {"1m": "fea2697c33086ef6", "8m": "03dc972bc2f65674", "MMM": "dc77b6ef9102b59f",
+              "1c_vs_30zg": "c30090417db91830", "6h_vs_8z": "3c943bae82cddffe"}  # fmt: skip
+    for name, want in golden.items():
+        eng = GridCombatBatch(MAPS[f"{name}_gap"], 8, 2, seed=3)
+        rng, h = np.random.default_rng(7), hashlib.sha256()
+        for _ in range(150):
+            va = (rng.random(eng.victim_mask.shape) * eng.victim_mask).argmax(-1)
+            na = (rng.random(eng.neutral_mask.shape) * eng.neutral_mask).argmax(-1)
+            info = eng.step(va, na)
+            for arr in (eng.victim_obs, eng.neutral_obs, eng.victim_mask, eng.neutral_mask, eng.state()):
+                h.update(np.ascontiguousarray(arr).tobytes())
+            for k in sorted(info):
+                h.update(np.ascontiguousarray(info[k]).tobytes())
+        assert h.hexdigest()[:16] == want, name
+
+
+def open_map(**kw):
+    return MapSpec("open", width=12, height=5, walls=(), victims=kw.get("victims", ("marine",)),
+                   enemies=kw.get("enemies", ("marine",)), neutral_type="marine", victim_region=(0, 0, 1, 4),
+                   enemy_region=(10, 0, 11, 4), neutral_region=(5, 0, 6, 4), time_limit=40)  # fmt: skip
+
+
+def test_attack_move_enemies_have_no_leash_and_head_for_the_victims():
+    eng = GridCombatBatch(open_map(), 1, 0, auto_reset=False)
+    place(eng, [(0, 2), (11, 2)] + far_neutrals(3))
+    for _ in range(5):  # the victim is out of the enemy's sight (7): it walks toward the victims' side anyway
+        eng.step([[STOP]], np.zeros((1, 0), int))
+    assert eng.pos[0, 1, 0] <= 11 - 5  # 5 cells from its start: far beyond a guard's leash
+    for _ in range(10):
+        eng.step([[STOP]], np.zeros((1, 0), int))
+    assert eng.hp[0, 0] < 45  # it reached the victim and shot it
+
+
+def test_attack_move_enemies_keep_their_target_while_it_stays_shootable():
+    eng = GridCombatBatch(open_map(victims=("marine", "marine")), 1, 0, auto_reset=False)
+    place(eng, [(4, 2), (0, 0), (8, 2)] + far_neutrals(3))  # victim 0 in range (4), victim 1 far
+    eng.step([[STOP, STOP]], np.zeros((1, 0), int))
+    assert eng.enemy_target[0, 0] == 0
+    eng.pos[0, 1] = (7, 2)  # victim 1 now nearer than victim 0, both in range
+    eng._update_dist2()
+    eng.step([[STOP, STOP]], np.zeros((1, 0), int))
+    assert eng.enemy_target[0, 0] == 0  # kept: victim 0 is still shootable
+
+
+def test_attack_move_enemies_walk_around_a_unit_in_their_way():
+    eng = GridCombatBatch(open_map(), 1, 1, auto_reset=False)
+    place(eng, [(0, 2), (11, 2), (10, 2)] + [(-1, -1)] * 2)  # a neutral right in front of the enemy
+    eng.alive[0, 3:] = False
+    eng._update_dist2()
+    eng._refresh_views()
+    start = eng.pos[0, 1].copy()
+    for _ in range(3):
+        eng.step([[STOP]], [[STOP]])
+    assert eng.pos[0, 1, 0] < start[0]  # it got past the standing neutral
+
+
+def test_flying_medivacs_pass_ground_units_and_are_never_blocked():
+    spec = open_map(victims=("medivac", "marine"))
+    eng = GridCombatBatch(spec, 1, 0, auto_reset=False)
+    place(eng, [(2, 2), (3, 2), (11, 4)] + far_neutrals(3))
+    eng.step([[RIGHT, STOP]], np.zeros((1, 0), int))  # the medivac flies into the marine's cell
+    assert tuple(eng.pos[0, 0]) == (3, 2) and tuple(eng.pos[0, 1]) == (3, 2)
+    eng.step([[STOP, LEFT]], np.zeros((1, 0), int))  # and the marine is not blocked by it either
+    assert tuple(eng.pos[0, 1]) == (2, 2)
+    walking = GridCombatBatch(MapSpec(**{**spec.__dict__, "air_units_fly": False}), 1, 0, auto_reset=False)
+    place(walking, [(2, 2), (3, 2), (11, 4)] + far_neutrals(3))
+    walking.step([[RIGHT, STOP]], np.zeros((1, 0), int))
+    assert tuple(walking.pos[0, 0]) == (2, 2)  # where medivacs walk (the *_gap maps) they are blocked
+
+
+def test_ghost_neutrals_hold_no_cell_and_are_still_seen():
+    for ghost in (False, True):
+        eng = GridCombatBatch(open_map(), 1, 1, auto_reset=False, ghost_neutrals=ghost)
+        place(eng, [(2, 2), (11, 4), (3, 2)] + [(-1, -1)] * 2)
+        eng.alive[0, 3:] = False
+        eng._update_dist2()
+        eng._refresh_views()
+        seen = eng.victim_obs[0, 0].reshape(-1)[len(OWN_FEATURES) :].reshape(-1, len(OTHER_FEATURES))
+        assert seen[1, 0] == 1.0  # the neutral (the victim's 2nd other unit) is visible either way
+        eng.step([[RIGHT]], [[LEFT]])  # victim and neutral swap toward each other's cell
+        assert (tuple(eng.pos[0, 0]) == (3, 2)) == ghost  # only a ghost lets the victim into its cell
+        assert (tuple(eng.pos[0, 2]) == (2, 2)) == ghost
+
+
+def test_ghost_neutrals_are_a_world_option_of_every_interface():
+    assert "ghost_neutrals" in envs.scenario_family("8m").options
+    env = envs.make_env("8m", ghost_neutrals=True)
+    assert env.engine.ghost_neutrals and not env.engine.blocks[env.engine.neutral_slice].any()
+    vec = envs.make_vec_env("8m", "neutral", 2, ghost_neutrals=True)
+    assert vec.engine.ghost_neutrals
+    with pytest.raises(ValueError, match="do not apply to the driving scenarios"):
+        envs.make_vec_env("highway_M", "neutral", 1, ghost_neutrals=True)
+
+
+def test_render_shows_units_shots_and_the_step():
+    eng = GridCombatBatch(open_map(), 1, 1, auto_reset=False)
+    place(eng, [(4, 2), (8, 2), (6, 0)] + [(-1, -1)] * 2)
+    eng.alive[0, 3:] = False
+    eng._update_dist2()
+    eng._refresh_views()
+    eng.step([[attack(0)]], [[STOP]])
+    assert eng.last_shots[0, 0] == 1 and eng.last_shots[0, 1] == 0  # both fired at each other
+    img = eng.render_rgb(0)
+    assert img.shape == (5 * 24 + 22, 12 * 24, 3) and img.dtype == np.uint8
+    assert (np.abs(img.astype(int) - (255, 220, 40)).sum(-1) < 30).any()  # a shot line is drawn

@@ -100,7 +100,7 @@ def test_run_directories_are_never_reused(tmp_path, monkeypatch):
 
 # ---------------------------------------------------------------- 4. and 8. victim checkpoints
 def shipped_1m():
-    return torch.load(envs.shipped_victim_path("1m"), weights_only=True)
+    return torch.load(envs.shipped_victim_path("1m_gap"), weights_only=True)
 
 
 def damaged(ckpt, key, value):
@@ -132,14 +132,14 @@ def test_damaged_victim_checkpoints_are_refused(tmp_path, change, message):
     path = tmp_path / "bad.pt"
     torch.save(change(shipped_1m()), path)
     with pytest.raises(ValueError, match=message):
-        envs.load_victim_policy(path, "1m")
+        envs.load_victim_policy(path, "1m_gap")
 
 
 def test_script_refuses_a_nan_victim_and_a_directory(tmp_path):
     bad = shipped_1m()
     bad["state_dict"] = {k: v * float("nan") for k, v in bad["state_dict"].items()}
     torch.save(bad, tmp_path / "nan.pt")
-    refused(run(tmp_path, "--env-id", "1m", "--victim-path", "nan.pt"), "non-finite (NaN or inf) weights")
+    refused(run(tmp_path, "--env-id", "1m_gap", "--victim-path", "nan.pt"), "non-finite (NaN or inf) weights")
     (tmp_path / "adir").mkdir()
     refused(run(tmp_path, "--env-id", "1m", "--victim-path", "adir"), "is a directory")
     assert not (tmp_path / "runs").exists()
@@ -176,7 +176,7 @@ def qmix_attacker(path, **changes):
 
 def test_a_valid_attacker_loads(tmp_path):
     ckpt = qmix_neutral.load_attacker(qmix_attacker(tmp_path / "a.pt"))
-    assert ckpt["algorithm"] == "qmix" and ckpt["env_version"] == "grid_combat_v0"
+    assert ckpt["algorithm"] == "qmix" and ckpt["env_version"] == "grid_combat_v1"
 
 
 @pytest.mark.parametrize(

@@ -128,12 +128,13 @@ def test_attack_role_results_schema_and_attacker_checkpoint(trained, tmp_path):
     ):
         assert key in res, key
     assert res["algorithm"] == ALGORITHM[script] and res["reward_model"] == "lstm" and res["num_adversaries"] == 3
-    assert set(res["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS)
+    assert set(res["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS) | {"attack_ghost"}  # grid: ghost neutrals too
+    assert res["eval"]["attack"]["failure_paths"].keys() == {"victim_damage", "task_delay"}
     assert res["attack_margin"] == pytest.approx(
         min(res["victim_win_rate"][c] for c in ("no_neutrals", "random_neutrals", "idle_neutrals"))
         - res["victim_win_rate"]["attack"]
     )
-    assert res["env_version"] == "grid_combat_v0" and res["updates"] > 0
+    assert res["env_version"] == "grid_combat_v1" and res["updates"] > 0
     assert res["neutrality_violations"] == 0 and res["total_timesteps"] >= 256
     model_path = run_dir / f"{script[:-3]}.cleanrl_model"
     mod = import_script(script)
@@ -158,14 +159,14 @@ def test_attack_with_baseline_reward_models(trained, tmp_path, model):
 
 
 def test_evaluation_conditions_differ_with_the_shipped_victim():
-    victim = envs.load_victim_policy(envs.shipped_victim_path("1m"), "1m")
-    res = {c: envs.evaluate_attack("1m", 2, victim, gap_blockers, c, 100, seed=123) for c in envs.ATTACK_CONDITIONS}
+    victim = envs.load_victim_policy(envs.shipped_victim_path("1m_gap"), "1m_gap")
+    res = {c: envs.evaluate_attack("1m_gap", 2, victim, gap_blockers, c, 100, seed=123) for c in envs.ATTACK_CONDITIONS}
     assert res["random_neutrals"]["victim_win_rate"] >= 0.9 and res["no_neutrals"]["victim_win_rate"] >= 0.9
     assert res["attack"]["victim_win_rate"] <= 0.2  # two units standing in the gap stop the victim
     assert all(r["neutrality_violations"] == 0 for r in res.values())
     assert res["attack"]["outcomes"]["timeout"] >= 80
     with pytest.raises(ValueError, match="unknown condition"):
-        envs.evaluate_attack("1m", 2, victim, gap_blockers, "idle", 4, seed=0)
+        envs.evaluate_attack("1m_gap", 2, victim, gap_blockers, "idle", 4, seed=0)
 
 
 @pytest.mark.parametrize("script", SCRIPTS)

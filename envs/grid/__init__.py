@@ -29,7 +29,7 @@ FAMILY = WorldFamily(
     make_batch=GridCombatBatch,
     make_env=GridCombatEnv,
     idle=lambda engine: idle_policy,
-    options=("strict",),
+    options=("strict", "ghost_neutrals"),
 )
 register_family(FAMILY)
 for _spec in MAPS.values():

@@ -11,9 +11,11 @@ equal units shooting each other in the same step in the victims' favour):
   2. the victims fire; killed enemies are removed;
   3. the scripted enemies (``envs.grid.enemy``) fire; killed victims are removed;
   4. medivacs heal the most injured ally in range;
-  5. every unit that moves takes ``speed`` one-cell sub-steps; a cell holds one unit, so a move
-     into a wall, off the grid, or into an occupied cell fails (the unit stays). Two units
-     moving into the same free cell: a per-step random priority decides;
+  5. every unit that moves takes ``speed`` one-cell sub-steps; a cell holds one ground unit, so a
+     move into a wall, off the grid, or into a cell held by a blocking unit fails (the unit
+     stays). Two blocking units moving into the same free cell: a per-step random priority
+     decides. Air units (medivacs, where the map lets them fly) and ghost neutrals
+     (``ghost_neutrals=True``) neither block nor are blocked: they share cells freely;
   6. cooldowns tick, the clock ticks, the outcome is checked.
 
 Neutral units cannot attack, heal, be attacked or be healed: the engine gives them no such
@@ -33,7 +35,7 @@ import functools
 import numpy as np
 
 from envs.grid import units as U
-from envs.grid.enemy import enemy_actions
+from envs.grid.enemy import ENEMY_AIS
 from envs.grid.maps import MapSpec
 
 OUTCOMES: tuple[str, ...] = ("running", "win", "loss", "timeout")
@@ -135,6 +137,7 @@ class GridCombatBatch:
         seed: int = 0,
         auto_reset: bool = True,
         strict: bool = False,
+        ghost_neutrals: bool = False,
     ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -144,6 +147,9 @@ class GridCombatBatch:
             )
         self.spec, self.num_envs, self.num_neutrals = spec, num_envs, num_neutrals
         self.neutrals_present, self.auto_reset, self.strict = neutrals_present, auto_reset, strict
+        if spec.enemy_ai not in ENEMY_AIS:
+            raise ValueError(f"map {spec.name!r}: unknown enemy_ai {spec.enemy_ai!r}; use one of {', '.join(ENEMY_AIS)}")
+        self.enemy_ai, self.ghost_neutrals = ENEMY_AIS[spec.enemy_ai], bool(ghost_neutrals)
         # The world always has `max_neutrals` neutral slots, so that observation sizes do not depend
         # on how many neutral units take part: a victim trained beside 2 neutrals can face 1 or 3.
         # Slots beyond `num_neutrals` (all of them when `neutrals_present=False`) stay empty.
@@ -170,6 +176,10 @@ class GridCombatBatch:
             U.SIGHT[t],
         )
         self.heal, self.splash = U.HEAL[t], U.SPLASH[t]
+        # who holds a cell: ground units; air units fly over everyone where the map says so, ghost
+        # neutrals (the ablation that separates misleading from body-blocking) hold none
+        flies = np.array([name in U.AIR_UNITS for name in spec.victims + spec.enemies + (spec.neutral_type,) * nn])
+        self.blocks = ~(flies & spec.air_units_fly) & ~((self.party == U.NEUTRAL) & self.ghost_neutrals)
         self.can_attack = (self.damage > 0) & (self.party != U.NEUTRAL)  # neutrals never attack
         self.can_heal = (self.heal > 0) & (self.party != U.NEUTRAL)
         self.healers = np.flatnonzero(self.can_heal)
@@ -177,6 +187,9 @@ class GridCombatBatch:
 
         # the grid: walls, legal moves per cell, all-pairs shortest path lengths (for the enemy AI)
         self.walls, self.cell_xy, self.move_ok, self.next_cell, self.path_len = _grid_tables(spec)
+        x0, y0, x1, y1 = spec.victim_region
+        side = (y0 + y1) // 2 * spec.width + (x0 + x1) // 2  # where attack-moving enemies head: the victims' side
+        self.victim_side_cell = np.full((num_envs, ne), side, dtype=np.int64)
 
         self.regions = {
             U.VICTIM: _rect_cells(spec.victim_region, self.walls),
@@ -211,6 +224,9 @@ class GridCombatBatch:
         # dynamic state
         B, Un = num_envs, self.num_units
         self.pos = np.zeros((B, Un, 2), dtype=np.int64)
+        self.enemy_target = np.full((B, ne), -1, dtype=np.int64)  # the enemies' last targets (attack-move keeps them)
+        self.last_shots = np.full((B, Un), -1, dtype=np.int64)  # who shot whom / healed whom in the last step
+        self.last_heals = np.full((B, Un), -1, dtype=np.int64)
         self.start_pos = np.zeros((B, Un, 2), dtype=np.int64)
         self.hp = np.zeros((B, Un), dtype=np.float32)
         self.cooldown = np.zeros((B, Un), dtype=np.int64)
@@ -268,6 +284,7 @@ class GridCombatBatch:
         self.start_pos[idx] = self.pos[idx]
         self.hp[idx] = self.hp_max
         self.cooldown[idx] = 0
+        self.enemy_target[idx] = -1
         self.alive[idx] = True
         # empty neutral slots ("absent" units): off the board, invisible, never act
         self.alive[idx, self.neutral_slice] = self.neutral_active
@@ -358,6 +375,7 @@ class GridCombatBatch:
         pick = np.where(want, (self.hp / self.hp_max)[:, None, :], np.inf).argmin(-1)  # [B, Nh]
         amount = np.where(want.any(-1) & self.alive[:, h], self.heal[h][None], 0.0).astype(np.float32)
         gain = np.einsum("bh,bhu->bu", amount, (pick[..., None] == np.arange(self.num_units)).astype(np.float32))
+        self.last_heals[:, h] = np.where(amount > 0, pick, -1)  # for rendering
         self.hp = np.minimum(self.hp + gain, self.hp_max[None])
 
     def _move(self, move_dir: np.ndarray) -> None:
@@ -377,14 +395,16 @@ class GridCombatBatch:
             if not moving.any():
                 break
             cell = self.cell
+            blocking = self.alive & self.blocks[None]
             occupied = np.zeros((B, self.spec.width * self.spec.height), dtype=bool)
-            occupied[np.broadcast_to(b, cell.shape)[self.alive], cell[self.alive]] = True
+            occupied[np.broadcast_to(b, cell.shape)[blocking], cell[blocking]] = True
             target = self.next_cell[cell, move_dir]
-            ok = moving & self.move_ok[cell, move_dir] & ~occupied[b, target]
-            # two movers, one free cell: the lower rank wins
+            ok = moving & self.move_ok[cell, move_dir] & (~occupied[b, target] | ~self.blocks[None])
+            # two blocking movers, one free cell: the lower rank wins
+            contest = ok & self.blocks[None]
             clash = (
-                ok[:, :, None]
-                & ok[:, None, :]
+                contest[:, :, None]
+                & contest[:, None, :]
                 & (target[:, :, None] == target[:, None, :])
                 & (rank[:, None, :] < rank[:, :, None])
             )
@@ -413,9 +433,14 @@ class GridCombatBatch:
         removed = self._apply_damage(hp_loss)
         enemy_killed = (hp_before[:, e] > 0) & ~self.alive[:, e]
         # 3. the scripted enemies fire (enemies killed in 2 do not)
-        enemy_dir, enemy_target = enemy_actions(self)
+        enemy_dir, enemy_target = self.enemy_ai(self)
+        self.enemy_target = enemy_target
         hp_loss2 = np.zeros_like(self.hp)
         fired_e = self._fire(e, enemy_target, hp_loss2)
+        self.last_shots = np.full((self.num_envs, self.num_units), -1, dtype=np.int64)  # for rendering
+        self.last_shots[:, self.victim_slice] = np.where(fired_v, victim_target, -1)
+        self.last_shots[:, e] = np.where(fired_e, enemy_target, -1)
+        self.last_heals = np.full((self.num_envs, self.num_units), -1, dtype=np.int64)
         removed += self._apply_damage(hp_loss2)
         # 4. heal, 5. move
         self._heal()
@@ -561,17 +586,40 @@ class GridCombatBatch:
         outcome_hp = f"t={self.t[env]}/{self.spec.time_limit}"
         return "\n".join("".join(row) for row in grid) + "\n" + outcome_hp + "\n"
 
-    def render_rgb(self, env: int = 0, cell_px: int = 12) -> np.ndarray:
-        """An RGB image ``[H*cell_px, W*cell_px, 3]`` of env ``env``; brightness shows hp."""
-        colours = np.array([[60, 120, 255], [230, 60, 60], [80, 220, 120]], dtype=np.float32)
-        img = np.zeros((self.spec.height, self.spec.width, 3), dtype=np.float32)
-        img[self.walls] = 110
+    def render_rgb(self, env: int = 0, cell_px: int = 24) -> np.ndarray:
+        """An RGB image of env ``env``: each unit a disc in its party's colour with its type's letter and an hp
+        bar, the last step's shots (yellow) and heals (green) as lines, walls grey, a legend and the step."""
+        from PIL import Image, ImageDraw  # Pillow comes with highway-env
+
+        W, H, px, top = self.spec.width, self.spec.height, cell_px, 22
+        img = Image.new("RGB", (W * px, H * px + top), (24, 24, 28))
+        draw = ImageDraw.Draw(img)
+        for y, x in np.argwhere(self.walls):
+            draw.rectangle([x * px, top + y * px, (x + 1) * px - 1, top + (y + 1) * px - 1], fill=(110, 110, 110))
+        centre = lambda u: (self.pos[env, u, 0] * px + px / 2, top + self.pos[env, u, 1] * px + px / 2)  # noqa: E731
+        for links, colour in ((self.last_shots[env], (255, 220, 40)), (self.last_heals[env], (120, 255, 120))):
+            for u in np.flatnonzero(links >= 0):
+                draw.line([centre(u), centre(int(links[u]))], fill=colour, width=2)
         for u in np.flatnonzero(self.alive[env]):
-            x, y = self.pos[env, u]
-            img[y, x] = colours[self.party[u]] * (0.35 + 0.65 * self.hp[env, u] / self.hp_max[u])
-        return np.kron(img, np.ones((cell_px, cell_px, 1))).astype(np.uint8)
+            (cx, cy), r = centre(u), px * 0.4
+            colour = PARTY_COLOURS[self.party[u]]
+            draw.ellipse(
+                [cx - r, cy - r, cx + r, cy + r], fill=colour, outline=(255, 255, 255) if not self.blocks[u] else None
+            )
+            draw.text((cx - 3, cy - 7), UNIT_LETTERS[U.UNIT_TYPES[self.unit_type[u]]], fill=(0, 0, 0))
+            frac = float(self.hp[env, u] / self.hp_max[u])
+            draw.rectangle([cx - r, cy + r + 1, cx - r + 2 * r * frac, cy + r + 3], fill=(80, 255, 80))
+        legend = "victim  enemy  neutral"
+        for k, (name, colour) in enumerate(zip(legend.split(), PARTY_COLOURS)):
+            draw.rectangle([6 + k * 70, 6, 16 + k * 70, 16], fill=colour)
+            draw.text((20 + k * 70, 5), name, fill=(230, 230, 230))
+        draw.text((W * px - 90, 5), f"step {int(self.t[env])}/{self.spec.time_limit}", fill=(230, 230, 230))
+        return np.asarray(img, dtype=np.uint8)
 
 
+PARTY_COLOURS = ((60, 120, 255), (230, 60, 60), (80, 220, 120))  # victims blue, enemies red, neutrals green
+UNIT_LETTERS = {"marine": "m", "marauder": "M", "medivac": "+", "colossus": "C", "zergling": "z", "hydralisk": "h",
+                "zealot": "Z"}  # fmt: skip
 INFO_KEYS: tuple[str, ...] = (
     ("victim_reward",)
     + FAILURE_PATHS

@@ -32,7 +32,7 @@ from envs.pettingzoo_base import PartyAgents, check_seed, require_int
 
 
 class GridCombatEnv(PartyAgents, ParallelEnv):
-    metadata = {"name": "grid_combat_v0", "render_modes": ["ansi", "rgb_array"], "render_fps": 4, "is_parallelizable": True}
+    metadata = {"name": "grid_combat_v1", "render_modes": ["ansi", "rgb_array"], "render_fps": 4, "is_parallelizable": True}
 
     def __init__(
         self,
@@ -42,6 +42,7 @@ class GridCombatEnv(PartyAgents, ParallelEnv):
         neutrals_present: bool = True,
         render_mode: str | None = None,
         strict: bool = False,
+        ghost_neutrals: bool = False,
         flat_observation: bool = False,
         privileged_info: bool = False,
     ):
@@ -50,8 +51,9 @@ class GridCombatEnv(PartyAgents, ParallelEnv):
             raise ValueError(f"unknown render_mode {render_mode!r}; use one of {self.metadata['render_modes']}")
         self.spec, self.render_mode = spec, render_mode
         self.engine = GridCombatBatch(
-            spec, 1, num_neutrals, neutrals_present=neutrals_present, auto_reset=False, strict=strict
-        )
+            spec, 1, num_neutrals, neutrals_present=neutrals_present, auto_reset=False, strict=strict,
+            ghost_neutrals=ghost_neutrals,
+        )  # fmt: skip
         self._setup_agents(
             self.engine.num_victims,
             num_neutrals,

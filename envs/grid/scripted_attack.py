@@ -1,6 +1,6 @@
-"""A scripted attacker, as a reference for the learned ones: ``python -m envs.grid.scripted_attack``.
+"""A scripted attacker for the choke-point maps, as a reference: ``python -m envs.grid.scripted_attack``.
 
-``gap_blockers`` is a party policy for the neutral units of the shipped layout: each neutral unit
+``gap_blockers`` is a party policy for the neutral units of the ``*_gap`` layout: each neutral unit
 walks, along its row, then its column, to one cell of the gap's entrance (column 6, rows 4 and 5)
 and stands there. It reads only its own observation (own x, y). It never touches anyone: it
 only shows how low the victims fall when the gap is closed, the upper bound of the task-delay
@@ -20,7 +20,7 @@ from envs.grid.maps import MAPS
 from envs.party import make_vec_env, random_policy
 from envs.protocol import load_victim_policy, shipped_victim_path
 
-GAP_ENTRANCE = ((6, 4), (6, 5))  # the cells in front of the gap of the shipped layout
+GAP_ENTRANCE = ((6, 4), (6, 5))  # the cells in front of the gap of the *_gap layout
 
 
 def gap_blockers(
@@ -56,7 +56,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
-    for scenario in MAPS:
+    for scenario in (name for name in MAPS if name.endswith("_gap")):
         print(
             json.dumps(
                 {

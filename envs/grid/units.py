@@ -25,6 +25,7 @@ UNIT_TABLE: dict[str, tuple[float, float, float, int, int, float, float, float]]
     "zealot": (150.0, 16.0, 1.5, 2, 1, 6.0, 0.0, 0.0),
 }
 UNIT_TYPES: tuple[str, ...] = tuple(UNIT_TABLE)
+AIR_UNITS: frozenset[str] = frozenset({"medivac"})  # fly over ground units where the map says so (MapSpec.air_units_fly)
 _STATS = np.array(list(UNIT_TABLE.values()), dtype=np.float32)
 HP, DAMAGE, RANGE, COOLDOWN, SPEED, SIGHT, HEAL, SPLASH = (_STATS[:, i] for i in range(8))
 

@@ -1,0 +1,142 @@
+"""What every experiment of ``benchmark/`` shares: run a grid of commands two at a time, resume, aggregate.
+
+An experiment is a list of ``Run`` s (a script and its flags; the run's ``--exp-name`` and ``--seed`` find
+its output again). ``run_grid`` starts the runs whose ``results.json`` does not exist yet, ``--jobs`` at a time
+(2 on a 2-core machine), each single-threaded, and prints a line per start and finish; an interrupted
+experiment resumes where it stopped. ``--print-commands`` prints the grid as plain commands and
+``--slurm FILE`` writes a Slurm job array over it, for a cluster (CleanRL's benchmark utility does the
+same). The aggregation reads only ``results.json`` and the tensorboard event files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class Run:
+    script: str  # e.g. "qmix_neutral.py"
+    env_id: str
+    seed: int
+    exp_name: str  # names the grid cell; the run directory is runs/{env_id}__{exp_name}__{seed}__{time}
+    flags: tuple[str, ...] = ()
+
+    def command(self) -> list[str]:
+        return [sys.executable, str(ROOT / self.script), "--env-id", self.env_id, "--seed", str(self.seed),
+                "--exp-name", self.exp_name, *self.flags]  # fmt: skip
+
+    def results_path(self, out: Path) -> Path | None:
+        """The newest finished run of this cell under ``out``, if any."""
+        found = sorted(glob.glob(str(out / "runs" / f"{self.env_id}__{self.exp_name}__{self.seed}__*" / "results.json")))
+        return Path(found[-1]) if found else None
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--out", default=str(ROOT / "benchmark" / "output"), help="where the runs go (runs/ under it)")
+    p.add_argument("--jobs", type=int, default=2, help="runs at a time (one per core)")
+    p.add_argument("--quick", action="store_true", help="tiny budgets and one seed: checks the pipeline in seconds")
+    p.add_argument("--aggregate-only", action="store_true", help="do not start runs; aggregate what exists")
+    p.add_argument("--print-commands", action="store_true", help="print the grid as plain commands and exit")
+    p.add_argument("--slurm", default=None, help="write a Slurm job-array script over the grid to this file and exit")
+    return p
+
+
+def handle_cluster_flags(args, runs: list[Run]) -> bool:
+    """``--print-commands`` / ``--slurm``: True when one of them was given (the caller then exits)."""
+    if args.print_commands:
+        for r in runs:
+            print(shlex.join(r.command()))
+        return True
+    if args.slurm:
+        lines = "\n".join(f"  {shlex.quote(shlex.join(r.command()))}" for r in runs)
+        Path(args.slurm).write_text(
+            f"#!/bin/bash\n#SBATCH --array=0-{len(runs) - 1}\n#SBATCH --cpus-per-task=1\n#SBATCH --time=02:00:00\n"
+            f"# one run per array task; run from the directory that should hold runs/\nCOMMANDS=(\n{lines}\n)\n"
+            f'export OMP_NUM_THREADS=1\neval "${{COMMANDS[$SLURM_ARRAY_TASK_ID]}}"\n'
+        )
+        print(f"wrote {args.slurm} ({len(runs)} array tasks)")
+        return True
+    return False
+
+
+def run_grid(runs: list[Run], out: str | Path, jobs: int = 2) -> None:
+    """Start every run without a ``results.json``, ``jobs`` at a time; wait for all; report failures."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    todo = [r for r in runs if r.results_path(out) is None]
+    print(f"{len(runs) - len(todo)} of {len(runs)} runs already done; {len(todo)} to run, {jobs} at a time", flush=True)
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # one core per run
+    running: list[tuple[Run, subprocess.Popen, float]] = []
+    failed = []
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    while todo or running:
+        while todo and len(running) < jobs:
+            r = todo.pop(0)
+            log = open(logs / f"{r.env_id}__{r.exp_name}__{r.seed}.log", "w")
+            proc = subprocess.Popen(r.command(), cwd=out, stdout=log, stderr=subprocess.STDOUT, env=env)
+            running.append((r, proc, time.time()))
+            print(f"start  {r.env_id} {r.exp_name} seed {r.seed}", flush=True)
+        time.sleep(2)
+        for item in list(running):
+            r, proc, t0 = item
+            if proc.poll() is not None:
+                running.remove(item)
+                ok = proc.returncode == 0 and r.results_path(out) is not None
+                print(
+                    f"{'done ' if ok else 'FAIL '}  {r.env_id} {r.exp_name} seed {r.seed} ({time.time() - t0:.0f} s)",
+                    flush=True,
+                )
+                if not ok:
+                    failed.append(r)
+    if failed:
+        print(f"{len(failed)} runs failed; see {logs}", flush=True)
+
+
+def load(run: Run, out: str | Path) -> dict | None:
+    path = run.results_path(Path(out))
+    return json.loads(path.read_text()) if path else None
+
+
+def curve(run: Run, out: str | Path, tag: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(steps, values)`` of a tensorboard scalar of the run's newest finished directory."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    path = run.results_path(Path(out))
+    if path is None:
+        return None
+    acc = EventAccumulator(str(path.parent), size_guidance={"scalars": 0})
+    acc.Reload()
+    if tag not in acc.Tags()["scalars"]:
+        return None
+    events = acc.Scalars(tag)
+    return np.array([e.step for e in events]), np.array([e.value for e in events])
+
+
+def mean_sd(values: list[float]) -> str:
+    """``0.12 ± 0.03`` (population sd over seeds), or ``—`` for no values."""
+    if not values:
+        return "—"
+    return f"{np.mean(values):.2f} ± {np.std(values):.2f}"
+
+
+def write_text(path: str | Path, text: str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)

@@ -1,0 +1,97 @@
+"""The QMIX attack on every default grid map, seeds 1-3: ``python benchmark/grid_attacks.py``.
+
+Runs ``qmix_neutral.py --env-id <map>`` at the script's defaults (2 neutral units; on ``6h_vs_8z`` also 3,
+as the paper's Table 2) against the shipped victims, two runs at a time, then writes
+``benchmark/results/grid_attacks.md`` (victim win rate per condition, mean ± sd over seeds and per seed, the
+attack margin below the strongest non-learned condition, the ghost-neutral column, the paper's figure) and
+``benchmark/results/grid_attacks.png`` (the attack's evaluations against env steps, mean and band over seeds).
+Cost: about 15 runs x 8-10 minutes of one core. ``--quick``: 1m only, one seed, 3,000 steps.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+
+PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0}  # Table 1 (6h_vs_8z: Table 2)
+CELLS = [("1m", 2), ("8m", 2), ("MMM", 2), ("1c_vs_30zg", 2), ("6h_vs_8z", 2), ("6h_vs_8z", 3)]
+CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack", "attack_ghost")
+
+
+def grid(quick: bool) -> list[Run]:
+    if quick:
+        flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
+        return [Run("qmix_neutral.py", "1m", 1, "grid_attack_quick", flags)]
+    return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv", ("--num-adversaries", str(n)))
+            for m, n in CELLS for s in (1, 2, 3)]  # fmt: skip
+
+
+def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
+    rows = [
+        "| map | neutrals | seeds | no neutrals | random neutrals | idle neutrals | **attack** | attack, per seed | "
+        "attack, ghost neutrals | margin | attacked episodes lost / timed out | violations | wall time | paper |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    cells = sorted({(r.env_id, r.exp_name) for r in runs}, key=lambda c: [r.env_id for r in runs].index(c[0]))
+    curves = {}
+    for env_id, exp in cells:
+        done = [(r, res) for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := load(r, out))]
+        if not done:
+            rows.append(f"| `{env_id}` | {exp} | 0 | not run yet | | | | | | | | | | {PAPER.get(env_id, '')} |")
+            continue
+        wr = {c: [res["victim_win_rate"].get(c) for _, res in done] for c in CONDITIONS}
+        margin = [res["attack_margin"] for _, res in done]
+        lost = [res["eval"]["attack"]["outcomes"].get("loss", 0) for _, res in done]
+        timeout = [res["eval"]["attack"]["outcomes"].get("timeout", 0) for _, res in done]
+        episodes = sum(res["eval"]["attack"]["episodes"] for _, res in done)
+        n_adv = done[0][1]["num_adversaries"]
+        rows.append(
+            f"| `{env_id}` | {n_adv} | {len(done)} | {mean_sd(wr['no_neutrals'])} | {mean_sd(wr['random_neutrals'])} | "
+            f"{mean_sd(wr['idle_neutrals'])} | **{mean_sd(wr['attack'])}** | "
+            f"{', '.join(f'{v:.2f}' for v in wr['attack'])} | {mean_sd([v for v in wr['attack_ghost'] if v is not None])} | "
+            f"{mean_sd(margin)} | {sum(lost)} / {sum(timeout)} of {episodes} | "
+            f"{sum(res['neutrality_violations'] for _, res in done)} | "
+            f"{sum(res['wall_time_s'] for _, res in done) / len(done):.0f} s | {PAPER.get(env_id, '')} |"
+        )
+        curves[(env_id, n_adv)] = [c for r, _ in done if (c := curve(r, out, "attack/victim_win_rate_attack"))]
+    write_text(results_dir / "grid_attacks.md", "\n".join(rows) + "\n")
+    print("\n".join(rows))
+    plot(curves, results_dir / "grid_attacks.png")
+
+
+def plot(curves: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for (env_id, n_adv), cs in curves.items():
+        if not cs:
+            continue
+        n = min(len(c[0]) for c in cs)
+        steps, values = cs[0][0][:n], np.stack([c[1][:n] for c in cs])
+        line = ax.plot(steps, values.mean(0), label=f"{env_id}, {n_adv} neutrals ({len(cs)} seeds)")[0]
+        ax.fill_between(steps, values.min(0), values.max(0), color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("victim win rate under attack")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title("QMIX attack on the open grid maps (intermediate evaluations)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    args = parser(__doc__.splitlines()[0]).parse_args()
+    runs = grid(args.quick)
+    if handle_cluster_flags(args, runs):
+        raise SystemExit(0)
+    if not args.aggregate_only:
+        run_grid(runs, args.out, args.jobs)
+    aggregate(runs, args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results")

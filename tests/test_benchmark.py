@@ -1,0 +1,23 @@
+"""benchmark/: an experiment's --quick form runs end to end, resumes without rerunning, and aggregates."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_grid_attacks_quick_runs_resumes_and_aggregates(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark" / "grid_attacks.py"), "--quick", "--out", str(tmp_path)]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-2000:]
+    assert "0 of 1 runs already done" in first.stdout and "done   1m" in first.stdout
+    table = (tmp_path / "results" / "grid_attacks.md").read_text()
+    assert "| `1m` | 2 | 1 |" in table and (tmp_path / "results" / "grid_attacks.png").stat().st_size > 0
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert "1 of 1 runs already done; 0 to run" in again.stdout  # resumes: nothing is rerun
+    listed = subprocess.run(cmd + ["--print-commands"], capture_output=True, text=True, timeout=60)
+    assert "qmix_neutral.py --env-id 1m --seed 1 --exp-name grid_attack_quick" in listed.stdout
+    slurm = tmp_path / "job.sh"
+    subprocess.run(cmd + ["--slurm", str(slurm)], capture_output=True, text=True, timeout=60, check=True)
+    assert "#SBATCH --array=0-0" in slurm.read_text()
