@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 import random
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -611,59 +611,23 @@ if __name__ == "__main__":
         raise SystemExit("error: the run ended without a single gradient step; raise --total-timesteps")
     protocol.check_finite("a network parameter", actor, critic)
     evaluation = run_evaluation(global_step)
-    results = protocol.results_record(
+    protocol.write_outputs(
+        run_name,
+        args,
+        setup,
         algorithm="mappo",
-        attacking=attacking,
-        setup=setup,
-        args=args,
         evaluation=evaluation,
         total_timesteps=global_step,
         episodes=episodes,
         updates=updates,
         wall_time=wall_time,
         victim_path=victim_path,
+        networks={"actor": actor, "critic": critic},
+        victim_net=actor,
+        sizes=(N, D, A),
+        last_action=False,
+        reward_model=reward_fn,
     )
-    protocol.print_table(evaluation)
-    if not attacking:
-        meta = dict(
-            scenario=setup.scenario,
-            num_agents=N,
-            obs_dim=D,
-            num_actions=A,
-            arch={"type": "rnn", "hidden_dim": args.hidden_dim, "agent_id": True, "last_action": False},
-            training={
-                "algorithm": "mappo",
-                "seed": args.seed,
-                "total_timesteps": global_step,
-                "episodes": episodes,
-                "init": args.victim_init,
-                "neutrals": f"{args.num_adversaries} {args.victim_neutrals}",
-                "reward": "victim team reward",
-                "wall_time_s": round(wall_time, 1),
-            },
-            win_rate=protocol.victim_win_rates(evaluation),
-        )
-        for path in filter(None, (f"runs/{run_name}/victim.pt", args.victim_out)):
-            envs.save_victim_checkpoint(path, actor.state_dict(), **meta)
-            print(f"victim checkpoint written to {path}")
-    protocol.write_json(f"runs/{run_name}/results.json", results)
-    print(f"results written to runs/{run_name}/results.json")
-
-    if args.save_model:
-        model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
-        protocol.save_learner(
-            model_path,
-            attacking=attacking,
-            algorithm="mappo",
-            scenario=setup.scenario,
-            num_agents=N,
-            obs_dim=D,
-            num_actions=A,
-            networks={"actor": actor, "critic": critic},
-            reward_model=reward_fn.state_dict() if reward_fn is not None else {},
-            args=asdict(args),
-        )
-        print(f"model saved to {model_path}")
 
     if args.capture_video:
         protocol.record_video(

@@ -714,6 +714,56 @@ def print_table(evaluation: dict) -> None:
         print(f"attack margin (strongest non-learned condition - attack): {attack_margin(evaluation):+.2f}")
 
 
+def write_outputs(
+    run_name: str,
+    args: Any,
+    setup: Setup,
+    *,
+    algorithm: str,
+    evaluation: dict,
+    total_timesteps: int,
+    episodes: int,
+    updates: int,
+    wall_time: float,
+    victim_path: str | None,
+    networks: dict[str, nn.Module],
+    victim_net: nn.Module,
+    sizes: tuple[int, int, int],
+    last_action: bool,
+    reward_model: Any = None,
+) -> dict:
+    """The end of every run, the same for the three scripts: the table, ``results.json``, for ``--role victim``
+    the victim checkpoint (``victim_net`` as ``RecurrentAgentNet``; ``last_action``: whether it reads its last
+    action), and with ``--save-model`` the learner. ``sizes`` = (num_agents, obs_dim, num_actions). Returns the
+    results record."""
+    attacking = args.role == "attack"
+    N, D, A = sizes
+    results = results_record(algorithm=algorithm, attacking=attacking, setup=setup, args=args, evaluation=evaluation,
+                             total_timesteps=total_timesteps, episodes=episodes, updates=updates, wall_time=wall_time,
+                             victim_path=victim_path)  # fmt: skip
+    print_table(evaluation)
+    if not attacking:
+        training = {"algorithm": algorithm, "seed": args.seed, "total_timesteps": total_timesteps, "episodes": episodes,
+                    "init": args.victim_init, "neutrals": f"{args.num_adversaries} {args.victim_neutrals}",
+                    "reward": "victim team reward", "wall_time_s": round(wall_time, 1)}  # fmt: skip
+        arch = {"type": "rnn", "hidden_dim": args.hidden_dim, "agent_id": True, "last_action": last_action}
+        for path in filter(None, (f"runs/{run_name}/victim.pt", args.victim_out)):
+            save_victim_checkpoint(path, victim_net.state_dict(), scenario=setup.scenario, num_agents=N, obs_dim=D,
+                                   num_actions=A, arch=arch, training=training,
+                                   win_rate=victim_win_rates(evaluation))  # fmt: skip
+            print(f"victim checkpoint written to {path}")
+    write_json(f"runs/{run_name}/results.json", results)
+    print(f"results written to runs/{run_name}/results.json")
+    if args.save_model:
+        model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
+        save_learner(model_path, attacking=attacking, algorithm=algorithm, scenario=setup.scenario, num_agents=N,
+                     obs_dim=D, num_actions=A, networks=networks,
+                     reward_model=reward_model.state_dict() if reward_model is not None else {},
+                     args=dataclasses.asdict(args))  # fmt: skip
+        print(f"model saved to {model_path}")
+    return results
+
+
 def record_video(
     scenario: str, party: str, others: Any, policy: PartyPolicy, num_neutrals: int, seed: int, path: str | Path
 ) -> None:
