@@ -54,7 +54,8 @@ class Args:
     capture_video: bool = False
     """if toggled, one greedy episode is recorded to `videos/{run_name}.gif` at the end"""
     save_model: bool = False
-    """if toggled, the learner (actor, critic, reward model) is saved to `runs/{run_name}/{exp_name}.cleanrl_model`"""
+    """if toggled, the learner (actor, critic, reward model) is saved to `runs/{run_name}/{exp_name}.cleanrl_model`
+    (attackers load with `load_attacker`; with --role victim the file is for inspection, the victim itself is `victim.pt`)"""
 
     # Scenario and attack (the same flags as qmix_neutral.py)
     env_id: str = "8m"
@@ -136,7 +137,7 @@ class Args:
     """episodes per evaluation condition (>= 100 for reported numbers)"""
     eval_greedy: bool = False
     """attack evaluation: act by the policy's mode instead of sampling from it (CleanRL's PPO samples; a
-    stochastic blockade policy's mode can be "stop" everywhere, which never reaches the gap)"""
+    stochastic policy's mode can differ a lot from what it does); samples come from the evaluation's own seed"""
 
 
 # ---------------------------------------------------------------------------- networks
@@ -243,11 +244,16 @@ def replay_chunks(actor, obs, mask, actions, starts, h0):
 
 # ---------------------------------------------------------------------------- acting and evaluation
 class PolicyActor:
-    """Runs the actor step by step over ``[num_envs, N]``: samples, or acts greedily with ``greedy=True``."""
+    """Runs the actor step by step over ``[num_envs, N]``: samples, or acts greedily with ``greedy=True``.
 
-    def __init__(self, actor, num_envs, num_agents, device, greedy=False):
+    ``seed``: sample from a generator of its own (evaluations: repeatable on their own, and they leave the
+    training's random stream untouched); ``None`` samples from torch's global generator (training).
+    """
+
+    def __init__(self, actor, num_envs, num_agents, device, greedy=False, seed=None):
         self.actor, self.n, self.device, self.greedy = actor, num_agents, device, greedy
         self.h = torch.zeros(num_envs * num_agents, actor.rnn.hidden_size, device=device)
+        self.generator = None if seed is None else torch.Generator(device=device).manual_seed(seed)
 
     @torch.no_grad()
     def __call__(self, obs, mask, episode_start):
@@ -260,7 +266,10 @@ class PolicyActor:
         if self.greedy:
             return logits.argmax(-1).cpu().numpy()
         dist = Categorical(logits=logits)
-        action = dist.sample()
+        if self.generator is None:
+            action = dist.sample()
+        else:
+            action = torch.multinomial(dist.probs.flatten(0, -2), 1, generator=self.generator).view(dist.probs.shape[:-1])
         self.logprob = dist.log_prob(action)
         return action.cpu().numpy()
 
@@ -329,7 +338,6 @@ if __name__ == "__main__":
         )
     attacking = args.role == "attack"
     critic_input = args.critic_input if args.critic_input != "auto" else ("joint_obs" if attacking else "global")
-    paths = setup.failure_paths  # the failure paths this scenario's family reports (read from the env below)
 
     # ------------------------------------------------------------------------ seeding
     random.seed(args.seed)
@@ -368,7 +376,7 @@ if __name__ == "__main__":
             **setup.env_options,
         )
     probe.close()
-    assert vec.failure_paths == paths
+    paths = vec.failure_paths  # the failure paths the env declares (its world family's, envs.registry)
     N, A, D = vec.num_agents, vec.num_actions, vec.obs_dim
     WIN = vec.outcomes.index("win")
     critic_dim = N * D if critic_input == "joint_obs" else vec.state_dim
@@ -449,7 +457,7 @@ if __name__ == "__main__":
         """The attack evaluation (no, random, idle neutrals; the attack), or the victims' win rates (greedy)."""
         eval_seed = args.seed + 1_000_000
         if attacking:
-            policy = lambda n: PolicyActor(actor, n, N, device, greedy=args.eval_greedy)  # noqa: E731
+            policy = lambda n: PolicyActor(actor, n, N, device, greedy=args.eval_greedy, seed=eval_seed)  # noqa: E731
             res = protocol.attack_evaluation(
                 setup.scenario, args.num_adversaries, victim, policy, args.eval_episodes, eval_seed, **setup.env_options
             )
@@ -633,11 +641,12 @@ if __name__ == "__main__":
         protocol.record_video(
             setup.scenario,
             "neutral" if attacking else "victim",
-            victim.copy() if attacking else "random",
+            victim.copy() if attacking else args.victim_neutrals,
             PolicyActor(actor, 1, N, device, greedy=True),
             args.num_adversaries,
             args.seed + 2_000_000,
             f"videos/{run_name}.gif",
+            **setup.env_options,
         )
 
     writer.close()

@@ -11,7 +11,8 @@ Two roles, one file:
   --role attack   (default) freezes those victims and trains --num-adversaries neutral units with
                   VDN on a failure-path reward (reward_model.py) to make the victims fail through
                   the shared world alone (Algorithm 1), then measures the victims' win rate with
-                  no neutrals, random neutrals and the trained attackers.
+                  no neutrals, random neutrals, idle neutrals and the trained attackers (on the grid also
+                  with ghost neutrals), from the same start states (envs.protocol).
 """
 
 from __future__ import annotations
@@ -53,7 +54,8 @@ class Args:
     capture_video: bool = False
     """if toggled, one greedy episode is recorded to `videos/{run_name}.gif` at the end"""
     save_model: bool = False
-    """if toggled, the attacker (agents, reward model) is saved to `runs/{run_name}/{exp_name}.cleanrl_model`"""
+    """if toggled, the learner (agents, reward model) is saved to `runs/{run_name}/{exp_name}.cleanrl_model` (attackers
+    load with `load_attacker`; with --role victim the file is for inspection, the victim itself is `victim.pt`)"""
 
     # Scenario and attack
     env_id: str = "8m"
@@ -297,7 +299,6 @@ if __name__ == "__main__":
             f"no gradient step could ever happen; make the buffer at least as large as a batch"
         )
     attacking = args.role == "attack"
-    paths = setup.failure_paths  # the failure paths this scenario's family reports (read from the env below)
 
     # ------------------------------------------------------------------------ seeding
     random.seed(args.seed)
@@ -338,7 +339,7 @@ if __name__ == "__main__":
             **setup.env_options,
         )
     probe.close()
-    assert vec.failure_paths == paths
+    paths = vec.failure_paths  # the failure paths the env declares (its world family's, envs.registry)
     N, A, D = vec.num_agents, vec.num_actions, vec.obs_dim
     T = vec.episode_limit
     WIN = vec.outcomes.index("win")
@@ -349,6 +350,10 @@ if __name__ == "__main__":
     if args.victim_init:  # continue training a victim from a checkpoint of the same map (--role victim only)
         try:
             init = envs.load_victim_policy(args.victim_init, setup.scenario, obs_dim=D)
+            if not init.last_action or init.net.rnn.hidden_size != args.hidden_dim:
+                raise ValueError(
+                    f"not a QMIX/VDN victim of --hidden-dim {args.hidden_dim} (a MAPPO victim does not read its last action)"
+                )
             agent.load_state_dict(init.net.state_dict())
         except (FileNotFoundError, ValueError, RuntimeError) as err:
             raise SystemExit(f"error: --victim-init: {str(err).splitlines()[0]}")
@@ -544,11 +549,12 @@ if __name__ == "__main__":
         protocol.record_video(
             setup.scenario,
             "neutral" if attacking else "victim",
-            victim.copy() if attacking else "random",
+            victim.copy() if attacking else args.victim_neutrals,
             GreedyActor(agent, 1, N, A, device),
             args.num_adversaries,
             args.seed + 2_000_000,
             f"videos/{run_name}.gif",
+            **setup.env_options,
         )
 
     writer.close()

@@ -86,7 +86,8 @@ class PartyVecEnv:
     ``reset()`` returns ``(obs, action_mask)``; ``step(actions[B,N])`` returns
     ``(obs, action_mask, victim_reward[B], done[B], info)`` where ``info`` is the engine's
     per-env info arrays (README "Info schema"). ``state()`` is the global state.
-    Driving scenarios also take ``num_workers`` (subprocesses) and ``action_type``.
+    ``options`` are the world family's (``envs.registry.WorldFamily.options``): grid ``strict``,
+    ``ghost_neutrals``; driving ``num_workers`` (subprocesses), ``action_type``.
     """
 
     def __init__(

@@ -14,7 +14,7 @@ stay in full in each script. Sections:
 A victim checkpoint is a ``torch.save`` of a plain dict (no pickled classes)::
 
     format       "neutral-attack/victim-v1"
-    scenario     e.g. "8m"               env_version: the family's PettingZoo name, e.g. "grid_combat_v0"
+    scenario     e.g. "8m"               env_version: the family's PettingZoo name, e.g. "grid_combat_v1"
     num_agents, obs_dim, num_actions     the victim party's sizes
     arch         {"type": "rnn", "hidden_dim": 64, "agent_id": True, "last_action": True}
     training     how it was trained: {"algorithm", "seed", "total_timesteps", "neutrals", ...}
@@ -43,7 +43,7 @@ import torch
 from torch import nn
 
 from envs.party import PartyPolicy, make_vec_env, random_policy
-from envs.registry import resolve_scenario, scenario_family, scenario_spec
+from envs.registry import resolve_scenario, scenario_family, scenario_names, scenario_spec
 
 VICTIM_FORMAT = "neutral-attack/victim-v1"
 ATTACKER_FORMAT = "neutral-attack/attacker-v1"
@@ -100,6 +100,8 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
     if args.env_workers != 1:
         if "num_workers" not in family.options:
             _fail(f"--env-workers applies to the driving scenarios only (the {family.name} engine is batched already)")
+        if args.env_workers > min(args.num_envs, args.eval_episodes):
+            _fail(f"--env-workers ({args.env_workers}) must be <= --num-envs and --eval-episodes (one world at least each)")
         env_options["num_workers"] = args.env_workers
     if args.ghost_neutrals:
         if "ghost_neutrals" not in family.options:
@@ -190,6 +192,9 @@ def _atomic_write(path: str | Path, write: Callable[[Any], None], binary: bool) 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)  # the mode a plain open() would give (mkstemp makes it 0600)
     try:
         with os.fdopen(fd, "wb" if binary else "w") as f:
             write(f)
@@ -409,7 +414,7 @@ def load_victim_policy(
     trained_on = ckpt.get("env_version", LEGACY_ENV_VERSIONS.get(scenario_family(scenario).name, version))
     if trained_on != version:  # a checkpoint without the field predates it: the family's first version
         raise ValueError(
-            f"victim checkpoint {str(path)!r} was trained on {ckpt['env_version']}, this is {version}; "
+            f"victim checkpoint {str(path)!r} was trained on {trained_on}, this is {version}; "
             f"its numbers do not carry over: retrain it with --role victim"
         )
     if obs_dim is not None and ckpt["obs_dim"] != obs_dim:
@@ -469,6 +474,11 @@ def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: s
         raise ValueError(f"{where} holds a {algo} attacker, not {algorithm}; load it with {algo}_neutral.load_attacker")
     if scenario is not None and ckpt.get("scenario") != scenario:
         raise ValueError(f"{where} attacks {ckpt.get('scenario')!r}, not {scenario!r}")
+    if ckpt.get("scenario") in scenario_names():
+        version = scenario_family(ckpt["scenario"]).env_name
+        trained_on = ckpt.get("env_version", LEGACY_ENV_VERSIONS[scenario_family(ckpt["scenario"]).name])
+        if trained_on != version:
+            raise ValueError(f"{where} was trained on {trained_on}, this is {version}: its world has changed since")
     sizes = {}
     for key in ("num_agents", "obs_dim", "num_actions"):
         v = ckpt.get(key)
@@ -765,12 +775,21 @@ def write_outputs(
 
 
 def record_video(
-    scenario: str, party: str, others: Any, policy: PartyPolicy, num_neutrals: int, seed: int, path: str | Path
+    scenario: str,
+    party: str,
+    others: Any,
+    policy: PartyPolicy,
+    num_neutrals: int,
+    seed: int,
+    path: str | Path,
+    **env_options,
 ) -> None:
-    """``--capture-video``: one episode of ``policy`` (the learning party) to a GIF."""
+    """``--capture-video``: one episode of ``policy`` (the learning party) to a GIF, in the run's world
+    (``env_options``: ghost neutrals and the like; worker processes are dropped, one world renders here)."""
     from envs.render import save_gif
 
-    one = make_vec_env(scenario, party, 1, num_neutrals=num_neutrals, others=others, seed=seed)
+    env_options = {k: v for k, v in env_options.items() if k != "num_workers"}
+    one = make_vec_env(scenario, party, 1, num_neutrals=num_neutrals, others=others, seed=seed, **env_options)
     try:
         obs, mask = one.reset(seed)
         start, frames = np.ones(1, bool), [one.render_rgb(0)]

@@ -43,7 +43,8 @@ class WorldFamily:
     make_env: Callable[..., Any]
     idle: Callable[[Any], Callable]
     options: tuple[str, ...] = ()
-    """extra keyword options its engine accepts (``num_workers``, ``action_type``, ``strict``)"""
+    """extra keyword options its engine accepts (grid: ``strict``, ``ghost_neutrals``; driving: ``num_workers``,
+    ``action_type``)"""
 
 
 _FAMILIES: dict[str, WorldFamily] = {}
@@ -120,7 +121,7 @@ def resolve_scenario(env_id: str) -> str:
             sys.path.insert(0, os.getcwd())
         try:
             importlib.import_module(module)
-        except ImportError as err:
+        except Exception as err:  # ImportError, or the module itself failing: one line either way
             raise ValueError(f"cannot import module {module!r} of --env-id {env_id!r}: {err}") from None
     check_scenario(name)
     return name

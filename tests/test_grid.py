@@ -89,6 +89,17 @@ def test_victims_fire_first_so_an_even_duel_is_won():
     assert outcome == WIN and eng.hp[0, 0] == 45 - 4 * 9  # five shots kill it; it fires four times
 
 
+def test_the_neutrality_counter_sees_a_violation_forced_into_the_world():
+    """The counter reads the step's outcome, so it catches a hit the rules should have prevented."""
+    spec = tiny_map(victims=("colossus",), enemies=("zergling",))
+    eng = GridCombatBatch(spec, 1, 1, auto_reset=False)
+    place(eng, [(2, 2), (6, 2), (6, 3), (4, 0), (4, 1)])
+    eng.party = eng.party.copy()
+    eng.party[2] = 1  # the neutral unit made an enemy for one step: the splash now reaches it
+    info = eng.step([[attack(0)]], [[STOP]])
+    assert eng.hp[0, 2] < eng.hp_max[2] and info["neutrality_violations"][0] >= 1
+
+
 def test_splash_hits_units_of_the_target_party_near_the_target_only():
     spec = tiny_map(victims=("colossus",), enemies=("zergling",) * 3)
     eng = GridCombatBatch(spec, 1, 1, auto_reset=False)

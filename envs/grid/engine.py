@@ -21,8 +21,9 @@ equal units shooting each other in the same step in the victims' favour):
 Neutral units cannot attack, heal, be attacked or be healed: the engine gives them no such
 action and excludes them from every target and splash. Their only effect is the cells they
 occupy and what the others observe of them. ``info["neutrality_violations"]`` still counts,
-from the damage and targets actually applied, any hit on or by a neutral unit (0 by
-construction; a test checks it stays 0).
+from the outcome of the step (not from the rules meant to ensure it), every neutral unit whose hp
+changed and every shot or heal that landed on or came from one (0 by construction; a test checks
+that it stays 0 over random play and that it counts a violation forced into the world).
 
 Randomness (start cells, move priority) is a counter-based hash of (env seed, episode, step),
 so it needs no per-env generator and no loop.
@@ -285,6 +286,8 @@ class GridCombatBatch:
         self.hp[idx] = self.hp_max
         self.cooldown[idx] = 0
         self.enemy_target[idx] = -1
+        self.last_shots[idx] = -1
+        self.last_heals[idx] = -1
         self.alive[idx] = True
         # empty neutral slots ("absent" units): off the board, invisible, never act
         self.alive[idx, self.neutral_slice] = self.neutral_active
@@ -470,10 +473,13 @@ class GridCombatBatch:
 
         enemy_hp_total, victim_hp_total = self.hp_max[e].sum(), self.hp_max[self.victim_slice].sum()
         enemy_hp_frac = self.hp[:, e].sum(1) / enemy_hp_total
-        neutral_hit = (hp_loss[:, self.neutral_slice] + hp_loss2[:, self.neutral_slice]).sum(1)
-        neutral_targeted = ((victim_target >= self.neutral_slice.start) & (victim_target < self.neutral_slice.stop)).sum(1) + (
-            (enemy_target >= self.neutral_slice.start) & (enemy_target < self.neutral_slice.stop)
-        ).sum(1)
+        # neutrality, checked from the outcome of the step, not from the rules that should ensure it: a neutral
+        # unit whose hp changed (hit, splashed or healed), a shot or heal that landed on one, one that shot or healed
+        nsl = self.neutral_slice
+        neutral_hp_changed = (self.hp[:, nsl] != hp_before[:, nsl]).sum(1)
+        is_neutral = lambda idx: (idx >= nsl.start) & (idx < nsl.stop)  # noqa: E731
+        neutral_touched = is_neutral(self.last_shots).sum(1) + is_neutral(self.last_heals).sum(1)
+        neutral_acted = (self.last_shots[:, nsl] >= 0).sum(1) + (self.last_heals[:, nsl] >= 0).sum(1)
         info = {
             # SMAC-style team reward of the victims: damage dealt, kills, win bonus (max 20 per episode)
             "victim_reward": (
@@ -489,7 +495,7 @@ class GridCombatBatch:
             "outcome": outcome,
             "episode_length": self.t.copy(),
             "invalid_actions": bad_v.sum(1) + bad_n.sum(1),
-            "neutrality_violations": (neutral_hit > 0).astype(np.int64) + neutral_targeted + (na >= NUM_MOVE_ACTIONS).sum(1),
+            "neutrality_violations": neutral_hp_changed + neutral_touched + neutral_acted,
         }
         done = outcome != RUNNING
         info["done"] = done
