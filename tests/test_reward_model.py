@@ -37,8 +37,9 @@ def test_parse_weights_orders_by_known_paths_and_defaults_missing_to_zero():
     [
         ("speed=1.0", "unknown failure path 'speed'; known failure paths: victim_damage, task_delay"),
         ("task_delay", "has no weight"),
-        ("task_delay=-1", "must be >= 0"),
-        ("task_delay=nan", "must be >= 0"),
+        ("task_delay=-1", "must be a finite number >= 0"),
+        ("task_delay=nan", "must be a finite number >= 0"),
+        ("task_delay=inf", "must be a finite number >= 0"),
         ("task_delay=abc", "is not a number"),
     ],
 )
