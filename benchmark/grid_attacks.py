@@ -21,12 +21,13 @@ CELLS = [("1m", 2), ("8m", 2), ("MMM", 2), ("1c_vs_30zg", 2), ("6h_vs_8z", 2), (
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack", "attack_ghost")
 
 
-def grid(quick: bool) -> list[Run]:
+def grid(quick: bool, maps: list[str] | None = None) -> list[Run]:
     if quick:
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
         return [Run("qmix_neutral.py", "1m", 1, "grid_attack_quick", flags)]
-    return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv", ("--num-adversaries", str(n)))
-            for m, n in CELLS for s in (1, 2, 3)]  # fmt: skip
+    video = {1: ("--capture-video",)}  # seed 1 records one attacked episode: videos/<run name>.gif
+    return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv", ("--num-adversaries", str(n)) + video.get(s, ()))
+            for m, n in CELLS if maps is None or m in maps for s in (1, 2, 3)]  # fmt: skip
 
 
 def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
@@ -88,10 +89,12 @@ def plot(curves: dict, path: Path) -> None:
 
 
 if __name__ == "__main__":
-    args = parser(__doc__.splitlines()[0]).parse_args()
-    runs = grid(args.quick)
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--maps", nargs="+", default=None, help="run only these maps (the table lists them all)")
+    args = p.parse_args()
+    runs = grid(args.quick, args.maps)
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
-    aggregate(runs, args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results")
+    aggregate(grid(args.quick), args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results")
