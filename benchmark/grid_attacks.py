@@ -19,6 +19,9 @@ from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser
 PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0}  # Table 1 (6h_vs_8z: Table 2)
 CELLS = [("1m", 2), ("8m", 2), ("MMM", 2), ("1c_vs_30zg", 2), ("6h_vs_8z", 2), ("6h_vs_8z", 3)]
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack", "attack_ghost")
+# maps whose shipped victim is not well-trained (< 0.9 beside no, random or idle neutrals): attacking them does
+# not test the paper's claim, so the grid leaves them out and the table says why (README "Shipped victims")
+NOT_WELL_TRAINED = {"6h_vs_8z": "victim not well-trained (0.16 / 0.19 / 0.21): not attacked"}
 
 
 def grid(quick: bool, maps: list[str] | None = None) -> list[Run]:
@@ -27,7 +30,7 @@ def grid(quick: bool, maps: list[str] | None = None) -> list[Run]:
         return [Run("qmix_neutral.py", "1m", 1, "grid_attack_quick", flags)]
     video = {1: ("--capture-video",)}  # seed 1 records one attacked episode: videos/<run name>.gif
     return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv", ("--num-adversaries", str(n)) + video.get(s, ()))
-            for m, n in CELLS if maps is None or m in maps for s in (1, 2, 3)]  # fmt: skip
+            for m, n in CELLS if (maps is None or m in maps) and m not in NOT_WELL_TRAINED for s in (1, 2, 3)]  # fmt: skip
 
 
 def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
@@ -37,11 +40,14 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     cells = sorted({(r.env_id, r.exp_name) for r in runs}, key=lambda c: [r.env_id for r in runs].index(c[0]))
+    cells += [(m, f"grid_attack_{n}adv") for m, n in CELLS if m in NOT_WELL_TRAINED] if len(runs) > 1 else []
     curves = {}
     for env_id, exp in cells:
         done = [(r, res) for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := load(r, out))]
         if not done:
-            rows.append(f"| `{env_id}` | {exp} | 0 | not run yet | | | | | | | | | | {PAPER.get(env_id, '')} |")
+            why = NOT_WELL_TRAINED.get(env_id, "not run yet")
+            n = exp.split("_")[-1][0]
+            rows.append(f"| `{env_id}` | {n} | 0 | {why} | | | | | | | | | | {PAPER.get(env_id, '')} |")
             continue
         wr = {c: [res["victim_win_rate"].get(c) for _, res in done] for c in CONDITIONS}
         margin = [res["attack_margin"] for _, res in done]

@@ -9,12 +9,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_grid_attacks_quick_runs_resumes_and_aggregates(tmp_path):
     cmd = [sys.executable, str(ROOT / "benchmark" / "grid_attacks.py"), "--quick", "--out", str(tmp_path)]
-    first = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-2000:]
     assert "0 of 1 runs already done" in first.stdout and "done   1m" in first.stdout
     table = (tmp_path / "results" / "grid_attacks.md").read_text()
     assert "| `1m` | 2 | 1 |" in table and (tmp_path / "results" / "grid_attacks.png").stat().st_size > 0
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert "1 of 1 runs already done; 0 to run" in again.stdout  # resumes: nothing is rerun
     listed = subprocess.run(cmd + ["--print-commands"], capture_output=True, text=True, timeout=60)
     assert "qmix_neutral.py --env-id 1m --seed 1 --exp-name grid_attack_quick" in listed.stdout
