@@ -481,3 +481,22 @@ def test_render_shows_units_shots_and_the_step():
     img = eng.render_rgb(0)
     assert img.shape == (5 * 24 + 22, 12 * 24, 3) and img.dtype == np.uint8
     assert (np.abs(img.astype(int) - (255, 220, 40)).sum(-1) < 30).any()  # a shot line is drawn
+
+
+@pytest.mark.parametrize("scenario", [name for name in MAPS])
+def test_every_map_and_variant_replays_under_a_seed(scenario):
+    def rollout(seed):
+        env = envs.make_env(scenario)
+        obs, _ = env.reset(seed=seed)
+        rng, trace = np.random.default_rng(0), [obs["victim_0"]["observation"].copy()]
+        for _ in range(20):
+            if not env.agents:
+                break
+            acts = {a: int((rng.random(len(obs[a]["action_mask"])) * obs[a]["action_mask"]).argmax()) for a in env.agents}
+            obs, *_ = env.step(acts)
+            if "victim_0" in obs:
+                trace.append(obs["victim_0"]["observation"].copy())
+        return np.concatenate(trace)
+
+    assert np.array_equal(rollout(3), rollout(3))
+    assert not np.array_equal(rollout(3), rollout(4))
