@@ -79,8 +79,9 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
     """The checks every script runs on its ``Args`` before anything trains; exits with a one-line error.
 
     Every float flag must be finite, ``positive`` int flags > 0, ``--seed`` >= 0; the scenario must
-    exist (``module:name`` imports ``module`` first); paths must be usable; flags that would be
-    silently ignored are refused.
+    exist (``module:name`` imports ``module`` first); paths must be usable; the role-specific flags
+    (``--victim-path``, ``--victim-init``, ``--victim-out``) and W (``--failure-weights``) are refused
+    where nothing would read them. Other flags of the other role are accepted and unused (README).
     """
     for field in dataclasses.fields(args):
         value = getattr(args, field.name)
@@ -125,7 +126,7 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
                 f"and `traditional` is -r_victim"
             )
     failure_weights = args.failure_weights or ",".join(f"{p}=1.0" for p in paths)
-    from reward_model import parse_failure_weights  # the library's own parser; imported here to keep envs light
+    from reward_model import parse_failure_weights  # W is reward_model's; imported here, not at `import envs`
 
     try:
         parse_failure_weights(failure_weights, paths)
