@@ -54,6 +54,7 @@ LEARNER_NETWORKS: dict[str, tuple[str, ...]] = {"qmix": ("agent", "mixer"), "vdn
 ATTACK_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack")
 VICTIM_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals")
 BASELINE_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals")
+NEUTRALS_OF_CONDITION = {"no_neutrals": "absent", "random_neutrals": "random", "idle_neutrals": "idle"}  # party policy
 RULE_WEIGHTED_MODELS: tuple[str, ...] = ("rule",)  # the reward models that read W (Rule 4)
 
 
@@ -588,7 +589,7 @@ def evaluate_victims(
     scenario: str, policy: PartyPolicy, condition: str, episodes: int, seed: int, num_neutrals: int, **env_options
 ) -> dict:
     """The victims acting by ``policy`` beside absent, random or idle neutral units (same start states)."""
-    others = {"no_neutrals": "absent", "random_neutrals": "random", "idle_neutrals": "idle"}.get(condition)
+    others = NEUTRALS_OF_CONDITION.get(condition)
     if others is None:
         raise ValueError(f"unknown condition {condition!r}; use one of {', '.join(VICTIM_CONDITIONS)}")
     vec = make_vec_env(scenario, "victim", episodes, num_neutrals=num_neutrals, others=others, seed=seed, **env_options)
@@ -643,7 +644,7 @@ def attack_margin(evaluation: dict) -> float:
 def victim_outcomes(scenario: str, victim: VictimPolicy, others: str, episodes: int, seed: int, num_neutrals: int = 3) -> dict:
     """The victims' outcome counts beside ``absent`` / ``random`` / ``idle`` neutral units, and how many
     episodes had a neutrality violation (``python -m envs.measure``)."""
-    condition = {"absent": "no_neutrals", "random": "random_neutrals", "idle": "idle_neutrals"}[others]
+    condition = {v: k for k, v in NEUTRALS_OF_CONDITION.items()}[others]
     res = evaluate_victims(scenario, victim.copy(), condition, episodes, seed, num_neutrals)
     return res["outcomes"] | {"violation_episodes": round(res["violation_rate"] * episodes), "episodes": episodes}
 

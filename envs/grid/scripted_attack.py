@@ -18,7 +18,7 @@ import numpy as np
 from envs.grid.engine import DOWN, LEFT, RIGHT, STOP, UP, WIN
 from envs.grid.maps import MAPS
 from envs.party import make_vec_env, random_policy
-from envs.protocol import load_victim_policy, shipped_victim_path
+from envs.protocol import load_victim_policy, play_episodes, shipped_victim_path
 
 GAP_ENTRANCE = ((6, 4), (6, 5))  # the cells in front of the gap of the *_gap layout
 
@@ -40,13 +40,7 @@ def victim_win_rate(scenario: str, neutrals, episodes: int = 100, seed: int = 1_
     """Win rate of the shipped victims of ``scenario`` over ``episodes`` episodes (one per env)."""
     victim = load_victim_policy(shipped_victim_path(scenario), scenario)
     vec = make_vec_env(scenario, "neutral", episodes, num_neutrals=2, others=victim, seed=seed)
-    obs, mask = vec.reset(seed)
-    start, finished, outcome = np.ones(episodes, bool), np.zeros(episodes, bool), np.zeros(episodes, int)
-    while not finished.all():
-        obs, mask, _, done, info = vec.step(neutrals(obs, mask, start))
-        outcome = np.where(done & ~finished, info["outcome"], outcome)
-        finished |= done
-        start = done
+    outcome = play_episodes(vec, neutrals, seed)["outcome"]  # the protocol's episode loop
     return float((outcome == WIN).mean())
 
 
