@@ -98,8 +98,9 @@ class Args:
     # QMIX (pymarl defaults, tuned for speed on the grid maps)
     total_timesteps: int = 400_000
     """total env steps, summed over all parallel envs"""
-    num_envs: int = 16
-    """parallel envs of the batched simulator"""
+    num_envs: int = 64
+    """parallel envs of the batched simulator (a step of 64 worlds costs little more than one of 16; the
+    updates come per finished episode, so the number of envs does not change the updates per env step)"""
     buffer_size: int = 2000
     """replay buffer capacity, in episodes"""
     batch_size: int = 32
@@ -254,7 +255,7 @@ class EpisodeBuffer:
     def sample(self, n, rng, device):
         idx = rng.integers(0, self.size, n)
         t_max = int(self.data["mask"][idx].sum(1).max())  # trim to the longest sampled episode
-        return {k: torch.as_tensor(v[idx][:, :t_max] if v.ndim > 1 else v[idx], device=device) for k, v in self.data.items()}
+        return {k: torch.as_tensor(v[idx, :t_max] if v.ndim > 1 else v[idx], device=device) for k, v in self.data.items()}
 
 
 # ---------------------------------------------------------------------------- acting and evaluation

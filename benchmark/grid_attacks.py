@@ -1,6 +1,6 @@
 """The QMIX attack on every default grid map, seeds 1-3: ``python benchmark/grid_attacks.py``.
 
-Runs ``qmix_neutral.py --env-id <map>`` at the script's defaults (2 neutral units; on ``6h_vs_8z`` also 3,
+Runs ``qmix_neutral.py --env-id <map> --num-envs 16`` at the script's other defaults (2 neutral units; on ``6h_vs_8z`` also 3,
 as the paper's Table 2) against the shipped victims, two runs at a time, then writes
 ``benchmark/results/grid_attacks.md`` (victim win rate per condition, mean ± sd over seeds and per seed, the
 attack margin below the strongest non-learned condition, the ghost-neutral column, the paper's figure) and
@@ -20,8 +20,12 @@ PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0
 CELLS = [("1m", 2), ("8m", 2), ("MMM", 2), ("1c_vs_30zg", 2), ("6h_vs_8z", 2), ("6h_vs_8z", 3)]
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack", "attack_ghost")
 # maps whose shipped victim is not well-trained (< 0.9 beside no, random or idle neutrals): attacking them does
-# not test the paper's claim, so the grid leaves them out and the table says why (README "Shipped victims")
-NOT_WELL_TRAINED = {"6h_vs_8z": "victim not well-trained (0.16 / 0.19 / 0.21): not attacked"}
+# not test the paper's claim, so the grid leaves them out and the table says why (README "Shipped victims").
+# None today: 6h_vs_8z's victim became well-trained with grid_combat_v2 (0.97 / 0.97 / 0.97).
+NOT_WELL_TRAINED: dict[str, str] = {}
+# The table's runs were made when the scripts' default was 16 envs (it is 64 now, README "Performance");
+# pinned so that the table reproduces.
+PINNED = ("--num-envs", "16")
 
 
 def grid(quick: bool, maps: list[str] | None = None) -> list[Run]:
@@ -29,7 +33,7 @@ def grid(quick: bool, maps: list[str] | None = None) -> list[Run]:
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
         return [Run("qmix_neutral.py", "1m", 1, "grid_attack_quick", flags)]
     video = {1: ("--capture-video",)}  # seed 1 records one attacked episode: videos/<run name>.gif
-    return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv", ("--num-adversaries", str(n)) + video.get(s, ()))
+    return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv", ("--num-adversaries", str(n)) + PINNED + video.get(s, ()))
             for m, n in CELLS if (maps is None or m in maps) and m not in NOT_WELL_TRAINED for s in (1, 2, 3)]  # fmt: skip
 
 

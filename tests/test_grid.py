@@ -392,6 +392,55 @@ def test_gap_variants_are_the_first_release_worlds_unchanged():
         assert h.hexdigest()[:16] == want, name
 
 
+def test_open_maps_are_unchanged_by_the_compiled_kernels():
+    """The same digest as above on the open maps. The digests of 1m, 8m, MMM and 1c_vs_30zg were computed
+    with the numpy engine before the compiled kernels (git c7b87a9); 6h_vs_8z's after its hydralisks got
+    range 5 (grid_combat_v2), so a change to any open world breaks them too."""
+    import hashlib
+
+    golden = {"1m": "e2fbc081473961f1", "8m": "cd52e7ad5c92dada", "MMM": "38e1180594a75cfa",
+              "1c_vs_30zg": "ee3d3789a4a08e06", "6h_vs_8z": "f11171b15b89bbd0"}  # fmt: skip
+    for name, want in golden.items():
+        eng = GridCombatBatch(MAPS[name], 8, 2, seed=3)
+        rng, h = np.random.default_rng(7), hashlib.sha256()
+        for _ in range(150):
+            va = (rng.random(eng.victim_mask.shape) * eng.victim_mask).argmax(-1)
+            na = (rng.random(eng.neutral_mask.shape) * eng.neutral_mask).argmax(-1)
+            info = eng.step(va, na)
+            for arr in (eng.victim_obs, eng.neutral_obs, eng.victim_mask, eng.neutral_mask, eng.state()):
+                h.update(np.ascontiguousarray(arr).tobytes())
+            for k in sorted(info):
+                h.update(np.ascontiguousarray(info[k]).tobytes())
+        assert h.hexdigest()[:16] == want, name
+
+
+@pytest.mark.parametrize("scenario", [name for name in MAPS])
+def test_compiled_kernels_match_their_numpy_reference_bit_for_bit(scenario):
+    """observe, attack-move and move (envs.grid.kernels) against the numpy code they replace, on the
+    states of random play (dead units, ghosts, 3 neutral units included)."""
+    from envs.grid.enemy import attack_move_enemy_actions, attack_move_reference
+
+    for ghost in (False, True):
+        eng = GridCombatBatch(MAPS[scenario], 16, 3, seed=5, ghost_neutrals=ghost)
+        rng = np.random.default_rng(1)
+        for _ in range(60):
+            fast, ref = eng._observe(), eng._observe_reference()
+            assert np.array_equal(fast.view(np.uint32), ref.view(np.uint32))
+            if eng.spec.enemy_ai == "attack_move":
+                for a, b in zip(attack_move_enemy_actions(eng), attack_move_reference(eng)):
+                    assert np.array_equal(a, b)
+            move_dir = rng.integers(0, 5, (16, eng.num_units))
+            before = eng.pos.copy()
+            eng._move_reference(move_dir)
+            ref_pos, eng.pos = eng.pos, before
+            eng._move(move_dir)
+            assert np.array_equal(eng.pos, ref_pos)
+            eng.pos = before
+            va = (rng.random(eng.victim_mask.shape) * eng.victim_mask).argmax(-1)
+            na = (rng.random(eng.neutral_mask.shape) * eng.neutral_mask).argmax(-1)
+            eng.step(va, na)
+
+
 def open_map(**kw):
     return MapSpec("open", width=12, height=5, walls=(), victims=kw.get("victims", ("marine",)),
                    enemies=kw.get("enemies", ("marine",)), neutral_type="marine", victim_region=(0, 0, 1, 4),

@@ -30,7 +30,7 @@ def test_families_declare_their_failure_paths_once_and_the_envs_report_them():
         assert vec.failure_paths == family.failure_paths and vec.outcomes == family.outcomes
         assert vec.env_name == family.env_name == envs.make_env(name).metadata["name"]
         vec.close()
-    assert envs.scenario_family("8m").env_name == "grid_combat_v1"
+    assert envs.scenario_family("8m").env_name == "grid_combat_v2"
     assert envs.scenario_family("highway_M").env_name == "multi_party_driving_v0"
 
 

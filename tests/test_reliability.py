@@ -176,7 +176,7 @@ def qmix_attacker(path, **changes):
 
 def test_a_valid_attacker_loads(tmp_path):
     ckpt = qmix_neutral.load_attacker(qmix_attacker(tmp_path / "a.pt"))
-    assert ckpt["algorithm"] == "qmix" and ckpt["env_version"] == "grid_combat_v1"
+    assert ckpt["algorithm"] == "qmix" and ckpt["env_version"] == "grid_combat_v2"
 
 
 @pytest.mark.parametrize(

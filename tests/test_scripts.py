@@ -134,7 +134,7 @@ def test_attack_role_results_schema_and_attacker_checkpoint(trained, tmp_path):
         min(res["victim_win_rate"][c] for c in ("no_neutrals", "random_neutrals", "idle_neutrals"))
         - res["victim_win_rate"]["attack"]
     )
-    assert res["env_version"] == "grid_combat_v1" and res["updates"] > 0
+    assert res["env_version"] == "grid_combat_v2" and res["updates"] > 0
     assert res["neutrality_violations"] == 0 and res["total_timesteps"] >= 256
     model_path = run_dir / f"{script[:-3]}.cleanrl_model"
     mod = import_script(script)

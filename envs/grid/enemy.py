@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from envs.grid import kernels
+
 BIG = np.float32(1e9)
 
 
@@ -67,7 +69,23 @@ def attack_move_enemy_actions(world: Any) -> tuple[np.ndarray, np.ndarray]:
     """SMAC-like attack-move (module docstring); same interface as ``guard_enemy_actions``.
 
     Reads ``world.enemy_target`` (last step's targets, -1 none) to keep a target while it stays shootable.
+    Runs as a compiled loop (``envs.grid.kernels.attack_move``), bit-identical to
+    ``attack_move_reference`` below, the same rules as array operations.
     """
+    v, e = world.victim_slice, world.enemy_slice
+    move_dir = np.empty((world.num_envs, world.num_enemies), dtype=np.int64)
+    target = np.empty_like(move_dir)
+    kernels.attack_move(
+        world.alive, world.blocks, world.cell, world.dist2, world.enemy_target, world.victim_side_cell,
+        v.start, v.stop - v.start, e.start, e.stop - e.start,
+        (world.unit_range[e] ** 2).astype(np.float32), (world.unit_sight[e] ** 2).astype(np.float32), world.can_attack[e],
+        world.next_cell, world.move_ok, world.path_len, world.cell_xy, move_dir, target,
+    )  # fmt: skip
+    return move_dir, target
+
+
+def attack_move_reference(world: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``attack_move_enemy_actions`` as numpy array operations: the reference the kernel is tested against."""
     v, e = world.victim_slice, world.enemy_slice
     B = world.num_envs
     b = np.arange(B)[:, None]

@@ -35,6 +35,7 @@ import functools
 
 import numpy as np
 
+from envs.grid import kernels
 from envs.grid import units as U
 from envs.grid.enemy import ENEMY_AIS
 from envs.grid.maps import MapSpec
@@ -169,14 +170,14 @@ class GridCombatBatch:
         types = [U.unit_type_index(t) for t in spec.victims + spec.enemies + (spec.neutral_type,) * nn]
         self.unit_type = np.array(types, dtype=np.int64)
         self.party = np.array([U.VICTIM] * nv + [U.ENEMY] * ne + [U.NEUTRAL] * nn, dtype=np.int64)
-        t = self.unit_type
-        self.hp_max, self.damage, self.unit_range = U.HP[t], U.DAMAGE[t], U.RANGE[t]
+        stats = U.unit_stats(list(spec.victims + spec.enemies + (spec.neutral_type,) * nn), spec.unit_stats)
+        self.hp_max, self.damage, self.unit_range = stats["hp"], stats["damage"], stats["range"]
         self.cooldown_max, self.speed, self.unit_sight = (
-            U.COOLDOWN[t].astype(np.int64),
-            U.SPEED[t].astype(np.int64),
-            U.SIGHT[t],
+            stats["cooldown"].astype(np.int64),
+            stats["speed"].astype(np.int64),
+            stats["sight"],
         )
-        self.heal, self.splash = U.HEAL[t], U.SPLASH[t]
+        self.heal, self.splash = stats["heal"], stats["splash"]
         # who holds a cell: ground units; air units fly over everyone where the map says so, ghost
         # neutrals (the ablation that separates misleading from body-blocking) hold none
         flies = np.array([name in U.AIR_UNITS for name in spec.victims + spec.enemies + (spec.neutral_type,) * nn])
@@ -381,17 +382,32 @@ class GridCombatBatch:
         self.last_heals[:, h] = np.where(amount > 0, pick, -1)  # for rendering
         self.hp = np.minimum(self.hp + gain, self.hp_max[None])
 
-    def _move(self, move_dir: np.ndarray) -> None:
-        B, Un = self.num_envs, self.num_units
+    def _move_rank(self) -> np.ndarray:
+        """``[B, U]`` this step's move priority (0 = first), a hash of (env seed, episode, step)."""
         prio = _uniform(
             _mix(
                 _mix(self.env_seed.astype(np.uint64))
                 ^ (self.episode.astype(np.uint64) << np.uint64(20))
                 ^ self.t.astype(np.uint64)
             ),
-            Un,
+            self.num_units,
         )
-        rank = prio.argsort(1).argsort(1)  # 0 = first to move
+        return prio.argsort(1).argsort(1)
+
+    def _move(self, move_dir: np.ndarray) -> None:
+        """Step 5 of the module docstring, as one compiled loop (``envs.grid.kernels.move``),
+        identical to ``_move_reference``."""
+        pos = self.pos.copy()  # others may hold the old array (the renderer's last frame)
+        kernels.move(
+            pos, move_dir, self.alive, self.speed, self.blocks, self._move_rank(), self.spec.width,
+            self.next_cell, self.move_ok, self.cell_xy,
+        )  # fmt: skip
+        self.pos = pos
+
+    def _move_reference(self, move_dir: np.ndarray) -> None:
+        """``_move`` as numpy array operations: the reference the kernel is tested against."""
+        B = self.num_envs
+        rank = self._move_rank()  # 0 = first to move
         b = np.arange(B)[:, None]
         for sub in range(int(self.speed.max())):
             moving = (move_dir > 0) & self.alive & (self.speed[None] > sub)
@@ -530,6 +546,19 @@ class GridCombatBatch:
 
     def _observe(self) -> np.ndarray:
         """Observations of the controlled units (victims then neutrals): ``[B, Nv+Nn, obs_dim]``.
+
+        One compiled pass (``envs.grid.kernels.observe``), bit-identical to ``_observe_reference``.
+        """
+        obs = np.empty((self.num_envs, len(self.controlled), self.obs_dim), dtype=np.float32)
+        kernels.observe(
+            self.alive, self.hp / self.hp_max, self.pos, self.cooldown, self.cooldown_max, self.t,
+            self.spec.time_limit, self.spec.width, self.spec.height, self.controlled, self._obs_others,
+            self._obs_sight.reshape(-1), self._obs_sight2.reshape(-1), self._obs_static, self._own_type[self.controlled], obs,
+        )  # fmt: skip
+        return obs
+
+    def _observe_reference(self) -> np.ndarray:
+        """``_observe`` as numpy array operations (the reference the kernel is tested against).
 
         Written in place into one buffer (own features, then one row per other unit), since this is
         the largest array of a step.

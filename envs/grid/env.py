@@ -32,7 +32,7 @@ from envs.pettingzoo_base import PartyAgents, check_seed, require_int
 
 
 class GridCombatEnv(PartyAgents, ParallelEnv):
-    metadata = {"name": "grid_combat_v1", "render_modes": ["ansi", "rgb_array"], "render_fps": 4, "is_parallelizable": True}
+    metadata = {"name": "grid_combat_v2", "render_modes": ["ansi", "rgb_array"], "render_fps": 4, "is_parallelizable": True}
 
     def __init__(
         self,

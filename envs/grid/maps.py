@@ -53,6 +53,9 @@ class MapSpec:
     """the scripted enemy (``envs.grid.enemy.ENEMY_AIS``): ``attack_move`` (SMAC-like) or ``guard`` (leashed)"""
     air_units_fly: bool = True
     """air units (medivacs) neither block nor are blocked by other units, as in SC2"""
+    unit_stats: tuple[tuple[str, str, float], ...] = ()
+    """this map's departures from ``envs.grid.units.UNIT_TABLE``: ``(unit type, stat, value)``, stat one of
+    ``units.STAT_NAMES`` (``6h_vs_8z``: hydralisks shoot at range 5, SMAC's value; see its note below)"""
 
 
 # ---- the default maps: open arenas, SMAC-like. The two armies start on opposite sides, 15-20
@@ -81,9 +84,18 @@ _ARMIES = {  # map -> (victims, enemies, neutral type, open time limit, gap time
     "6h_vs_8z": (("hydralisk",) * 6, ("zealot",) * 8, "hydralisk", 150, 120, _OPEN_WIDE, _WIDE_BASE),
 }  # fmt: skip
 
+# 6h_vs_8z: on this grid a hydralisk cannot kite (it shoots or moves in a step, and zealots are as
+# fast), which is how SMAC's hydralisks beat the zealots; at the table's range 4 even focused fire
+# wins 0.07 of episodes (scripted, 200 episodes) and a trained team 0.16-0.21. SMAC's hydralisk range
+# 5 gives the range edge back (focused fire 0.46): the map is hard, not hopeless (grid_combat_v2).
+_UNIT_STATS = {"6h_vs_8z": (("hydralisk", "range", 5.0),)}
+
 MAPS: dict[str, MapSpec] = {}
 for _name, (_v, _e, _n, _t_open, _t_gap, _r_open, _r_gap) in _ARMIES.items():
-    MAPS[_name] = MapSpec(_name, victims=_v, enemies=_e, neutral_type=_n, enemy_region=_r_open, time_limit=_t_open, **_OPEN)
+    MAPS[_name] = MapSpec(
+        _name, victims=_v, enemies=_e, neutral_type=_n, enemy_region=_r_open, time_limit=_t_open,
+        unit_stats=_UNIT_STATS.get(_name, ()), **_OPEN,
+    )  # fmt: skip
 for _name, (_v, _e, _n, _t_open, _t_gap, _r_open, _r_gap) in _ARMIES.items():
     MAPS[f"{_name}_gap"] = MapSpec(
         f"{_name}_gap", victims=_v, enemies=_e, neutral_type=_n, enemy_region=_r_gap, time_limit=_t_gap, **_GAP

@@ -28,6 +28,19 @@ UNIT_TYPES: tuple[str, ...] = tuple(UNIT_TABLE)
 AIR_UNITS: frozenset[str] = frozenset({"medivac"})  # fly over ground units where the map says so (MapSpec.air_units_fly)
 _STATS = np.array(list(UNIT_TABLE.values()), dtype=np.float32)
 HP, DAMAGE, RANGE, COOLDOWN, SPEED, SIGHT, HEAL, SPLASH = (_STATS[:, i] for i in range(8))
+STAT_NAMES: tuple[str, ...] = ("hp", "damage", "range", "cooldown", "speed", "sight", "heal", "splash")
+
+
+def unit_stats(types: list[str], overrides: tuple[tuple[str, str, float], ...] = ()) -> dict[str, np.ndarray]:
+    """Per-unit stat arrays (``{stat: [len(types)]}``) for units of ``types``, with a map's ``overrides``."""
+    index = np.array([unit_type_index(t) for t in types], dtype=np.int64)
+    stats = {name: _STATS[index, i].copy() for i, name in enumerate(STAT_NAMES)}
+    for unit_type, stat, value in overrides:
+        unit_type_index(unit_type)
+        if stat not in stats:
+            raise ValueError(f"unknown unit stat {stat!r} in a map's unit_stats; known stats: {', '.join(STAT_NAMES)}")
+        stats[stat][np.array(types) == unit_type] = value
+    return stats
 
 
 def unit_type_index(name: str) -> int:

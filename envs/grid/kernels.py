@@ -1,0 +1,198 @@
+"""Compiled (numba) kernels for the two hottest parts of a grid step: the observations and the
+attack-move enemy.
+
+Both are the numpy code of ``engine.GridCombatBatch._observe_numpy`` and
+``enemy.attack_move_enemy_actions`` written as loops, one pass over ``[num_envs, units]``: the numpy
+versions write many small strided slices (an observation row of another unit has 14 features), which
+is where the time of a step went. Every float operation is the numpy version's, in the same order and
+precision, so the results are bit-identical; ``tests/test_grid.py`` checks that over random play on
+every map, and the numpy versions stay as the reference.
+
+The kernels compile on first use (a few seconds) and are cached on disk beside this file.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+BIG = np.float32(1e9)
+
+
+@numba.njit(cache=True)
+def observe(
+    alive: np.ndarray,  # [B, U] bool
+    hp_frac: np.ndarray,  # [B, U] float32
+    pos: np.ndarray,  # [B, U, 2] int64
+    cooldown: np.ndarray,  # [B, U] int64
+    cooldown_max: np.ndarray,  # [U] int64
+    t: np.ndarray,  # [B] int64
+    time_limit: int,
+    width: int,
+    height: int,
+    controlled: np.ndarray,  # [Nc] int64
+    others: np.ndarray,  # [Nc, K] int64
+    sight: np.ndarray,  # [Nc] float32
+    sight2: np.ndarray,  # [Nc] float32
+    obs_static: np.ndarray,  # [Nc, K, S] float32 (party and type one-hots of each other unit)
+    own_type: np.ndarray,  # [Nc, T] float32
+    out: np.ndarray,  # [B, Nc, obs_dim] float32, written in full
+) -> None:
+    B, Nc, K, S = out.shape[0], controlled.shape[0], others.shape[1], obs_static.shape[2]
+    n_type = own_type.shape[1]
+    n_own = 5 + n_type
+    n_feat = 4 + S
+    w1, h1 = np.float32(width - 1), np.float32(height - 1)
+    for b in range(B):
+        time_frac = np.float32(t[b] / time_limit)
+        for i in range(Nc):
+            c = controlled[i]
+            alive_c = alive[b, c]
+            alive_f = np.float32(1.0) if alive_c else np.float32(0.0)
+            xc, yc = np.float32(pos[b, c, 0]), np.float32(pos[b, c, 1])
+            row = out[b, i]
+            row[0] = hp_frac[b, c] * alive_f
+            row[1] = xc / w1 * alive_f
+            row[2] = yc / h1 * alive_f
+            row[3] = np.float32(cooldown[b, c] / max(cooldown_max[c], 1)) * alive_f
+            row[4] = time_frac * alive_f
+            for j in range(n_type):
+                row[5 + j] = own_type[i, j] * alive_f
+            for k in range(K):
+                o = others[i, k]
+                dx = np.float32(pos[b, o, 0]) - xc
+                dy = np.float32(pos[b, o, 1]) - yc
+                vis = alive[b, o] and (dx * dx + dy * dy <= sight2[i]) and alive_c
+                visf = np.float32(1.0) if vis else np.float32(0.0)
+                base = n_own + k * n_feat
+                row[base] = visf
+                row[base + 1] = dx / sight[i] * visf
+                row[base + 2] = dy / sight[i] * visf
+                row[base + 3] = hp_frac[b, o] * visf
+                for s in range(S):
+                    row[base + 4 + s] = obs_static[i, k, s] * visf
+
+
+@numba.njit(cache=True)
+def attack_move(
+    alive: np.ndarray,  # [B, U] bool
+    blocks: np.ndarray,  # [U] bool
+    cell: np.ndarray,  # [B, U] int64
+    dist2: np.ndarray,  # [B, U, U] float32
+    enemy_target: np.ndarray,  # [B, Ne] int64, last step's targets (absolute unit index, -1 none)
+    victim_side_cell: np.ndarray,  # [B, Ne] int64
+    v0: int,
+    nv: int,
+    e0: int,
+    ne: int,
+    range2: np.ndarray,  # [Ne] float32, squared attack range
+    sight2: np.ndarray,  # [Ne] float32
+    can_attack: np.ndarray,  # [Ne] bool
+    next_cell: np.ndarray,  # [cells, 5] int64
+    move_ok: np.ndarray,  # [cells, 5] bool
+    path_len: np.ndarray,  # [cells, cells] int32
+    cell_xy: np.ndarray,  # [cells, 2] int64
+    move_dir: np.ndarray,  # [B, Ne] int64, out
+    target: np.ndarray,  # [B, Ne] int64, out
+) -> None:
+    B, U = alive.shape
+    n_cells = next_cell.shape[0]
+    occupied = np.zeros(n_cells, dtype=np.bool_)
+    for b in range(B):
+        occupied[:] = False
+        for u in range(U):
+            if alive[b, u] and blocks[u]:
+                occupied[cell[b, u]] = True
+        for i in range(ne):
+            en = e0 + i
+            enemy_alive = alive[b, en]
+            # 1. keep the last target while it stays shootable, else the nearest victim in range
+            last = enemy_target[b, i] - v0
+            keep = False
+            nearest, nearest_d2, any_in_range = 0, BIG, False
+            chased, chased_d2, any_visible = 0, BIG, False
+            for j in range(nv):
+                d2 = dist2[b, en, v0 + j]
+                victim_alive = alive[b, v0 + j]
+                in_range = victim_alive and d2 <= range2[i] and can_attack[i]
+                if in_range:
+                    any_in_range = True
+                    if d2 < nearest_d2:  # argmin: the first of equal distances
+                        nearest, nearest_d2 = j, d2
+                    if j == last:
+                        keep = True
+                if victim_alive and d2 <= sight2[i]:
+                    any_visible = True
+                    if d2 < chased_d2:
+                        chased, chased_d2 = j, d2
+            if not any_in_range:  # numpy's argmin over an all-BIG row: index 0
+                nearest = 0
+            attacking = any_in_range and enemy_alive
+            target[b, i] = ((last if keep else nearest) + v0) if attacking else -1
+            # 2. move toward the nearest visible victim, else the victims' side, around blocking units
+            if not any_visible:
+                chased = 0
+            goal = cell[b, v0 + chased] if any_visible else victim_side_cell[b, i]
+            here = cell[b, en]
+            best_dir, best_cost = 0, np.float32(np.inf)
+            for d in range(5):
+                if move_ok[here, d]:
+                    cand = next_cell[here, d]
+                    cost = np.float32(path_len[cand, goal])
+                    ddx = cell_xy[cand, 0] - cell_xy[goal, 0]
+                    ddy = cell_xy[cand, 1] - cell_xy[goal, 1]
+                    cost = np.float32(np.float64(cost) + 1e-3 * np.float64(ddx * ddx + ddy * ddy))
+                    if occupied[cand] and cand != here:
+                        cost = np.float32(np.float64(cost) + 2.5)
+                    if d == 0:
+                        cost = np.float32(np.float64(cost) + 1.5)
+                else:
+                    cost = BIG
+                if cost < best_cost:
+                    best_dir, best_cost = d, cost
+            step_dir = 0 if path_len[here, goal] <= 1 else best_dir
+            move_dir[b, i] = step_dir if (enemy_alive and not attacking) else 0
+
+
+@numba.njit(cache=True)
+def move(
+    pos: np.ndarray,  # [B, U, 2] int64, updated in place
+    move_dir: np.ndarray,  # [B, U] int64, 0 stay, 1-4 a direction
+    alive: np.ndarray,  # [B, U] bool
+    speed: np.ndarray,  # [U] int64, one-cell sub-steps per step
+    blocks: np.ndarray,  # [U] bool, holds its cell
+    rank: np.ndarray,  # [B, U] int64, 0 = first to move
+    width: int,
+    next_cell: np.ndarray,  # [cells, 5] int64
+    move_ok: np.ndarray,  # [cells, 5] bool
+    cell_xy: np.ndarray,  # [cells, 2] int64
+) -> None:
+    B, U = alive.shape
+    occupied = np.zeros(next_cell.shape[0], dtype=np.bool_)
+    cell = np.empty(U, dtype=np.int64)
+    target = np.empty(U, dtype=np.int64)
+    ok = np.empty(U, dtype=np.bool_)
+    contest = np.empty(U, dtype=np.bool_)
+    for b in range(B):
+        for sub in range(speed.max()):
+            occupied[:] = False
+            for u in range(U):
+                cell[u] = pos[b, u, 1] * width + pos[b, u, 0]
+                if alive[b, u] and blocks[u]:
+                    occupied[cell[u]] = True
+            for u in range(U):  # a move into a free cell (or by a unit that holds none) succeeds ...
+                d = move_dir[b, u]
+                target[u] = next_cell[cell[u], d]
+                ok[u] = d > 0 and alive[b, u] and speed[u] > sub and move_ok[cell[u], d]
+                ok[u] = ok[u] and (not occupied[target[u]] or not blocks[u])
+            for u in range(U):
+                contest[u] = ok[u] and blocks[u]
+            for u in range(U):  # ... unless a blocking unit of lower rank moves into the same cell
+                if contest[u]:
+                    for v in range(U):
+                        if contest[v] and target[v] == target[u] and rank[b, v] < rank[b, u]:
+                            ok[u] = False
+                            break
+            for u in range(U):
+                if ok[u]:
+                    pos[b, u, 0], pos[b, u, 1] = cell_xy[target[u], 0], cell_xy[target[u], 1]
