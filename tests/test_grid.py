@@ -426,6 +426,9 @@ def test_compiled_kernels_match_their_numpy_reference_bit_for_bit(scenario):
         for _ in range(60):
             fast, ref = eng._observe(), eng._observe_reference()
             assert np.array_equal(fast.view(np.uint32), ref.view(np.uint32))
+            assert np.array_equal(eng.dist2, eng._pair_offsets()[2])
+            enemy_alive = eng.alive[:, eng.enemy_slice]
+            assert np.array_equal(eng._victim_enemy_path_len(enemy_alive), eng._victim_enemy_path_len_reference(enemy_alive))
             if eng.spec.enemy_ai == "attack_move":
                 for a, b in zip(attack_move_enemy_actions(eng), attack_move_reference(eng)):
                     assert np.array_equal(a, b)

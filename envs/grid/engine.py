@@ -249,6 +249,15 @@ class GridCombatBatch:
 
     def _victim_enemy_path_len(self, enemy_alive: np.ndarray) -> np.ndarray:
         """``[B, Nv]`` path length from each victim to the nearest enemy among ``enemy_alive`` (0 if none)."""
+        out = np.empty((self.num_envs, self.num_victims), dtype=np.float32)
+        v, e = self.victim_slice, self.enemy_slice
+        kernels.nearest_path_len(
+            self.cell, self.path_len, v.start, v.stop - v.start, e.start, e.stop - e.start, enemy_alive, out
+        )
+        return out
+
+    def _victim_enemy_path_len_reference(self, enemy_alive: np.ndarray) -> np.ndarray:
+        """``_victim_enemy_path_len`` as numpy array operations (the tested reference)."""
         cell = self.cell
         d = self.path_len[cell[:, self.victim_slice, None], cell[:, None, self.enemy_slice]]
         d = np.where(enemy_alive[:, None, :], d, 10_000).min(-1)
@@ -261,9 +270,15 @@ class GridCombatBatch:
         return dist.argmin(-1)  # 0 (stay) wins ties, so a unit at its goal stays
 
     def _update_dist2(self) -> None:
+        """``dist2 [B, U, U]``: squared distances between units (``kernels.pairwise_dist2``)."""
+        self.dist2 = np.empty((self.num_envs, self.num_units, self.num_units), dtype=np.float32)
+        kernels.pairwise_dist2(self.pos, self.dist2)
+
+    def _pair_offsets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(dx, dy, dist2)`` ``[B, U, U]`` float32 as numpy array operations, ``[b, u, v]`` = v - u (the reference)."""
         x, y = self.pos[..., 0].astype(np.float32), self.pos[..., 1].astype(np.float32)
-        self._dx, self._dy = x[:, None, :] - x[:, :, None], y[:, None, :] - y[:, :, None]  # [b, u, v] = v - u
-        self.dist2 = self._dx * self._dx + self._dy * self._dy  # [B, U, U]
+        dx, dy = x[:, None, :] - x[:, :, None], y[:, None, :] - y[:, :, None]
+        return dx, dy, dx * dx + dy * dy
 
     # ------------------------------------------------------------------ reset
     def _reset_envs(self, seed: int | None, env_ids: np.ndarray | None) -> None:
@@ -570,12 +585,13 @@ class GridCombatBatch:
         other = obs[:, :, n_own:].reshape(B, Nc, K, len(OTHER_FEATURES))  # a view into obs
         ci = c[:, None]
         alive_c = self.alive[:, c]
-        vis = self.alive[:, oth] & (self.dist2[:, ci, oth] <= self._obs_sight2) & alive_c[..., None]
+        dx, dy, dist2 = self._pair_offsets()
+        vis = self.alive[:, oth] & (dist2[:, ci, oth] <= self._obs_sight2) & alive_c[..., None]
         visf = vis.astype(np.float32)
         hp_frac = self.hp / self.hp_max
         other[..., 0] = visf
-        np.divide(self._dx[:, ci, oth], self._obs_sight, out=other[..., 1])
-        np.divide(self._dy[:, ci, oth], self._obs_sight, out=other[..., 2])
+        np.divide(dx[:, ci, oth], self._obs_sight, out=other[..., 1])
+        np.divide(dy[:, ci, oth], self._obs_sight, out=other[..., 2])
         other[..., 1:3] *= visf[..., None]
         np.multiply(hp_frac[:, oth], visf, out=other[..., 3])
         np.multiply(self._obs_static[None], visf[..., None], out=other[..., 4:])

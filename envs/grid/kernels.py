@@ -196,3 +196,29 @@ def move(
             for u in range(U):
                 if ok[u]:
                     pos[b, u, 0], pos[b, u, 1] = cell_xy[target[u], 0], cell_xy[target[u], 1]
+
+
+@numba.njit(cache=True)
+def pairwise_dist2(pos: np.ndarray, out: np.ndarray) -> None:
+    """``out[b, u, v]`` = squared distance of units u and v, float32 (``dx * dx + dy * dy``, dx = x_v - x_u)."""
+    B, U = pos.shape[0], pos.shape[1]
+    for b in range(B):
+        for u in range(U):
+            xu, yu = np.float32(pos[b, u, 0]), np.float32(pos[b, u, 1])
+            for v in range(U):
+                dx, dy = np.float32(pos[b, v, 0]) - xu, np.float32(pos[b, v, 1]) - yu
+                out[b, u, v] = dx * dx + dy * dy
+
+
+@numba.njit(cache=True)
+def nearest_path_len(
+    cell: np.ndarray, path_len: np.ndarray, v0: int, nv: int, e0: int, ne: int, enemy_alive: np.ndarray, out: np.ndarray
+) -> None:
+    """``out[b, i]`` = path length from victim i to the nearest enemy alive in ``enemy_alive [B, Ne]`` (0: none)."""
+    for b in range(cell.shape[0]):
+        for i in range(nv):
+            best = 10_000
+            for j in range(ne):
+                if enemy_alive[b, j]:
+                    best = min(best, path_len[cell[b, v0 + i], cell[b, e0 + j]])
+            out[b, i] = 0.0 if best >= 10_000 else np.float32(best)
