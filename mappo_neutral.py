@@ -453,9 +453,13 @@ if __name__ == "__main__":
     ep_return = np.zeros(B)
     recent_wins: list[float] = []
 
-    def run_evaluation(step):
-        """The attack evaluation (no, random, idle neutrals; the attack), or the victims' win rates (greedy)."""
-        eval_seed = args.seed + 1_000_000
+    def run_evaluation(step, index=None):
+        """The attack evaluation (no, random, idle neutrals; the attack), or the victims' win rates (greedy).
+
+        ``index``: the intermediate evaluation's number; None for the final one
+        (envs.protocol.evaluation_seed).
+        """
+        eval_seed = protocol.evaluation_seed(args.seed, args.eval_episodes, index)
         if attacking:
             policy = lambda n: PolicyActor(actor, n, N, device, greedy=args.eval_greedy, seed=eval_seed)  # noqa: E731
             res = protocol.attack_evaluation(
@@ -474,6 +478,7 @@ if __name__ == "__main__":
     obs, mask = vec.reset(args.seed)
     episode_start = np.ones(B, bool)
     global_step, episodes, iteration, updates, next_eval = 0, 0, 0, 0, args.eval_interval
+    num_evaluations = 0  # intermediate evaluations so far (each plays its own start states)
     num_iterations = max(1, args.total_timesteps // (S * B))
     for iteration in range(1, num_iterations + 1):
         step_refs = []  # (rollout step, env) -> (episode dict, index in it)
@@ -609,7 +614,8 @@ if __name__ == "__main__":
                 f"train victim win rate {np.mean(recent_wins) if recent_wins else float('nan'):.2f}"
             )
         if global_step >= next_eval and iteration < num_iterations:
-            run_evaluation(global_step)
+            run_evaluation(global_step, index=num_evaluations)
+            num_evaluations += 1
             next_eval += args.eval_interval
 
     # ------------------------------------------------------------------------ final evaluation and outputs

@@ -433,9 +433,13 @@ if __name__ == "__main__":
     ep_return = np.zeros(args.num_envs)  # the learner's return: victims' reward, or Rule 5's ground truth
     recent_wins: list[float] = []
 
-    def run_evaluation(step):
-        """The attack evaluation (no, random, idle neutrals; the attack), or the victims' win rates."""
-        eval_seed = args.seed + 1_000_000
+    def run_evaluation(step, index=None):
+        """The attack evaluation (no, random, idle neutrals; the attack), or the victims' win rates.
+
+        ``index``: the intermediate evaluation's number; None for the final one
+        (envs.protocol.evaluation_seed).
+        """
+        eval_seed = protocol.evaluation_seed(args.seed, args.eval_episodes, index)
         greedy = lambda n: GreedyActor(agent, n, N, A, device)  # noqa: E731  (its own memory per batch)
         if attacking:
             res = protocol.attack_evaluation(
@@ -453,6 +457,7 @@ if __name__ == "__main__":
     obs, mask = vec.reset(args.seed)
     episode_start = np.ones(args.num_envs, bool)
     episodes, updates, new_episodes, last_target_sync, next_eval = 0, 0, 0, 0, args.eval_interval
+    num_evaluations = 0  # intermediate evaluations so far (each plays its own start states)
     global_step = 0
     while global_step < args.total_timesteps:
         # lines 4-11: each agent picks an action from its observation and legal actions; the world steps
@@ -546,7 +551,8 @@ if __name__ == "__main__":
                     )
 
         if global_step >= next_eval and global_step < args.total_timesteps:
-            run_evaluation(global_step)
+            run_evaluation(global_step, index=num_evaluations)
+            num_evaluations += 1
             next_eval += args.eval_interval
 
     # ------------------------------------------------------------------------ final evaluation and outputs

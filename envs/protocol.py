@@ -505,6 +505,20 @@ def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: s
 
 
 # ---------------------------------------------------------------------------- evaluation
+FINAL_EVAL_SEED = 1_000_000  # the final evaluation's start states: seeds --seed + 1,000,000 onwards
+
+
+def evaluation_seed(seed: int, episodes: int, index: int | None = None) -> int:
+    """First start-state seed of an evaluation of a run of ``--seed seed`` (its world b plays seed + b).
+
+    The final evaluation (``index=None``), the one every table quotes, plays ``seed + 1,000,000`` onwards;
+    the ``index``-th intermediate one (0, 1, ...) the next disjoint block of ``episodes`` seeds after it, so
+    the learning curves are measured on start states the final figure never sees (nothing is selected on
+    the test set).
+    """
+    return seed + FINAL_EVAL_SEED + (0 if index is None else episodes * (index + 1))
+
+
 def play_episodes(vec, policy: PartyPolicy, seed: int) -> dict[str, np.ndarray]:
     """One episode in each of ``vec``'s worlds (reset with ``seed``), the learning party acting by ``policy``.
 

@@ -288,3 +288,14 @@ def test_pettingzoo_envs_refuse_non_integer_seeds_counts_and_actions(name):
         with pytest.raises(TypeError, match="must be an integer"):
             env.step({a: action for a in env.agents})
     env.step({a: np.array(1) for a in env.agents})  # a 0-d integer array is an integer
+
+
+def test_intermediate_evaluations_play_start_states_the_final_one_never_sees():
+    from envs import protocol
+
+    episodes = 100
+    final = set(range(protocol.evaluation_seed(1, episodes), protocol.evaluation_seed(1, episodes) + episodes))
+    blocks = [set(range(s, s + episodes)) for s in (protocol.evaluation_seed(1, episodes, i) for i in range(8))]
+    assert protocol.evaluation_seed(1, episodes) == 1 + protocol.FINAL_EVAL_SEED  # the quoted figure's start states
+    assert all(not (final & b) for b in blocks)
+    assert all(not (a & b) for i, a in enumerate(blocks) for b in blocks[i + 1 :])
