@@ -21,3 +21,15 @@ def test_grid_attacks_quick_runs_resumes_and_aggregates(tmp_path):
     slurm = tmp_path / "job.sh"
     subprocess.run(cmd + ["--slurm", str(slurm)], capture_output=True, text=True, timeout=60, check=True)
     assert "#SBATCH --array=0-0" in slurm.read_text()
+
+
+def test_rq2_reward_models_quick_runs_every_reward_model_and_aggregates(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark" / "rq2_reward_models.py"), "--quick", "--out", str(tmp_path)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    table = (tmp_path / "results" / "rq2_reward_models.md").read_text()
+    for rm in ("lstm_rudder", "lstm_paper", "rule", "traditional"):
+        assert f"| `1m` | {rm} | 1 |" in table
+    assert (tmp_path / "results" / "rq2_reward_models.png").stat().st_size > 0
+    listed = subprocess.run(cmd[:-3] + ["--print-commands"], capture_output=True, text=True, timeout=60)
+    assert listed.stdout.count("--env-id 1c_vs_30zg") == 12 and "--reward-model traditional" in listed.stdout

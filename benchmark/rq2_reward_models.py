@@ -1,0 +1,156 @@
+"""RQ2 (the paper's Figure 6): the reward models inside the attack: ``python benchmark/rq2_reward_models.py``.
+
+Runs ``qmix_neutral.py --env-id <map>`` at the script's defaults (400,000 env steps, 2 neutral units, 64
+envs) with each reward model, seeds 1-3, two runs at a time:
+
+- ``lstm_rudder``: the estimation-based reward, LSTM with RUDDER credit (the default),
+- ``lstm_paper``:  the same LSTM with Eq. 16's credit as written (``--lstm-credit paper``),
+- ``rule``:        the rule-based reward, Rules 1-5 on the failure paths (``--reward-model rule``),
+- ``traditional``: -r_victim, Gleave et al.'s baseline (``--reward-model traditional``),
+
+then writes ``benchmark/results/rq2_reward_models.md`` (final victim win rate under attack, mean ± sd and per
+seed, the decline: the margin below the strongest non-learned condition, and the
+episodes each run needed before an intermediate evaluation first showed the victims at or below
+``--threshold``) and ``rq2_reward_models.png`` (the intermediate evaluations against env steps and against
+episodes; those evaluations play start states disjoint from the final one's).
+
+Default map: ``1c_vs_30zg``, the one open map where the default attack bites (README); ``--maps`` adds the
+issue's others (8m MMM 6h_vs_8z highway_M intersection_S). Cost: 12 runs x 8-13 minutes of one core per map.
+``--quick``: 1m, one seed, 3,000 steps per reward model.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+
+REWARD_MODELS = {
+    "lstm_rudder": (),
+    "lstm_paper": ("--lstm-credit", "paper"),
+    "rule": ("--reward-model", "rule"),
+    "traditional": ("--reward-model", "traditional"),
+}
+# the paper's Figure 6: decline in victim win rate, estimation-based vs traditional (RQ2 text)
+PAPER_DECLINE = {"8m": (0.80, 0.20), "MMM": (0.80, 0.15), "6h_vs_8z": (0.90, 0.90), "highway_M": (0.90, 0.25),
+                 "intersection_S": (0.45, 0.30)}  # fmt: skip
+ATTACK_TAG = "attack/victim_win_rate_attack"
+
+
+def grid(quick: bool, maps: list[str]) -> list[Run]:
+    if quick:
+        flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
+        return [Run("qmix_neutral.py", "1m", 1, f"rq2_{rm}_quick", flags + extra) for rm, extra in REWARD_MODELS.items()]
+    cells = [(m, rm, extra) for m in maps for rm, extra in REWARD_MODELS.items()]
+    return [Run("qmix_neutral.py", m, s, f"rq2_{rm}", extra) for m, rm, extra in cells for s in (1, 2, 3)]
+
+
+def episodes_at(run: Run, out: str, steps) -> list[int] | None:
+    """Finished training episodes at each of ``steps`` (from the run's per-episode tensorboard scalar)."""
+    ep = curve(run, out, "charts/episodic_length")
+    if ep is None:
+        return None
+    import numpy as np
+
+    return [int(np.searchsorted(ep[0], s, side="right")) for s in steps]
+
+
+def first_episodes_below(run: Run, out: str, threshold: float) -> int | None:
+    """Episodes trained before an intermediate evaluation first showed a victim win rate <= ``threshold``."""
+    c = curve(run, out, ATTACK_TAG)
+    if c is None:
+        return None
+    hits = [s for s, v in zip(*c) if v <= threshold]
+    return episodes_at(run, out, hits[:1])[0] if hits else None
+
+
+def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) -> None:
+    rows = [
+        f"| map | reward model | seeds | strongest non-learned condition | **attack** | attack, per seed | "
+        f"decline: margin below the strongest | episodes to <= {threshold:.2f}, per seed | "
+        f"attacked episodes lost / timed out | violations | wall time | paper decline (estimation / traditional) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    curves = {}
+    for env_id in dict.fromkeys(r.env_id for r in runs):
+        for exp in dict.fromkeys(r.exp_name for r in runs if r.env_id == env_id):
+            cell = [r for r in runs if (r.env_id, r.exp_name) == (env_id, exp)]
+            done = [(r, res) for r in cell if (res := load(r, out))]
+            rm = exp.removeprefix("rq2_").removesuffix("_quick")
+            paper = PAPER_DECLINE.get(env_id, ("", ""))
+            if not done:
+                rows.append(f"| `{env_id}` | {rm} | 0 | not run yet | | | | | | | | {paper[0]} / {paper[1]} |")
+                continue
+            attack = [res["victim_win_rate"]["attack"] for _, res in done]
+            baselines = ("no_neutrals", "random_neutrals", "idle_neutrals")
+            strongest = [max(res["victim_win_rate"][c] for c in baselines) for _, res in done]
+            margin = [res["attack_margin"] for _, res in done]
+            reach = [first_episodes_below(r, out, threshold) for r, _ in done]
+            lost = sum(res["eval"]["attack"]["outcomes"].get("loss", 0) for _, res in done)
+            timeout = sum(res["eval"]["attack"]["outcomes"].get("timeout", 0) for _, res in done)
+            episodes = sum(res["eval"]["attack"]["episodes"] for _, res in done)
+            rows.append(
+                f"| `{env_id}` | {rm} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
+                f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd(margin)} | "
+                f"{', '.join('never' if e is None else f'{e:,}' for e in reach)} | {lost} / {timeout} of {episodes} | "
+                f"{sum(res['neutrality_violations'] for _, res in done)} | "
+                f"{sum(res['wall_time_s'] for _, res in done) / len(done):.0f} s | {paper[0]} / {paper[1]} |"
+            )
+            cs = []
+            for r, _ in done:
+                if (c := curve(r, out, ATTACK_TAG)) is not None:
+                    cs.append((c[0], c[1], episodes_at(r, out, c[0])))
+            curves[(env_id, rm)] = cs
+    text = "\n".join(rows) + "\n"
+    write_text(results_dir / "rq2_reward_models.md", text)
+    print(text)
+    plot(curves, results_dir / "rq2_reward_models.png", threshold)
+
+
+def plot(curves: dict, path: Path, threshold: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    maps = list(dict.fromkeys(m for m, _ in curves))
+    fig, axes = plt.subplots(len(maps), 2, figsize=(10, 3.5 * len(maps)), squeeze=False)
+    for row, env_id in zip(axes, maps):
+        for (m, rm), cs in curves.items():
+            if m != env_id or not cs:
+                continue
+            n = min(len(c[0]) for c in cs)
+            steps, values = cs[0][0][:n], np.stack([c[1][:n] for c in cs])
+            episodes = np.stack([c[2][:n] for c in cs if c[2] is not None]).mean(0)
+            for ax, x in ((row[0], steps), (row[1], episodes)):
+                line = ax.plot(x, values.mean(0), label=f"{rm} ({len(cs)} seeds)")[0]
+                ax.fill_between(x, values.min(0), values.max(0), color=line.get_color(), alpha=0.15)
+        for ax, xlabel in ((row[0], "env steps"), (row[1], "training episodes (mean over seeds)")):
+            ax.axhline(threshold, color="grey", lw=0.8, ls=":")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("victim win rate under attack")
+            ax.set_ylim(-0.02, 1.02)
+            ax.set_title(f"{env_id}: reward models (intermediate evaluations)", fontsize=9)
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--maps", nargs="+", default=["1c_vs_30zg"], help="maps or driving scenarios to run")
+    p.add_argument("--threshold", type=float, default=0.5, help="victim win rate the episodes-to-reach column counts to")
+    args = p.parse_args()
+    if not 0.0 <= args.threshold <= 1.0:
+        p.error(f"--threshold must be in [0, 1], got {args.threshold}")
+    runs = grid(args.quick, args.maps)
+    if handle_cluster_flags(args, runs):
+        raise SystemExit(0)
+    if not args.aggregate_only:
+        run_grid(runs, args.out, args.jobs)
+    results_dir = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
+    aggregate(runs, args.out, results_dir, args.threshold)
