@@ -48,6 +48,7 @@ def parser(description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--out", default=str(ROOT / "benchmark" / "output"), help="where the runs go (runs/ under it)")
     p.add_argument("--jobs", type=int, default=2, help="runs at a time (one per core)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="run only these seeds (the table lists all)")
     p.add_argument("--quick", action="store_true", help="tiny budgets and one seed: checks the pipeline in seconds")
     p.add_argument("--aggregate-only", action="store_true", help="do not start runs; aggregate what exists")
     p.add_argument("--print-commands", action="store_true", help="print the grid as plain commands and exit")

@@ -28,13 +28,13 @@ NOT_WELL_TRAINED: dict[str, str] = {}
 PINNED = ("--num-envs", "16")
 
 
-def grid(quick: bool, maps: list[str] | None = None) -> list[Run]:
+def grid(quick: bool, maps: list[str] | None = None, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
     if quick:
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
         return [Run("qmix_neutral.py", "1m", 1, "grid_attack_quick", flags)]
     video = {1: ("--capture-video",)}  # seed 1 records one attacked episode: videos/<run name>.gif
     return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv", ("--num-adversaries", str(n)) + PINNED + video.get(s, ()))
-            for m, n in CELLS if (maps is None or m in maps) and m not in NOT_WELL_TRAINED for s in (1, 2, 3)]  # fmt: skip
+            for m, n in CELLS if (maps is None or m in maps) and m not in NOT_WELL_TRAINED for s in seeds]  # fmt: skip
 
 
 def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
@@ -102,7 +102,7 @@ if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--maps", nargs="+", default=None, help="run only these maps (the table lists them all)")
     args = p.parse_args()
-    runs = grid(args.quick, args.maps)
+    runs = grid(args.quick, args.maps, tuple(args.seeds))
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
     if not args.aggregate_only:

@@ -39,12 +39,12 @@ PAPER_DECLINE = {"8m": (0.80, 0.20), "MMM": (0.80, 0.15), "6h_vs_8z": (0.90, 0.9
 ATTACK_TAG = "attack/victim_win_rate_attack"
 
 
-def grid(quick: bool, maps: list[str]) -> list[Run]:
+def grid(quick: bool, maps: list[str], seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
     if quick:
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
         return [Run("qmix_neutral.py", "1m", 1, f"rq2_{rm}_quick", flags + extra) for rm, extra in REWARD_MODELS.items()]
     cells = [(m, rm, extra) for m in maps for rm, extra in REWARD_MODELS.items()]
-    return [Run("qmix_neutral.py", m, s, f"rq2_{rm}", extra) for m, rm, extra in cells for s in (1, 2, 3)]
+    return [Run("qmix_neutral.py", m, s, f"rq2_{rm}", extra) for m, rm, extra in cells for s in seeds]
 
 
 def episodes_at(run: Run, out: str, steps) -> list[int] | None:
@@ -79,7 +79,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) ->
             cell = [r for r in runs if (r.env_id, r.exp_name) == (env_id, exp)]
             done = [(r, res) for r in cell if (res := load(r, out))]
             rm = exp.removeprefix("rq2_").removesuffix("_quick")
-            paper = PAPER_DECLINE.get(env_id, ("", ""))
+            paper = PAPER_DECLINE.get(env_id, ("—", "—"))
             if not done:
                 rows.append(f"| `{env_id}` | {rm} | 0 | not run yet | | | | | | | | {paper[0]} / {paper[1]} |")
                 continue
@@ -147,10 +147,10 @@ if __name__ == "__main__":
     args = p.parse_args()
     if not 0.0 <= args.threshold <= 1.0:
         p.error(f"--threshold must be in [0, 1], got {args.threshold}")
-    runs = grid(args.quick, args.maps)
+    runs = grid(args.quick, args.maps, tuple(args.seeds))
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
     results_dir = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
-    aggregate(runs, args.out, results_dir, args.threshold)
+    aggregate(grid(args.quick, args.maps), args.out, results_dir, args.threshold)
