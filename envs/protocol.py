@@ -14,7 +14,7 @@ stay in full in each script. Sections:
 A victim checkpoint is a ``torch.save`` of a plain dict (no pickled classes)::
 
     format       "neutral-attack/victim-v1"
-    scenario     e.g. "8m"               env_version: the family's PettingZoo name, e.g. "grid_combat_v1"
+    scenario     e.g. "8m"               env_version: the family's PettingZoo name, e.g. "grid_combat_v2"
     num_agents, obs_dim, num_actions     the victim party's sizes
     arch         {"type": "rnn", "hidden_dim": 64, "agent_id": True, "last_action": True}
     training     how it was trained: {"algorithm", "seed", "total_timesteps", "neutrals", ...}
