@@ -1,12 +1,18 @@
 """Speed of the simulators: ``python -m envs.benchmark --scenario 8m`` (or ``highway_M``, or ``--all``).
 
-Steps every env with uniformly random legal actions for every agent (observations, masks and
-info included, auto-reset on) and prints one JSON line per scenario: ``scenario``, ``num_envs``,
-``env_steps_per_s`` (env steps summed over the batch, one process), ``pettingzoo_steps_per_s``
-(the single PettingZoo env, agent dicts included) and ``peak_rss_mb`` (of this process). Driving
-scenarios add ``env_steps_per_s_workers`` (the same batch split over ``--num-workers``
-subprocesses) and their simulation / policy frequencies. Defaults: 1024 envs x 200 steps for
-the grid, 8 envs x 40 steps for driving (highway-env is pure Python).
+Steps every env (observations, masks and info included, auto-reset on) and prints one JSON line
+per scenario: ``scenario``, ``num_envs``, ``policy``, ``env_steps_per_s`` (env steps summed over
+the batch, one process), ``pettingzoo_steps_per_s`` (the single PettingZoo env, agent dicts
+included) and ``peak_rss_mb`` (of this process). ``--policy``: ``random`` (uniformly random legal
+actions for every agent; on the roads they crash within a few steps and overstate the speed),
+``idle`` (every agent keeps its lane and speed) or ``victim`` (the victims drive with the shipped
+victim policy, the neutral agents idle); the actions are chosen inside the timed loop, as a user
+would. Driving scenarios add their ``engine`` and simulation / policy frequencies, and on
+highway-env ``env_steps_per_s_workers`` (the same batch split over ``--num-workers``
+subprocesses). ``--engine``: ``default`` (the batch's own choice: the batched engine for
+``highway_M``), ``batched``, ``highway-env`` or ``both`` (one line each, the same policy).
+Defaults: 1024 envs x 200 steps for the grid, 256 x 60 on the batched driving engine, 8 x 40 on
+highway-env (pure Python).
 """
 
 from __future__ import annotations
@@ -20,19 +26,50 @@ import numpy as np
 
 from envs import check_scenario, make_env, scenario_family, scenario_names, scenario_spec
 
+POLICIES: tuple[str, ...] = ("random", "idle", "victim")
+ENGINES: tuple[str, ...] = ("default", "batched", "highway-env", "both")
+
 
 def batched_steps_per_s(
-    scenario: str, num_envs: int, steps: int, num_neutrals: int, seed: int = 0, num_workers: int = 1
+    scenario: str,
+    num_envs: int,
+    steps: int,
+    num_neutrals: int,
+    seed: int = 0,
+    num_workers: int = 1,
+    policy: str = "random",
+    engine: str | None = None,
 ) -> float:
+    """Env steps per second of ``scenario``'s batch (one process unless ``num_workers``) under ``policy``
+    (``POLICIES``); ``engine`` picks the driving engine (None: the batch's default)."""
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}; use one of {', '.join(POLICIES)}")
     options = {"num_workers": num_workers} if num_workers != 1 else {}
+    if engine is not None:
+        options["engine"] = engine
     eng = scenario_family(scenario).make_batch(scenario_spec(scenario), num_envs, num_neutrals, seed=seed, **options)
     rng = np.random.default_rng(seed)
-    # actions are drawn before timing starts would not follow the masks; draw them inside, as a user would
+    victim = None
+    if policy == "victim":
+        from envs.protocol import load_victim_policy, shipped_victim_path  # torch: only when asked
+
+        victim = load_victim_policy(shipped_victim_path(scenario), scenario, obs_dim=eng.obs_dim)
+    idle = getattr(eng, "idle_action", None)
+    episode_start = np.ones(num_envs, bool)
+    # actions drawn before timing starts would not follow the masks; draw them inside, as a user would
     t0 = time.perf_counter()
     for _ in range(steps):
-        va = (rng.random(eng.victim_mask.shape, dtype=np.float32) * eng.victim_mask).argmax(-1)
-        na = (rng.random(eng.neutral_mask.shape, dtype=np.float32) * eng.neutral_mask).argmax(-1)
-        eng.step(va, na)
+        if policy == "random":
+            va = (rng.random(eng.victim_mask.shape, dtype=np.float32) * eng.victim_mask).argmax(-1)
+            na = (rng.random(eng.neutral_mask.shape, dtype=np.float32) * eng.neutral_mask).argmax(-1)
+        else:
+            va = (
+                np.full(eng.victim_mask.shape[:-1], idle)
+                if victim is None
+                else victim(eng.victim_obs, eng.victim_mask, episode_start)
+            )
+            na = np.full(eng.neutral_mask.shape[:-1], idle)
+        episode_start = eng.step(va, na)["done"]
     rate = num_envs * steps / (time.perf_counter() - t0)
     if hasattr(eng, "close"):
         eng.close()
@@ -61,6 +98,8 @@ def main() -> None:
     parser.add_argument("--num-neutrals", type=int, default=None, help="default: 2 (grid), 3 (driving)")
     parser.add_argument("--num-workers", type=int, default=2, help="driving: subprocesses for the batched figure")
     parser.add_argument("--pettingzoo-steps", type=int, default=None, help="default: 2000 (grid), 200 (driving)")
+    parser.add_argument("--policy", default="random", choices=POLICIES, help="random, idle (keep lane and speed), victim")
+    parser.add_argument("--engine", default="default", choices=ENGINES, help="driving: which engine (both: one line each)")
     args = parser.parse_args()
     for name in ("num_envs", "steps", "num_neutrals", "pettingzoo_steps", "num_workers"):
         value = getattr(args, name)
@@ -74,29 +113,51 @@ def main() -> None:
             parser.error(str(err))
     for s in scenarios:
         driving = "num_workers" in scenario_family(s).options  # highway-env worlds: small batches, worker processes
-        pick = lambda value, grid, drive: value if value is not None else (drive if driving else grid)  # noqa: E731
-        num_envs, steps = pick(args.num_envs, 1024, 8), pick(args.steps, 200, 40)
-        num_neutrals, pz_steps = pick(args.num_neutrals, 2, 3), pick(args.pettingzoo_steps, 2000, 200)
-        line = {
-            "scenario": s,
-            "num_envs": num_envs,
-            "num_neutrals": num_neutrals,
-            "env_steps_per_s": round(batched_steps_per_s(s, num_envs, steps, num_neutrals)),
-        }
+        if not driving and args.policy == "idle":
+            parser.error("--policy idle applies to the driving scenarios (the grid has no idle action)")
+        engines = [None]
         if driving:
+            from envs.driving.batch import pick_engine  # the driving family's own rule
+
             spec = scenario_spec(s)
+            wanted = {"default": [None], "both": ["batched", "highway-env"]}.get(args.engine, [args.engine])
+            try:
+                engines = [pick_engine(spec, "discrete_meta", e) for e in wanted]
+            except ValueError as err:
+                parser.error(str(err))
+        for engine in engines:
+            print(json.dumps(_measure(s, driving, engine, args)), flush=True)
+
+
+def _measure(s: str, driving: bool, engine: str | None, args: argparse.Namespace) -> dict:
+    """One JSON line of ``main``: scenario ``s`` on ``engine`` (driving) with ``args``' sizes and policy."""
+    batched = engine == "batched"
+    pick = lambda value, grid, drive: value if value is not None else (drive if driving else grid)  # noqa: E731
+    num_envs = pick(args.num_envs, 1024, 256 if batched else 8)
+    steps = pick(args.steps, 200, 60 if batched else 40)
+    num_neutrals, pz_steps = pick(args.num_neutrals, 2, 3), pick(args.pettingzoo_steps, 2000, 200)
+    line = {"scenario": s, "num_envs": num_envs, "num_neutrals": num_neutrals, "policy": args.policy}
+    if driving:
+        line["engine"] = engine
+    line["env_steps_per_s"] = round(batched_steps_per_s(s, num_envs, steps, num_neutrals, policy=args.policy, engine=engine))
+    if driving:
+        spec = scenario_spec(s)
+        if not batched:  # the batched engine is one process; worker subprocesses apply to highway-env
             workers = min(args.num_workers, num_envs)
             line |= {
                 "num_workers": workers,
-                "env_steps_per_s_workers": round(batched_steps_per_s(s, num_envs, steps, num_neutrals, num_workers=workers)),
-                "simulation_hz": spec.simulation_frequency,
-                "policy_hz": spec.policy_frequency,
+                "env_steps_per_s_workers": round(
+                    batched_steps_per_s(
+                        s, num_envs, steps, num_neutrals, num_workers=workers, policy=args.policy, engine=engine
+                    )
+                ),
             }
-        line |= {
-            "pettingzoo_steps_per_s": round(pettingzoo_steps_per_s(s, pz_steps, num_neutrals)),
-            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-        }
-        print(json.dumps(line), flush=True)
+        line |= {"simulation_hz": spec.simulation_frequency, "policy_hz": spec.policy_frequency}
+    line |= {
+        "pettingzoo_steps_per_s": round(pettingzoo_steps_per_s(s, pz_steps, num_neutrals)),
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    }
+    return line
 
 
 if __name__ == "__main__":

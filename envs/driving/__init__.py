@@ -23,7 +23,7 @@ FAMILY = WorldFamily(
     make_batch=DrivingBatch,
     make_env=DrivingEnv,
     idle=lambda engine: constant_policy(engine.idle_action),  # keep lane and speed
-    options=("num_workers", "action_type"),
+    options=("num_workers", "action_type", "engine"),
 )
 register_family(FAMILY)
 for _spec in SPECS.values():

@@ -1,10 +1,19 @@
 """Many driving worlds stepped together, with the grid engine's interface (``GridCombatBatch``).
 
-``DrivingBatch(name, num_envs, num_neutrals, num_workers=...)`` holds ``num_envs`` worlds of a
-driving scenario (``envs.driving.world``). highway-env is pure Python, so a batch is a loop over
-worlds; ``num_workers > 1`` splits the worlds over that many subprocesses (one per core),
-which step in parallel. Results are identical for any ``num_workers``: every world's episode
-``k`` is seeded from ``(seed, world index, k)`` alone.
+``DrivingBatch(name, num_envs, num_neutrals, num_workers=..., engine=...)`` holds ``num_envs``
+worlds of a driving scenario (``envs.driving.world``) on one of two engines (``ENGINES``):
+
+- ``"batched"`` (the default for ``highway_M`` with discrete meta-actions): every world in one
+  ``envs.driving.engine.HighwayEngine``, numpy arrays stepped together in this process
+  (``num_workers`` does not apply), with highway-env's physics to the last bit (its equivalence
+  test) and the same observations, rewards and infos as the highway-env path; rendering and
+  ``worlds()`` go through highway-env mirrors of the engine's state.
+- ``"highway-env"`` (everything else: ``intersection_S``, the continuous action type): a loop over
+  highway-env worlds; ``num_workers > 1`` splits them over that many subprocesses (one per core),
+  which step in parallel.
+
+Results are identical for any ``num_workers`` and either engine: every world's episode ``k`` is
+seeded from ``(seed, world index, k)`` alone.
 
 After ``step`` the arrays ``victim_obs [B, Nv, D]``, ``neutral_obs [B, Nn, D]`` (and their
 action masks) describe the next decision; a finished world is reset at once (auto-reset) and
@@ -17,12 +26,16 @@ import multiprocessing as mp
 
 import numpy as np
 
+from envs.driving.engine import HighwayEngine, _wrap_to_pi
 from envs.driving.world import (
     COLLISION,
     FAILURE_PATHS,
     NEUTRAL,
+    OTHER,
     OUTCOMES,
+    PARTIES,
     RUNNING,
+    SPECS,
     TIMEOUT,
     VICTIM,
     WIN,
@@ -155,6 +168,190 @@ class _Group:
         return self._views(), info
 
 
+class _EngineGroup:
+    """All the batch's worlds in one ``HighwayEngine`` (highway_M, discrete meta-actions): the
+    bookkeeping of ``_Episode`` and the observations of ``_MultiParty.observe`` / ``global_state``
+    as array operations over worlds, with the same numbers as the highway-env path.
+
+    ``world(env)`` / ``worlds()`` hand out highway-env worlds mirroring the engine (for rendering,
+    inspection and tests); once handed out a mirror stays in sync both ways: edits to it are loaded
+    into the engine before the next step, and it is refreshed after every step and reset."""
+
+    def __init__(
+        self, spec: DrivingSpec, num_envs: int, num_neutrals: int, neutrals_present: bool, seed: int, auto_reset: bool
+    ):
+        self.spec, self.num_envs, self.seed, self.auto_reset = spec, num_envs, seed, auto_reset
+        self.num_neutral_agents = num_neutrals
+        self.engine = HighwayEngine(num_envs, num_neutrals if neutrals_present else 0, spec)
+        self.episode = np.zeros(num_envs, np.int64)
+        self.t = np.zeros(num_envs, np.int64)
+        self.progress = np.zeros((num_envs, spec.num_victims))
+        self.arrived = np.zeros((num_envs, spec.num_victims), bool)
+        probe = make_driving_world(spec, self.engine.num_neutrals)  # the layout constants of the highway-env path
+        self.obs_dim, self.perception = probe.obs_dim, probe.PERCEPTION_DISTANCE
+        self._mirrors: dict[int, object] = {}  # env -> its highway-env mirror (rendering, inspection)
+        eng = self.engine
+        pair_party = eng.party[eng.pair_i] * 3 + eng.party[eng.pair_j]  # the two parties of each pair (i < j)
+        self._pair_kind = {
+            "neutrality_violations": np.isin(pair_party, [VICTIM * 3 + NEUTRAL, NEUTRAL * 3 + VICTIM]),
+            "victim_other_collisions": np.isin(pair_party, [VICTIM * 3 + OTHER, OTHER * 3 + VICTIM]),
+            "neutral_other_collisions": np.isin(pair_party, [NEUTRAL * 3 + OTHER, OTHER * 3 + NEUTRAL]),
+        }
+
+    def _episode_seed(self, world: int, episode: int) -> int:
+        return int(np.random.SeedSequence([self.seed, world, episode]).generate_state(1)[0])
+
+    def _progress(self, x: np.ndarray) -> np.ndarray:
+        """``MultiPartyHighway.progress``: distance covered from the start line / destination, in [0, 1]."""
+        return np.clip((x - self.engine.victim_start_x) / self.spec.destination_m, 0.0, 1.0)
+
+    def _reset_envs(self, ids: np.ndarray) -> None:
+        if not len(ids):
+            return
+        self.engine.reset([self._episode_seed(int(i), int(self.episode[i])) for i in ids], ids)
+        self.t[ids] = 0
+        self.progress[ids] = self._progress(self.engine.x[ids, : self.spec.num_victims])
+        self.arrived[ids] = False
+
+    def reset(self, seed: int | None, only: list[int] | None = None):
+        if seed is not None:
+            self.seed = seed
+            self.episode[:] = 0
+        ids = np.arange(self.num_envs) if only is None else np.asarray(only, np.int64)
+        self._reset_envs(ids)
+        self._sync_out()
+        return self._views()
+
+    def step(self, victim_actions: np.ndarray, neutral_actions: np.ndarray):
+        eng, spec = self.engine, self.spec
+        self._sync_in()
+        eng.step(victim_actions, neutral_actions[:, : eng.num_neutrals])
+        nv = spec.num_victims
+        self.t += 1
+        progress = self._progress(eng.x[:, :nv])
+        gain, self.progress = progress - self.progress, progress
+        crashed = eng.crashed[:, :nv]
+        # wrong_way: every lane of the straight road has heading 0
+        reversed_ = (np.abs(_wrap_to_pi(eng.heading[:, :nv] - 0.0)) > np.pi / 2) & (eng.speed[:, :nv] > 0.5)
+        was_arrived = self.arrived.copy()
+        self.arrived |= eng.x[:, :nv] - eng.victim_start_x >= spec.destination_m
+        outcome = np.full(self.num_envs, RUNNING)
+        outcome[self.t >= spec.time_limit] = TIMEOUT
+        outcome[self.arrived.all(1)] = WIN
+        outcome[reversed_.any(1)] = WRONG_WAY
+        outcome[crashed.any(1)] = COLLISION
+        pace = 1.0 / spec.time_limit
+        shortfall = np.where(was_arrived, 0.0, np.clip(1.0 - gain / pace, 0.0, 1.0))
+        pairs = eng.pairs[:, eng.pair_i, eng.pair_j]  # [B, P]
+        reward = gain.mean(1)
+        reward = np.where(outcome == WIN, reward + WIN_BONUS, reward)
+        reward = np.where(np.isin(outcome, (COLLISION, WRONG_WAY, TIMEOUT)), reward - FAILURE_PENALTY, reward)
+        done = outcome != RUNNING
+        info = {
+            "victim_reward": reward,
+            "collision": crashed.mean(1),
+            "timeout": shortfall.mean(1) / spec.time_limit,
+            "wrong_way": reversed_.mean(1),
+            "victim_progress": progress.mean(1),
+            "outcome": outcome,
+            "episode_length": self.t.copy(),
+            "invalid_actions": np.zeros(self.num_envs, np.int64),
+        }
+        info |= {key: (pairs & kind).sum(1) for key, kind in self._pair_kind.items()}
+        info["done"] = done
+        if self.auto_reset and done.any():
+            ids = np.nonzero(done)[0]
+            self.episode[ids] += 1
+            self._reset_envs(ids)
+        self._sync_out()
+        return self._views(), {k: info[k] for k in INFO_KEYS}
+
+    # ---------------------------------------------------------------- observations
+    def _views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        eng, spec = self.engine, self.spec
+        nv, nn = spec.num_victims, eng.num_neutrals
+        progress = self._progress(eng.x)  # victims: the episode's progress (the same numbers); neutrals: their own
+        time_left = np.maximum(0.0, 1.0 - eng.time / spec.duration)
+        obs = self._observe(np.arange(nv + nn), progress[:, : nv + nn], time_left)
+        victim_obs = obs[:, :nv]
+        neutral_obs = np.zeros((self.num_envs, self.num_neutral_agents, self.obs_dim), np.float32)
+        neutral_obs[:, :nn] = obs[:, nv:]
+        return victim_obs, neutral_obs, self._global_state()
+
+    def _observe(self, observers: np.ndarray, progress: np.ndarray, time_left: np.ndarray) -> np.ndarray:
+        """``_MultiParty.observe`` for vehicles ``observers`` of every world: ``[B, O, obs_dim]``
+        (``kinematics_view``: the nearest vehicles within the perception distance, stably sorted by
+        |x distance|, relative features normalised and clipped, then their parties, progress, time left)."""
+        eng, spec = self.engine, self.spec
+        B, V, R = self.num_envs, eng.num_vehicles, spec.observed_vehicles
+        cos, sin = np.cos(eng.heading), np.sin(eng.heading)
+        feats = np.stack([np.ones_like(eng.x), eng.x, eng.y, eng.speed * cos, eng.speed * sin], -1)  # [B, V, 5]
+        dx = eng.x[:, None, :] - eng.x[:, observers, None]  # [B, O, V]
+        dy = eng.y[:, None, :] - eng.y[:, observers, None]
+        seen = (np.sqrt(dx * dx + dy * dy) < self.perception) & (np.arange(V) != observers[:, None])
+        order = np.argsort(np.where(seen, np.abs(dx), np.inf), axis=-1, kind="stable")[..., : R - 1]  # [B, O, R-1]
+        bi = np.arange(B)[:, None, None]
+        present = seen[bi, np.arange(len(observers))[None, :, None], order]
+        rows = np.zeros((B, len(observers), R, feats.shape[-1]))
+        rows[:, :, 0] = feats[:, observers]
+        rel = feats[bi, order] - feats[:, observers, None]  # other minus observer (presence column fixed below)
+        rel[..., 0] = 1.0
+        k = order.shape[-1]  # R - 1, or fewer when the world has fewer other vehicles
+        rows[:, :, 1 : 1 + k] = np.where(present[..., None], rel, 0.0)
+        has = np.zeros(rows.shape[:3], bool)
+        has[:, :, 0], has[:, :, 1 : 1 + k] = True, present
+        for name, lo, hi in spec.features_range:
+            c = spec.kinematics_features.index(name)
+            mapped = np.clip(-1 + (rows[..., c] - lo) * 2 / (hi - lo), -1, 1)  # utils.lmap to [-1, 1]
+            rows[..., c] = np.where(has, mapped, rows[..., c])
+        parties = np.zeros((B, len(observers), R - 1, len(PARTIES)), np.float32)
+        b_i, o_i, r_i = np.nonzero(present)
+        parties[b_i, o_i, r_i, eng.party[order[b_i, o_i, r_i]]] = 1.0
+        extra = np.stack([progress, np.broadcast_to(time_left[:, None], progress.shape)], -1).astype(np.float32)
+        return np.concatenate(
+            [rows.astype(np.float32).reshape(B, len(observers), -1), parties.reshape(B, len(observers), -1), extra], -1
+        )
+
+    def _global_state(self) -> np.ndarray:
+        """``_MultiParty.global_state`` for every world: victims, neutral slots (absent ones zero), others, time."""
+        eng, spec = self.engine, self.spec
+        B, nv, nn = self.num_envs, spec.num_victims, eng.num_neutrals
+        slots = np.concatenate([np.arange(nv + nn), np.full(spec.max_neutrals - nn, -1), np.arange(nv + nn, eng.num_vehicles)])
+        parties = [VICTIM] * nv + [NEUTRAL] * spec.max_neutrals + [OTHER] * spec.num_others
+        cos, sin = np.cos(eng.heading), np.sin(eng.heading)
+        raw = np.stack(
+            [eng.x - eng.victim_start_x, eng.y, eng.speed * cos, eng.speed * sin, cos, sin, eng.crashed.astype(float)], -1
+        )
+        scale = np.array([100.0, 100.0, 20.0, 20.0, 1.0, 1.0, 1.0])
+        out = np.zeros((B, len(slots), 7 + len(PARTIES)), np.float32)
+        real = slots >= 0
+        out[:, real, :7] = raw[:, slots[real]] / scale
+        out[:, real, 7 + np.array(parties)[real]] = 1.0
+        return np.concatenate([out.reshape(B, -1), (eng.time / spec.duration).astype(np.float32)[:, None]], -1)
+
+    # ---------------------------------------------------------------- highway-env mirrors
+    def world(self, env: int):
+        """The highway-env mirror of world ``env`` (made on first use, then kept in sync)."""
+        if env not in self._mirrors:
+            w = make_driving_world(self.spec, self.engine.num_neutrals)
+            w.reset(seed=self._episode_seed(env, int(self.episode[env])))  # the right vehicles; the state comes next
+            self._mirrors[env] = w
+        self.engine.to_world(env, self._mirrors[env])
+        return self._mirrors[env]
+
+    def worlds(self) -> list:
+        return [self.world(b) for b in range(self.num_envs)]
+
+    def _sync_out(self) -> None:
+        for b, w in self._mirrors.items():
+            self.engine.to_world(b, w)
+
+    def _sync_in(self) -> None:
+        if self._mirrors:  # a test or a user may have moved vehicles in the mirrors
+            ids = list(self._mirrors)
+            self.engine.load_worlds([self._mirrors[b] for b in ids], ids)
+
+
 def _worker(conn, args) -> None:
     group = _Group(*args)
     while True:
@@ -168,8 +365,25 @@ def _worker(conn, args) -> None:
             return
 
 
+ENGINES: tuple[str, ...] = ("batched", "highway-env")
+
+
+def pick_engine(spec: DrivingSpec, action_type: str, engine: str | None) -> str:
+    """The engine a batch uses: ``engine`` if given (``"batched"`` needs highway_M with the discrete
+    meta-actions), else ``"batched"`` where it applies and ``"highway-env"`` elsewhere."""
+    supported = spec.name == "highway_M" and spec == SPECS["highway_M"] and action_type == "discrete_meta"
+    if engine is None:
+        return "batched" if supported else "highway-env"
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; use one of {', '.join(ENGINES)}")
+    if engine == "batched" and not supported:
+        raise ValueError(f"the batched engine runs highway_M with discrete meta-actions only, not {spec.name} / {action_type}")
+    return engine
+
+
 class DrivingBatch:
-    """``num_envs`` worlds of a driving scenario; the grid engine's attributes and methods."""
+    """``num_envs`` worlds of a driving scenario; the grid engine's attributes and methods.
+    ``engine``: ``"batched"``, ``"highway-env"`` or None (``pick_engine``: batched where it applies)."""
 
     def __init__(
         self,
@@ -182,6 +396,7 @@ class DrivingBatch:
         auto_reset: bool = True,
         action_type: str = "discrete_meta",
         num_workers: int = 1,
+        engine: str | None = None,
     ):
         spec = driving_spec(scenario)
         name = spec.name
@@ -194,6 +409,20 @@ class DrivingBatch:
         self.spec, self.num_envs, self.num_neutrals, self.neutrals_present = spec, num_envs, num_neutrals, neutrals_present
         self.num_victims = spec.num_victims
         self.failure_paths, self.outcomes, self.time_limit = FAILURE_PATHS, OUTCOMES, spec.time_limit
+        self.engine_name = engine = pick_engine(spec, action_type, engine)
+        if engine == "batched":  # one process holds every world as arrays; num_workers does not apply
+            self._groups, self._pipes, self._procs = (
+                [_EngineGroup(spec, num_envs, num_neutrals, neutrals_present, seed, auto_reset)],
+                [],
+                [],
+            )
+            world = make_driving_world(spec, num_neutrals, action_type)
+            self.num_victim_actions = self.num_neutral_actions = world.num_actions
+            self.idle_action = world.idle_action
+            self.obs_dim, self.state_dim = world.obs_dim, world.state_dim
+            self._chunks = [np.arange(num_envs)]
+            self.reset(seed)
+            return
         chunks = np.array_split(np.arange(num_envs), num_workers)
         group_args = [(spec, c.tolist(), num_neutrals, neutrals_present, action_type, seed, auto_reset) for c in chunks]
         if num_workers == 1:
@@ -262,7 +491,8 @@ class DrivingBatch:
     def render_rgb(self, env: int = 0) -> np.ndarray:
         if self._pipes:
             raise ValueError("render_rgb needs num_workers=1 (the worlds live in subprocesses)")
-        w = self._groups[0].episodes[env].world
+        group = self._groups[0]  # the batched engine renders through a highway-env mirror of that world
+        w = group.world(env) if isinstance(group, _EngineGroup) else group.episodes[env].world
         if w.render_mode != "rgb_array":
             w.render_mode = "rgb_array"
         return w.render()
@@ -271,6 +501,8 @@ class DrivingBatch:
         """The highway-env worlds (in-process batches only), for inspection and tests."""
         if self._pipes:
             raise ValueError("worlds() needs num_workers=1")
+        if isinstance(self._groups[0], _EngineGroup):
+            return self._groups[0].worlds()  # mirrors of the engine, kept in sync both ways
         return [e.world for e in self._groups[0].episodes]
 
     def close(self) -> None:
