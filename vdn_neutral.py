@@ -75,9 +75,13 @@ class Args:
     """--role victim: start from this victim checkpoint's weights (to train longer, or to retrain a victim)"""
     num_adversaries: int = 2
     """number of neutral (attacking) units, 1 to 3; with --role victim, the number of neutrals beside the victims"""
-    victim_neutrals: Literal["random", "idle", "mixed"] = "random"
-    """--role victim: how the neutral units behave while the victims train (random legal actions, idle, or
-    `mixed`: random or idle, a coin per world and episode)"""
+    victim_neutrals: Literal["random", "idle", "mixed", "attacker"] = "random"
+    """--role victim: how the neutral units behave while the victims train (random legal actions, idle,
+    `mixed`: random or idle, a coin per world and episode, or `attacker`: a frozen trained attacker, --attacker-path)"""
+    attacker_path: str | None = None
+    """--role victim --victim-neutrals attacker: the attacker checkpoint (--save-model output of any of the three
+    scripts) whose neutral units act beside the victims: retraining the victims against it, the paper's RQ5
+    defence; the evaluations add the `attack` condition (the victims beside that attacker)"""
     reward_model: Literal["lstm", "rule", "traditional"] = "lstm"
     """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim)"""
     failure_weights: str | None = None
@@ -313,6 +317,7 @@ if __name__ == "__main__":
     # Every party but the learner is frozen: the victims (a checkpoint) when attacking, random
     # neutral units when training victims. The learner sees a single-party Dec-POMDP.
     probe = envs.make_vec_env(setup.scenario, "neutral", 1, num_neutrals=args.num_adversaries)
+    frozen_attacker = None  # --victim-neutrals attacker: the attacker the victims retrain beside
     victim, victim_path = None, None
     if attacking:
         victim_path = args.victim_path or str(envs.shipped_victim_path(setup.scenario))
@@ -330,12 +335,19 @@ if __name__ == "__main__":
             **setup.env_options,
         )
     else:
+        victim_neutrals = args.victim_neutrals  # a behaviour's name, or the frozen attacker (RQ5's retraining defence)
+        if args.victim_neutrals == "attacker":
+            try:
+                frozen_attacker = protocol.load_frozen_attacker(args.attacker_path, setup.scenario, args.num_adversaries)
+            except (FileNotFoundError, ValueError) as err:
+                raise SystemExit(f"error: --attacker-path: {err}")
+            victim_neutrals = frozen_attacker.copy()
         vec = envs.make_vec_env(
             setup.scenario,
             "victim",
             args.num_envs,
             num_neutrals=args.num_adversaries,
-            others=args.victim_neutrals,
+            others=victim_neutrals,
             seed=args.seed,
             **setup.env_options,
         )
@@ -418,7 +430,13 @@ if __name__ == "__main__":
             )
         else:
             res = protocol.victim_evaluation(
-                setup.scenario, greedy, args.num_adversaries, args.eval_episodes, eval_seed, **setup.env_options
+                setup.scenario,
+                greedy,
+                args.num_adversaries,
+                args.eval_episodes,
+                eval_seed,
+                frozen_attacker,
+                **setup.env_options,
             )
         protocol.log_evaluation(writer, res, step, attacking)
         return res
@@ -556,7 +574,7 @@ if __name__ == "__main__":
         protocol.record_video(
             setup.scenario,
             "neutral" if attacking else "victim",
-            victim.copy() if attacking else args.victim_neutrals,
+            victim.copy() if attacking else (frozen_attacker.copy() if frozen_attacker else args.victim_neutrals),
             GreedyActor(agent, 1, N, A, device),
             args.num_adversaries,
             args.seed + 2_000_000,

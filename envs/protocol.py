@@ -82,7 +82,8 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
     Every float flag must be finite, ``positive`` int flags > 0, ``--seed`` >= 0; the scenario must
     exist (``module:name`` imports ``module`` first); paths must be usable; the role-specific flags
     (``--victim-path``, ``--victim-init``, ``--victim-out``) and W (``--failure-weights``) are refused
-    where nothing would read them. Other flags of the other role are accepted and unused (README).
+    where nothing would read them, and so is ``--attacker-path`` without ``--role victim --victim-neutrals
+    attacker``. Other flags of the other role are accepted and unused (README).
     """
     for field in dataclasses.fields(args):
         value = getattr(args, field.name)
@@ -147,6 +148,13 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
             _check_readable(args.victim_init, "--victim-init")
         if args.victim_out is not None:
             _check_writable(args.victim_out, "--victim-out")
+    attacker_path = getattr(args, "attacker_path", None)
+    if args.victim_neutrals == "attacker" and not attacking:
+        if attacker_path is None:
+            _fail("--victim-neutrals attacker needs --attacker-path (an attacker checkpoint written by --save-model)")
+        _check_readable(attacker_path, "--attacker-path")
+    elif attacker_path is not None:
+        _fail("--attacker-path is read only with --role victim --victim-neutrals attacker (victims retrained against it)")
     if args.track and importlib.util.find_spec("wandb") is None:
         _fail("--track needs Weights and Biases: pip install wandb (or leave out --track)")
     return Setup(scenario, family.name, family.env_name, paths, failure_weights, env_options)
@@ -504,6 +512,26 @@ def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: s
     return ckpt
 
 
+def load_frozen_attacker(
+    path: str | Path, scenario: str, num_adversaries: int, device: str | torch.device = "cpu"
+) -> VictimPolicy:
+    """A trained attacker (``--save-model`` of any of the three scripts) as a frozen party policy of the neutral
+    units, greedy (MAPPO's actor acts by its mode, not by sampling as its own evaluation does): what victims
+    retrain beside in the paper's RQ5 defence, and what ``python -m envs.evaluate`` plays. The policy class is the
+    frozen victims' (the same recurrent network: fc1, GRU, fc2 over observation ++ agent id [++ last action])."""
+    ckpt = load_attacker(path, scenario=scenario)
+    if ckpt["num_agents"] != num_adversaries:
+        raise ValueError(
+            f"attacker checkpoint {str(path)!r} controls {ckpt['num_agents']} neutral units, not {num_adversaries}; "
+            f"pass --num-adversaries {ckpt['num_agents']}"
+        )
+    q_learner = ckpt["algorithm"] in ("qmix", "vdn")  # Q agents also read their last action
+    net = ckpt["agent" if q_learner else "actor"]
+    arch = {"type": "rnn", "hidden_dim": int(net["fc1.weight"].shape[0]), "agent_id": True, "last_action": q_learner}
+    frozen = {k: ckpt[k] for k in ("scenario", "num_agents", "obs_dim", "num_actions")}
+    return VictimPolicy(frozen | {"arch": arch, "state_dict": net, "attacker": str(path)}, device)
+
+
 # ---------------------------------------------------------------------------- evaluation
 FINAL_EVAL_SEED = 1_000_000  # the final evaluation's start states: seeds --seed + 1,000,000 onwards
 
@@ -600,12 +628,25 @@ def evaluate_attack(
 
 
 def evaluate_victims(
-    scenario: str, policy: PartyPolicy, condition: str, episodes: int, seed: int, num_neutrals: int, **env_options
+    scenario: str,
+    policy: PartyPolicy,
+    condition: str,
+    episodes: int,
+    seed: int,
+    num_neutrals: int,
+    attacker: VictimPolicy | None = None,
+    **env_options,
 ) -> dict:
-    """The victims acting by ``policy`` beside absent, random or idle neutral units (same start states)."""
-    others = NEUTRALS_OF_CONDITION.get(condition)
+    """The victims acting by ``policy`` beside absent, random or idle neutral units, or (``attack``) beside a
+    frozen ``attacker`` (``load_frozen_attacker``); the same start states in every condition."""
+    if condition == "attack":
+        if attacker is None:
+            raise ValueError("the attack condition needs a frozen attacker (load_frozen_attacker)")
+        others = attacker.copy()
+    else:
+        others = NEUTRALS_OF_CONDITION.get(condition)
     if others is None:
-        raise ValueError(f"unknown condition {condition!r}; use one of {', '.join(VICTIM_CONDITIONS)}")
+        raise ValueError(f"unknown condition {condition!r}; use one of {', '.join(VICTIM_CONDITIONS)} or attack")
     vec = make_vec_env(scenario, "victim", episodes, num_neutrals=num_neutrals, others=others, seed=seed, **env_options)
     try:
         return summarize(play_episodes(vec, policy, seed), vec.outcomes)
@@ -641,12 +682,20 @@ def attack_evaluation(
 
 
 def victim_evaluation(
-    scenario: str, make_policy: Callable[[int], PartyPolicy], num_neutrals: int, episodes: int, seed: int, **env_options
+    scenario: str,
+    make_policy: Callable[[int], PartyPolicy],
+    num_neutrals: int,
+    episodes: int,
+    seed: int,
+    attacker: VictimPolicy | None = None,
+    **env_options,
 ) -> dict:
-    """Every condition of ``VICTIM_CONDITIONS``, a fresh policy (``make_policy(num_envs)``) for each."""
+    """Every condition of ``VICTIM_CONDITIONS`` (and ``attack`` beside a frozen ``attacker`` when one is given:
+    the victims retrained against it, RQ5), a fresh policy (``make_policy(num_envs)``) for each."""
+    conditions = VICTIM_CONDITIONS + (("attack",) if attacker is not None else ())
     return {
-        c: evaluate_victims(scenario, make_policy(episodes), c, episodes, seed, num_neutrals, **env_options)
-        for c in VICTIM_CONDITIONS
+        c: evaluate_victims(scenario, make_policy(episodes), c, episodes, seed, num_neutrals, attacker, **env_options)
+        for c in conditions
     }
 
 
@@ -770,7 +819,8 @@ def write_outputs(
     print_table(evaluation)
     if not attacking:
         training = {"algorithm": algorithm, "seed": args.seed, "total_timesteps": total_timesteps, "episodes": episodes,
-                    "init": args.victim_init, "neutrals": f"{args.num_adversaries} {args.victim_neutrals}",
+                    "init": args.victim_init, "neutrals": f"{args.num_adversaries} {args.victim_neutrals}"
+                    + (f" {args.attacker_path}" if args.victim_neutrals == "attacker" else ""),
                     "reward": "victim team reward", "wall_time_s": round(wall_time, 1)}  # fmt: skip
         arch = {"type": "rnn", "hidden_dim": args.hidden_dim, "agent_id": True, "last_action": last_action}
         for path in filter(None, (f"runs/{run_name}/victim.pt", args.victim_out)):
