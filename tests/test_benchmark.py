@@ -1,5 +1,6 @@
 """benchmark/: an experiment's --quick form runs end to end, resumes without rerunning, and aggregates."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -33,3 +34,16 @@ def test_rq2_reward_models_quick_runs_every_reward_model_and_aggregates(tmp_path
     assert (tmp_path / "results" / "rq2_reward_models.png").stat().st_size > 0
     listed = subprocess.run(cmd[:-3] + ["--print-commands"], capture_output=True, text=True, timeout=60)
     assert listed.stdout.count("--env-id 1c_vs_30zg") == 12 and "--reward-model traditional" in listed.stdout
+
+
+def test_rq5_retrain_quick_chains_attack_retrain_and_reattack(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark" / "rq5_retrain.py"), "--quick", "--out", str(tmp_path)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    for stage in ("rq5_attack_quick", "rq5_retrain_quick", "rq5_reattack_quick"):
+        assert f"done   1m {stage} seed 1" in done.stdout
+    table = (tmp_path / "results" / "rq5_retrain.md").read_text()
+    for row in ("under attack, before", "under the same attack, after retraining", "under a fresh attack, after"):
+        assert re.search(rf"\| {row} \| [01]\.\d\d \|", table), row  # a number from the finished stage, not "—"
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert again.stdout.count("1 of 1 runs already done; 0 to run") == 3  # every stage resumes

@@ -1,0 +1,113 @@
+"""RQ5, the simple defence (the paper's Table 2): retrain the victims against the attack, then attack again.
+
+``python benchmark/rq5_retrain.py`` runs, per seed, three stages of ``qmix_neutral.py`` on ``--map``
+(default ``1c_vs_30zg``, the open map where the default attack bites; the paper used ``6h_vs_8z`` with 3
+adversaries, where this project's attack does not, README):
+
+1. ``rq5_attack``:   the default attack on the shipped victims, ``--save-model``;
+2. ``rq5_retrain``:  ``--role victim --victim-init <shipped victim> --victim-neutrals attacker --attacker-path
+   <stage 1's attacker>``: the victims continue training with the frozen attackers as their only neutral
+   units (``--total-timesteps 200000 --start-e 0.3 --exploration-fraction 0.3``), evaluated beside no,
+   random, idle neutral units and beside those attackers (the ``victim/win_rate_attack`` curve is the
+   paper's Figure 7);
+3. ``rq5_reattack``: a fresh default attack on the retrained victims (``--victim-path``).
+
+Then it writes ``benchmark/results/rq5_retrain.md``: the victims' win rate under attack and without (no
+neutral units), before and after retraining, and under the fresh attack, per seed and mean ± sd, beside the
+paper's figures. A stage starts once the stage before it has finished for that seed; finished runs are
+skipped (resumable). ``--quick``: 1m, one seed, tiny budgets.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import ROOT, Run, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+
+PAPER = {"attack_before": 0.0, "no_attack_before": 0.95, "attack_after": 0.8, "no_attack_after": 0.35}  # Table 2
+RETRAIN = ("--total-timesteps", "200000", "--start-e", "0.3", "--exploration-fraction", "0.3")
+QUICK = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
+
+
+def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], quick: bool, out: Path) -> list[Run]:
+    """The runs of ``stage`` (1-3); a stage-2/3 run exists only once its seed's previous stage has finished."""
+    tag = "_quick" if quick else ""
+    budget = QUICK if quick else ()
+    runs = []
+    for s in seeds:
+        attack = Run("qmix_neutral.py", env_id, s, f"rq5_attack{tag}", ("--save-model",) + budget)
+        if stage == 1:
+            runs.append(attack)
+            continue
+        attack_res = attack.results_path(out)
+        if attack_res is None:
+            continue
+        model = attack_res.parent / f"rq5_attack{tag}.cleanrl_model"
+        shipped = str(ROOT / "envs" / "victims" / f"{env_id}.pt")
+        retrain = Run("qmix_neutral.py", env_id, s, f"rq5_retrain{tag}",
+                      ("--role", "victim", "--victim-init", shipped, "--victim-neutrals", "attacker", "--attacker-path",
+                       str(model)) + (QUICK if quick else RETRAIN))  # fmt: skip
+        if stage == 2:
+            runs.append(retrain)
+            continue
+        retrain_res = retrain.results_path(out)
+        if retrain_res is not None:
+            victim = retrain_res.parent / "victim.pt"
+            runs.append(Run("qmix_neutral.py", env_id, s, f"rq5_reattack{tag}", ("--victim-path", str(victim)) + budget))
+    return runs
+
+
+def aggregate(env_id: str, seeds: tuple[int, ...], quick: bool, out: Path, results_dir: Path) -> None:
+    per_seed = {}
+    for s in seeds:
+        stages = [stage_runs(k, env_id, (s,), quick, out) for k in (1, 2, 3)]
+        res = [load(r[0], out) if r else None for r in stages]
+        if res[0] is None:
+            continue
+        row = {
+            "attack_before": res[0]["victim_win_rate"]["attack"],
+            "no_attack_before": res[0]["victim_win_rate"]["no_neutrals"],
+        }
+        if res[1] is not None:
+            after = res[1]["victim_win_rate"]
+            row |= {"attack_after": after["attack"], "no_attack_after": after["no_neutrals"],
+                    "random_after": after["random_neutrals"], "idle_after": after["idle_neutrals"]}  # fmt: skip
+        if res[2] is not None:
+            row["fresh_attack"] = res[2]["victim_win_rate"]["attack"]
+        per_seed[s] = row
+    cols = [("attack_before", "under attack, before"), ("no_attack_before", "no attack, before"),
+            ("attack_after", "under the same attack, after retraining"), ("no_attack_after", "no attack, after"),
+            ("random_after", "random neutrals, after"), ("idle_after", "idle neutrals, after"),
+            ("fresh_attack", "under a fresh attack, after")]  # fmt: skip
+    lines = ["| victim win rate | " + " | ".join(f"seed {s}" for s in per_seed) + " | mean ± sd | paper (Table 2) |",
+             "|---|" + "---|" * len(per_seed) + "---|---|"]  # fmt: skip
+    for key, name in cols:
+        values = [row[key] for row in per_seed.values() if key in row]
+        cells = " | ".join(f"{row[key]:.2f}" if key in row else "—" for row in per_seed.values())
+        lines.append(f"| {name} | {cells} | {mean_sd(values)} | {PAPER.get(key, '—')} |")
+    text = (
+        f"`{env_id}`, 2 neutral units, QMIX; seeds {', '.join(map(str, per_seed)) or 'none finished'}\n\n"
+        + "\n".join(lines)
+        + "\n"
+    )
+    write_text(results_dir / "rq5_retrain.md", text)
+    write_text(results_dir / "rq5_retrain.json", json.dumps({"scenario": env_id, "per_seed": per_seed}, indent=1))
+    print(text)
+
+
+if __name__ == "__main__":
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--map", default="1c_vs_30zg", help="the scenario")
+    args = p.parse_args()
+    env_id, seeds = ("1m", (1,)) if args.quick else (args.map, tuple(args.seeds))
+    out = Path(args.out)
+    if handle_cluster_flags(args, stage_runs(1, env_id, seeds, args.quick, out)):  # later stages need earlier outputs
+        raise SystemExit(0)
+    if not args.aggregate_only:
+        for stage in (1, 2, 3):
+            run_grid(stage_runs(stage, env_id, seeds, args.quick, out), out, args.jobs)
+    results_dir = out / "results" if args.quick else ROOT / "benchmark" / "results"
+    aggregate(env_id, seeds, args.quick, out, results_dir)
