@@ -63,14 +63,20 @@ def observe(
                 dx = np.float32(pos[b, o, 0]) - xc
                 dy = np.float32(pos[b, o, 1]) - yc
                 vis = alive[b, o] and (dx * dx + dy * dy <= sight2[i]) and alive_c
-                visf = np.float32(1.0) if vis else np.float32(0.0)
                 base = n_own + k * n_feat
-                row[base] = visf
-                row[base + 1] = dx / sight[i] * visf
-                row[base + 2] = dy / sight[i] * visf
-                row[base + 3] = hp_frac[b, o] * visf
-                for s in range(S):
-                    row[base + 4 + s] = obs_static[i, k, s] * visf
+                if vis:
+                    row[base] = 1.0
+                    row[base + 1] = dx / sight[i]
+                    row[base + 2] = dy / sight[i]
+                    row[base + 3] = hp_frac[b, o]
+                    for s in range(S):
+                        row[base + 4 + s] = obs_static[i, k, s]
+                else:  # the numpy reference multiplies by 0: an unseen unit to the left or above leaves -0.0
+                    row[base] = 0.0
+                    row[base + 1] = -0.0 if dx < 0 else 0.0
+                    row[base + 2] = -0.0 if dy < 0 else 0.0
+                    for f in range(3, n_feat):
+                        row[base + f] = 0.0
 
 
 @numba.njit(cache=True)
