@@ -40,6 +40,10 @@ class Args:
     """seed of the experiment"""
     torch_deterministic: bool = True
     """if toggled, `torch.backends.cudnn.deterministic=True`"""
+    torch_threads: int = 1
+    """CPU threads of torch's ops. 1: these networks are small, and on a 2-core machine a second thread costs
+    more in synchronisation than it saves (qmix_neutral.py on 8m for 100,000 steps: 85 s on 1 thread, 169 s on
+    torch's default of 2; README "Speed")"""
     cuda: bool = False
     """if toggled, cuda is used when available (the grid maps are small: the CPU is usually faster)"""
     track: bool = False
@@ -297,6 +301,7 @@ if __name__ == "__main__":
     # ------------------------------------------------------------------------ check the flags
     # the checks every script shares (envs.protocol.check_flags), then QMIX's own; all before anything trains
     positive = (
+        "torch_threads",
         "total_timesteps",
         "num_envs",
         "buffer_size",
@@ -335,6 +340,7 @@ if __name__ == "__main__":
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
+    torch.set_num_threads(args.torch_threads)
     rng = np.random.default_rng(args.seed)
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
