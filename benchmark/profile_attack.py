@@ -3,9 +3,9 @@
 Runs ``qmix_neutral.py`` (or ``vdn_neutral.py``; default flags: the script's defaults) under cProfile and
 prints the wall time split into the parts of Algorithm 1: the world (engine step), the frozen victims'
 policy, the learner acting, the reward model (fit and relabel), the learner's networks forward (agent
-unrolls, mixer), backward and optimiser steps, the evaluations, and the rest (start-up imports, the
-loop's bookkeeping, logging). cProfile adds its own overhead to every Python call, so the split is a
-guide to where the time goes, not a timing. Example:
+unrolls, mixer), backward and optimiser steps, and the rest (start-up imports, the loop's bookkeeping,
+logging); and how much of it the evaluations took (already inside the first rows). cProfile adds its
+own overhead to every Python call, so the split is a guide to where the time goes, not a timing. Example:
 ``python benchmark/profile_attack.py qmix_neutral.py -- --total-timesteps 100000``.
 """
 
@@ -32,21 +32,23 @@ PARTS = {
     "agent unrolls (live + target)": [("qmix_neutral.py", "unroll"), ("vdn_neutral.py", "unroll")],
     "TD(lambda) targets": [("qmix_neutral.py", "td_lambda_targets"), ("vdn_neutral.py", "td_lambda_targets")],
     "replay sampling": [("qmix_neutral.py", "sample"), ("vdn_neutral.py", "sample")],
-    "evaluations": [("qmix_neutral.py", "run_evaluation"), ("vdn_neutral.py", "run_evaluation")],
 }
+# the evaluations' own world steps and policies are in the rows above too, so this one is shown, not summed
+EVALUATIONS = [("qmix_neutral.py", "run_evaluation"), ("vdn_neutral.py", "run_evaluation")]
 
 
 def cumulative(stats: pstats.Stats, file_name: str, func: str, caller_file: str | None = None) -> float:
-    """Cumulative seconds of every function named ``func`` in a file named ``file_name`` (optionally only
-    the calls made from ``caller_file``)."""
+    """Cumulative seconds of the function named ``func`` in a file named ``file_name`` (optionally only the
+    calls made from ``caller_file``). Where several match (a wrapper and the method it calls share a name,
+    as ``EstimatedReward.update`` and ``LSTMRewardModel.update``), the largest: the outermost one."""
     total = 0.0
     for (path, _, name), (_, _, _, cum, callers) in stats.stats.items():
         if Path(path).name != file_name or name != func:
             continue
         if caller_file is None:
-            total += cum
+            total = max(total, cum)
         else:
-            total += sum(c[3] for (cpath, _, _), c in callers.items() if Path(cpath).name == caller_file)
+            total = max(total, sum(c[3] for (cpath, _, _), c in callers.items() if Path(cpath).name == caller_file))
     return total
 
 
@@ -82,10 +84,15 @@ def main() -> None:
     parts["backward (learner)"] = cumulative(stats, "_tensor.py", "backward", caller_file=args.script)
     parts["optimiser step (learner)"] = cumulative(stats, "optimizer.py", "wrapper", caller_file=args.script)
     parts["rest (start-up, bookkeeping, logging)"] = wall - sum(parts.values())
+    evaluations = sum(cumulative(stats, f, fn) for f, fn in EVALUATIONS)
     print(f"\n{args.script} {' '.join(flags)}: {wall:.1f} s under cProfile")
     print("| part | seconds | share |\n|---|---|---|")
     for name, seconds in parts.items():
         print(f"| {name} | {seconds:.1f} | {100 * seconds / wall:.0f} % |")
+    print(
+        f"| (of which in the evaluations: their world steps and policies) | ({evaluations:.1f}) | "
+        f"({100 * evaluations / wall:.0f} %) |"
+    )
 
 
 if __name__ == "__main__":
