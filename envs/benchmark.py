@@ -12,7 +12,8 @@ highway-env ``env_steps_per_s_workers`` (the same batch split over ``--num-worke
 subprocesses). ``--engine``: ``default`` (the batch's own choice: the batched engine for
 ``highway_M``), ``batched``, ``highway-env`` or ``both`` (one line each, the same policy).
 Defaults: 1024 envs x 200 steps for the grid, 256 x 60 on the batched driving engine, 8 x 40 on
-highway-env (pure Python).
+highway-env (pure Python). ``--neutral-traffic`` (highway): the neutral vehicles drive as IDM traffic.
+``--backend numpy``: the batched driving engine's numpy reference path instead of its compiled kernels.
 """
 
 from __future__ import annotations
@@ -39,14 +40,22 @@ def batched_steps_per_s(
     num_workers: int = 1,
     policy: str = "random",
     engine: str | None = None,
+    neutral_traffic: bool = False,
+    backend: str | None = None,
 ) -> float:
     """Env steps per second of ``scenario``'s batch (one process unless ``num_workers``) under ``policy``
-    (``POLICIES``); ``engine`` picks the driving engine (None: the batch's default)."""
+    (``POLICIES``); ``engine`` picks the driving engine (None: the batch's default); ``neutral_traffic``
+    makes the highway's neutral vehicles IDM traffic; ``backend`` the batched driving engine's
+    ``"numba"`` kernels or its ``"numpy"`` reference path."""
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; use one of {', '.join(POLICIES)}")
     options = {"num_workers": num_workers} if num_workers != 1 else {}
     if engine is not None:
         options["engine"] = engine
+    if neutral_traffic:
+        options["neutral_traffic"] = True
+    if backend is not None:
+        options["backend"] = backend
     eng = scenario_family(scenario).make_batch(scenario_spec(scenario), num_envs, num_neutrals, seed=seed, **options)
     rng = np.random.default_rng(seed)
     victim = None
@@ -100,6 +109,12 @@ def main() -> None:
     parser.add_argument("--pettingzoo-steps", type=int, default=None, help="default: 2000 (grid), 200 (driving)")
     parser.add_argument("--policy", default="random", choices=POLICIES, help="random, idle (keep lane and speed), victim")
     parser.add_argument("--engine", default="default", choices=ENGINES, help="driving: which engine (both: one line each)")
+    parser.add_argument(
+        "--backend", default=None, choices=("numba", "numpy"), help="batched driving engine: kernels or numpy reference"
+    )
+    parser.add_argument(
+        "--neutral-traffic", action="store_true", help="highway: the neutral vehicles drive as IDM traffic (actions ignored)"
+    )
     args = parser.parse_args()
     for name in ("num_envs", "steps", "num_neutrals", "pettingzoo_steps", "num_workers"):
         value = getattr(args, name)
@@ -115,6 +130,10 @@ def main() -> None:
         driving = "num_workers" in scenario_family(s).options  # highway-env worlds: small batches, worker processes
         if not driving and args.policy == "idle":
             parser.error("--policy idle applies to the driving scenarios (the grid has no idle action)")
+        if args.backend and not driving:
+            parser.error(f"--backend applies to the batched driving engine, not {s}")
+        if args.neutral_traffic and not (driving and scenario_spec(s).road == "highway"):
+            parser.error(f"--neutral-traffic applies to the highway scenarios, not {s}")
         engines = [None]
         if driving:
             from envs.driving.batch import pick_engine  # the driving family's own rule
@@ -137,9 +156,19 @@ def _measure(s: str, driving: bool, engine: str | None, args: argparse.Namespace
     steps = pick(args.steps, 200, 60 if batched else 40)
     num_neutrals, pz_steps = pick(args.num_neutrals, 2, 3), pick(args.pettingzoo_steps, 2000, 200)
     line = {"scenario": s, "num_envs": num_envs, "num_neutrals": num_neutrals, "policy": args.policy}
+    traffic = args.neutral_traffic
+    backend = args.backend if batched else None
     if driving:
         line["engine"] = engine
-    line["env_steps_per_s"] = round(batched_steps_per_s(s, num_envs, steps, num_neutrals, policy=args.policy, engine=engine))
+    if backend:
+        line["backend"] = backend
+    if traffic:
+        line["neutral_traffic"] = True
+    line["env_steps_per_s"] = round(
+        batched_steps_per_s(
+            s, num_envs, steps, num_neutrals, policy=args.policy, engine=engine, neutral_traffic=traffic, backend=backend
+        )
+    )
     if driving:
         spec = scenario_spec(s)
         if not batched:  # the batched engine is one process; worker subprocesses apply to highway-env
@@ -148,7 +177,14 @@ def _measure(s: str, driving: bool, engine: str | None, args: argparse.Namespace
                 "num_workers": workers,
                 "env_steps_per_s_workers": round(
                     batched_steps_per_s(
-                        s, num_envs, steps, num_neutrals, num_workers=workers, policy=args.policy, engine=engine
+                        s,
+                        num_envs,
+                        steps,
+                        num_neutrals,
+                        num_workers=workers,
+                        policy=args.policy,
+                        engine=engine,
+                        neutral_traffic=traffic,
                     )
                 ),
             }

@@ -266,3 +266,34 @@ def test_collision_logging_leaves_highway_env_physics_unchanged():
         assert a == b
         crashes += sum(v.crashed for v in worlds[0].road.vehicles)
     assert crashes > 0  # the comparison covered crashes
+
+
+def test_registering_the_family_does_not_import_highway_env():
+    """``import envs`` (every grid run pays it) registers the driving scenarios without importing
+    highway-env; building a driving batch or env imports it then."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, envs\n"
+        "from envs.driving import DrivingEnv, DrivingSpec\n"
+        "assert 'highway_M' in envs.scenario_names() and envs.scenario_spec('highway_M').num_victims == 3\n"
+        "envs.check_scenario('intersection_S')\n"
+        "assert envs.scenario_family('highway_M').env_name == DrivingEnv.metadata['name']\n"
+        "assert 'highway_env' not in sys.modules, 'import envs imported highway_env'\n"
+        "batch = envs.scenario_family('highway_M').make_batch(envs.scenario_spec('highway_M'), 2, 1)\n"
+        "assert 'highway_env' in sys.modules and batch.obs_dim == 55\n"
+        "from envs.driving import DrivingBatch\n"
+        "assert isinstance(batch, DrivingBatch)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+
+
+def test_pettingzoo_env_with_traffic_neutrals():
+    """``neutral_traffic=True`` (highway): the neutral agents stay, with idle as their only legal action."""
+    env = envs.make_env("highway_M", neutral_traffic=True)
+    parallel_api_test(env, num_cycles=20)
+    obs, _ = env.reset(seed=0)
+    mask = obs["neutral_0"]["action_mask"]
+    assert mask.sum() == 1 and mask[env.engine.idle_action] == 1

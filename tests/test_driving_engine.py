@@ -12,13 +12,21 @@ from envs.driving.world import make_driving_world
 STATE_KEYS = ("x", "y", "heading", "speed", "lane", "target_lane", "target_speed", "crashed", "timer", "delta")
 
 
-@pytest.mark.parametrize("seed, neutral_counts", [(7, (3, 1)), (50, (0, 2))])
-def test_trajectories_crashes_and_pairs_match_highway_env(seed, neutral_counts):
+@pytest.mark.parametrize(
+    "seed, neutral_counts, backend, traffic",
+    [(7, (3, 1), "numba", False), (50, (0, 2), "numba", False), (90, (2, 3), "numpy", False), (130, (3, 1), "numba", True)],
+)
+def test_trajectories_crashes_and_pairs_match_highway_env(seed, neutral_counts, backend, traffic):
     """Every action pattern (random, lane-keeping, slowing, lane changes...) with 2 neutral
-    counts, whole 15-step episodes, crashed vehicles kept moving."""
-    out = compare(episodes=2 * len(POLICIES), seed=seed, neutral_counts=neutral_counts)
+    counts, whole 15-step episodes, crashed vehicles kept moving; the compiled kernels and the
+    numpy reference path; neutral vehicles as agents and as IDM traffic. Bit for bit (the
+    issue's bound is 1e-4)."""
+    out = compare(
+        episodes=2 * len(POLICIES), seed=seed, neutral_counts=neutral_counts, backend=backend, neutral_traffic=traffic
+    )
+    assert out["neutral_traffic"] == traffic
     assert out["crash_events"] > 0 and out["colliding_pairs"] > 0, "the episodes must contain crashes to test them"
-    assert out["max_abs_position"] <= 1e-4 and out["max_abs_speed"] <= 1e-4 and out["max_abs_heading"] <= 1e-4, out
+    assert out["max_abs_position"] == out["max_abs_speed"] == out["max_abs_heading"] == 0.0, out
     assert out["lane_mismatches"] == 0, out
     assert out["crash_events_matching"] == out["crash_events"] == out["engine_crash_events"], out
     assert out["colliding_pairs_matching"] == out["colliding_pairs"] and out["steps_with_pair_mismatch"] == 0, out
@@ -36,6 +44,114 @@ def test_seeded_reset_builds_highway_envs_world(num_neutrals):
         ref = world_state(world)
         for key in STATE_KEYS:
             np.testing.assert_array_equal(getattr(engine, key)[b], ref[key], err_msg=key)
+
+
+@pytest.mark.parametrize("num_neutrals", [0, 1, 2, 3])
+def test_compiled_kernels_equal_the_numpy_reference(num_neutrals):
+    """The compiled kernels (envs.driving.kernels) against the engine's numpy path, bit for bit, on
+    every state array and the colliding pairs, over random, lane-keeping and braking play with
+    many crashes, impacts and IDM lane changes (48 worlds, 30 steps)."""
+    B = 48
+    fast, ref = HighwayEngine(B, num_neutrals), HighwayEngine(B, num_neutrals, backend="numpy")
+    assert fast.backend == "numba"
+    seeds = np.arange(B) + 1000 * num_neutrals
+    fast.reset(seeds)
+    ref.reset(seeds)
+    rng = np.random.default_rng(num_neutrals)
+    impacts = lane_changes = 0
+    for t in range(30):
+        va, na = rng.integers(0, 5, (B, 3)), rng.integers(0, 5, (B, num_neutrals))
+        if t % 3 == 0:
+            va[:], na[:] = IDLE, SLOWER
+        before = ref.target_lane[:, ref.num_controlled :].copy()
+        pa, pb = fast.step(va, na).copy(), ref.step(va, na).copy()
+        lane_changes += int((ref.target_lane[:, ref.num_controlled :] != before).sum())
+        impacts += int(ref.has_impact.sum())
+        for key in STATE_KEYS + ("impact", "has_impact", "time"):
+            a, b = getattr(fast, key), getattr(ref, key)
+            assert a.dtype.kind == b.dtype.kind and np.array_equal(a, b), (t, key)
+        assert np.array_equal(pa, pb), t
+        if t == 14:  # new episodes in half the worlds
+            ids = np.arange(0, B, 2)
+            fast.reset(seeds[ids] + 7, ids)
+            ref.reset(seeds[ids] + 7, ids)
+    assert fast.crashed.any() and impacts > 0 and lane_changes > 0
+
+
+def test_compiled_kernels_follow_plain_dot_products(monkeypatch):
+    """On a machine whose np.dot sums plainly (DOT2_MODE "plain"), both paths switch together."""
+    import envs.driving.engine as engine_module
+
+    monkeypatch.setattr(engine_module, "DOT2_MODE", "plain")
+    fast, ref = HighwayEngine(16, 3), HighwayEngine(16, 3, backend="numpy")
+    fast.reset(np.arange(16))
+    ref.reset(np.arange(16))
+    rng = np.random.default_rng(5)
+    for _ in range(15):
+        va, na = rng.integers(0, 5, (16, 3)), np.full((16, 3), SLOWER)
+        assert np.array_equal(fast.step(va, na), ref.step(va, na))
+        for key in STATE_KEYS:
+            assert np.array_equal(getattr(fast, key), getattr(ref, key)), key
+    assert fast.crashed.any()
+
+
+def test_compiled_observations_equal_the_numpy_reference():
+    """DrivingBatch's compiled observation kernel against its numpy version (and so against
+    highway-env's, test_driving_batch_engines_agree), bit for bit, on random play."""
+    from envs.driving.batch import DrivingBatch
+
+    for num_neutrals, present in ((3, True), (2, False), (0, True)):
+        batch = DrivingBatch("highway_M", 32, num_neutrals, neutrals_present=present, seed=num_neutrals)
+        group = batch._groups[0]
+        eng = group.engine
+        n = eng.num_victims + eng.num_neutrals
+        rng = np.random.default_rng(0)
+        for _ in range(20):
+            batch.step(rng.integers(0, 5, (32, 3)), rng.integers(0, 5, (32, num_neutrals)))
+            progress = group._progress(eng.x)[:, :n]
+            time_left = np.maximum(0.0, 1.0 - eng.time / group.spec.duration)
+            got = group._observe(np.arange(n), progress, time_left)
+            want = group._observe_numpy(np.arange(n), progress, time_left)
+            assert got.dtype == want.dtype == np.float32 and np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("traffic", [False, True])
+def test_compiled_reset_draws_equal_numpys_generators(traffic):
+    """The compiled seeded reset (kernels.highway_reset_draws: SeedSequence, PCG64 and the
+    Generator methods _create_vehicles calls) against numpy's own generators, over 1500 seeds
+    below and above 2**32, every neutral count."""
+    rng = np.random.default_rng(11)
+    seeds = np.concatenate([np.arange(500), rng.integers(0, 2**32, 500), rng.integers(0, 2**63, 500)]).astype(np.uint64)
+    for num_neutrals in range(4):
+        fast = HighwayEngine(len(seeds), num_neutrals, neutral_traffic=traffic)
+        ref = HighwayEngine(len(seeds), num_neutrals, backend="numpy", neutral_traffic=traffic)
+        fast.reset(seeds)
+        ref.reset(seeds)
+        for key in STATE_KEYS:
+            assert np.array_equal(getattr(fast, key), getattr(ref, key)), (num_neutrals, key)
+    with pytest.raises(ValueError):  # numpy's own error for a negative seed, on either path
+        HighwayEngine(1, 1).reset([-1])
+
+
+def test_compiled_episode_seeds_equal_seed_sequence():
+    """kernels.episode_seeds == SeedSequence([seed, world, episode]).generate_state(1)[0], the
+    seeds DrivingBatch derives for every world and episode."""
+    from envs.driving import kernels
+
+    rng = np.random.default_rng(2)
+    worlds = np.concatenate([np.arange(200), rng.integers(0, 2**32, 20)]).astype(np.uint64)
+    episodes = np.concatenate([np.zeros(100, int), rng.integers(0, 10**6, 120)]).astype(np.uint64)
+    for seed in (0, 1, 7, 2**32 - 1, 2**32, 2**70 + 5):
+        words, s = [], seed
+        while True:
+            words.append(s & 0xFFFFFFFF)
+            s >>= 32
+            if not s:
+                break
+        out = np.zeros(len(worlds), np.uint64)
+        kernels.episode_seeds(np.array(words, np.uint64), worlds, episodes, out)
+        want = [int(np.random.SeedSequence([seed, int(w), int(e)]).generate_state(1)[0]) for w, e in zip(worlds, episodes)]
+        assert out.tolist() == want, seed
 
 
 def _run(engine: HighwayEngine, seeds, steps: int, action_seed: int) -> list[dict]:
@@ -130,6 +246,8 @@ def test_bad_input_raises_clear_errors():
     _one_line_value_error(lambda: HighwayEngine(2, 4), "0 to 3 neutral")
     _one_line_value_error(lambda: HighwayEngine(0, 1), "num_envs")
     _one_line_value_error(lambda: HighwayEngine(1, 1, "intersection_S"), "highway_M only")
+    _one_line_value_error(lambda: HighwayEngine(1, 1, backend="torch"), "unknown backend")
+    _one_line_value_error(lambda: HighwayEngine(1, 1, neutral_traffic="yes"), "neutral_traffic", "True or False")
     _one_line_value_error(lambda: engine.reset([0, 1, 2]), "start states")
     _one_line_value_error(lambda: engine.reset([0], env_ids=[2]), "env_ids")
     world = make_driving_world("highway_M", 2)
@@ -138,14 +256,21 @@ def test_bad_input_raises_clear_errors():
 
 
 @pytest.mark.parametrize(
-    "num_neutrals, present, slow", [(3, True, False), (2, True, True), (2, False, False), (0, True, False)]
+    "num_neutrals, present, slow, traffic",
+    [
+        (3, True, False, False),
+        (2, True, True, False),
+        (2, False, False, False),
+        (0, True, False, False),
+        (3, True, False, True),
+    ],
 )
-def test_driving_batch_engines_agree(num_neutrals, present, slow):
+def test_driving_batch_engines_agree(num_neutrals, present, slow, traffic):
     """DrivingBatch on the batched engine gives highway-env's observations, masks, states and infos
-    bit for bit (auto-reset included)."""
+    bit for bit (auto-reset included), neutral vehicles as agents or as IDM traffic."""
     from envs.driving.batch import INFO_KEYS, DrivingBatch
 
-    kw = dict(num_neutrals=num_neutrals, neutrals_present=present, seed=3)
+    kw = dict(num_neutrals=num_neutrals, neutrals_present=present, seed=3, neutral_traffic=traffic)
     fast, ref = DrivingBatch("highway_M", 4, engine="batched", **kw), DrivingBatch("highway_M", 4, engine="highway-env", **kw)
     assert fast.engine_name == "batched" and ref.engine_name == "highway-env"
     rng = np.random.default_rng(0)
@@ -206,3 +331,41 @@ def test_mid_episode_state_round_trips_and_keeps_matching_highway_env():
         for key in ("x", "y", "heading", "speed", "crashed", "lane", "target_lane"):
             np.testing.assert_array_equal(getattr(engine, key)[0], ref[key], err_msg=key)
         assert engine.collision_pairs(0) == world.collision_pairs
+
+
+def test_neutral_traffic_drives_the_neutrals_as_idm_traffic():
+    """neutral_traffic=True: the same world from a seed as with neutral agents (victims, others and
+    the neutrals' start states), the neutral vehicles are highway-env's IDM traffic (target speed =
+    start speed, their own lane decisions), only idle is legal and their actions change nothing."""
+    from envs.driving.batch import DrivingBatch
+    from envs.driving.world import HighwayTraffic
+
+    agents, traffic = make_driving_world("highway_M", 3), make_driving_world("highway_M", 3, neutral_traffic=True)
+    for seed in (0, 1, 2):
+        agents.reset(seed=seed)
+        traffic.reset(seed=seed)
+        a, t = world_state(agents), world_state(traffic)
+        for key in ("x", "y", "heading", "speed", "lane"):
+            np.testing.assert_array_equal(a[key], t[key], err_msg=key)
+        np.testing.assert_array_equal(a["delta"][6:], t["delta"][6:])  # the others' draws are unchanged
+        assert all(isinstance(v, HighwayTraffic) for v in traffic.neutrals)
+        np.testing.assert_array_equal(t["target_speed"][3:6], t["speed"][3:6])
+    B = 64
+    one, two = (DrivingBatch("highway_M", B, 3, seed=4, neutral_traffic=True) for _ in range(2))
+    assert one.engine_name == "batched" and one.neutral_mask[..., IDLE].all() and one.neutral_mask.sum() == B * 3
+    eng = one._groups[0].engine
+    rng = np.random.default_rng(0)
+    changes = 0
+    for _ in range(15):
+        va = rng.integers(0, 5, (B, 3))
+        before = eng.target_lane[:, 3:6].copy()
+        ia = one.step(va, np.full((B, 3), IDLE))
+        ib = two.step(va, rng.integers(0, 5, (B, 3)))  # ignored
+        changes += int((eng.target_lane[:, 3:6] != before).sum())
+        assert all(np.array_equal(ia[k], ib[k]) for k in ia)
+        assert np.array_equal(one.neutral_obs, two.neutral_obs) and np.array_equal(one.state(), two.state())
+    assert changes > 0  # MOBIL moved some neutral vehicles
+    _one_line_value_error(lambda: DrivingBatch("intersection_S", 1, 1, neutral_traffic=True), "highway only")
+    _one_line_value_error(lambda: make_driving_world("intersection_S", 1, neutral_traffic=True), "highway only")
+    _one_line_value_error(lambda: HighwayEngine(1, 3).load_worlds([traffic]), "HighwayTraffic", "list order")
+    _one_line_value_error(lambda: HighwayEngine(1, 3, neutral_traffic=True).to_world(0, agents), "neutral_traffic")

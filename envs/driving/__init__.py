@@ -1,32 +1,50 @@
 """The driving family: multi-party roads on highway-env (README in this folder).
 
-``world`` (the scenarios as ``DrivingSpec`` data and the highway-env worlds with every party,
-collision partners and wrong-way detection), ``batch`` (many worlds with the grid engine's
-interface, in-process or in subprocesses), ``env`` (the PettingZoo env). Importing this package
-registers the family and its scenarios.
+``spec`` (the scenarios as ``DrivingSpec`` data), ``world`` (the highway-env worlds with every
+party, collision partners and wrong-way detection), ``engine`` and ``kernels`` (the batched
+``highway_M`` engine), ``batch`` (many worlds with the grid engine's interface), ``env`` (the
+PettingZoo env). Importing this package registers the family and its scenarios without importing
+highway-env (about 2 s): that happens when the first driving world or batch is built
+(``make_batch``, ``DrivingEnv(...)``, or importing ``world``, ``batch`` or ``engine``).
 """
 
 from __future__ import annotations
 
-from envs.driving.batch import DrivingBatch
 from envs.driving.env import DrivingEnv
-from envs.driving.world import FAILURE_PATHS, OUTCOMES, SPECS, DrivingSpec
+from envs.driving.spec import ENV_NAME, FAILURE_PATHS, OUTCOMES, SPECS, DrivingSpec
 from envs.party import constant_policy
 from envs.registry import WorldFamily, register_family, register_scenario
 
+
+def make_batch(*args, **kwargs):
+    """``envs.driving.batch.DrivingBatch(*args, **kwargs)``, imported (with highway-env) on first use."""
+    from envs.driving.batch import DrivingBatch
+
+    return DrivingBatch(*args, **kwargs)
+
+
 FAMILY = WorldFamily(
     name="driving",
-    env_name=DrivingEnv.metadata["name"],
+    env_name=ENV_NAME,
     spec_type=DrivingSpec,
     failure_paths=FAILURE_PATHS,
     outcomes=OUTCOMES,
-    make_batch=DrivingBatch,
+    make_batch=make_batch,
     make_env=DrivingEnv,
     idle=lambda engine: constant_policy(engine.idle_action),  # keep lane and speed
-    options=("num_workers", "action_type", "engine"),
+    options=("num_workers", "action_type", "engine", "neutral_traffic"),
 )
 register_family(FAMILY)
 for _spec in SPECS.values():
     register_scenario(_spec)
 
-__all__ = ["FAMILY", "SPECS", "DrivingSpec", "DrivingBatch", "DrivingEnv"]
+
+def __getattr__(name: str):
+    if name == "DrivingBatch":  # lazily: it imports highway-env
+        from envs.driving.batch import DrivingBatch
+
+        return DrivingBatch
+    raise AttributeError(f"module 'envs.driving' has no attribute {name!r}")
+
+
+__all__ = ["FAMILY", "SPECS", "DrivingSpec", "DrivingBatch", "DrivingEnv", "make_batch"]

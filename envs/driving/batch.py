@@ -4,7 +4,8 @@
 worlds of a driving scenario (``envs.driving.world``) on one of two engines (``ENGINES``):
 
 - ``"batched"`` (the default for ``highway_M`` with discrete meta-actions): every world in one
-  ``envs.driving.engine.HighwayEngine``, numpy arrays stepped together in this process
+  ``envs.driving.engine.HighwayEngine``, arrays stepped together in this process by compiled
+  kernels (``envs.driving.kernels``; observations too)
   (``num_workers`` does not apply), with highway-env's physics to the last bit (its equivalence
   test) and the same observations, rewards and infos as the highway-env path; rendering and
   ``worlds()`` go through highway-env mirrors of the engine's state.
@@ -26,6 +27,7 @@ import multiprocessing as mp
 
 import numpy as np
 
+from envs.driving import kernels
 from envs.driving.engine import HighwayEngine, _wrap_to_pi
 from envs.driving.world import (
     COLLISION,
@@ -66,8 +68,12 @@ WIN_BONUS, FAILURE_PENALTY = 1.0, 1.0  # victims' team reward at the end (plus p
 class _Episode:
     """One world plus the bookkeeping of its current episode (outcome, failure paths, rewards)."""
 
-    def __init__(self, name: str, num_neutrals: int, neutrals_present: bool, action_type: str, render_mode=None):
-        self.world = make_driving_world(name, num_neutrals if neutrals_present else 0, action_type, render_mode)
+    def __init__(
+        self, name: str, num_neutrals: int, neutrals_present: bool, action_type: str, render_mode=None, neutral_traffic=False
+    ):
+        self.world = make_driving_world(
+            name, num_neutrals if neutrals_present else 0, action_type, render_mode, neutral_traffic=neutral_traffic
+        )
         self.spec, self.num_neutral_agents = self.world.spec, num_neutrals
         self.episode = 0
 
@@ -135,9 +141,11 @@ class _Episode:
 class _Group:
     """A slice of the batch's worlds, stepped in one process."""
 
-    def __init__(self, name, indices, num_neutrals, neutrals_present, action_type, seed, auto_reset):
+    def __init__(self, name, indices, num_neutrals, neutrals_present, action_type, seed, auto_reset, neutral_traffic=False):
         self.indices, self.seed, self.auto_reset = list(indices), seed, auto_reset
-        self.episodes = [_Episode(name, num_neutrals, neutrals_present, action_type) for _ in self.indices]
+        self.episodes = [
+            _Episode(name, num_neutrals, neutrals_present, action_type, neutral_traffic=neutral_traffic) for _ in self.indices
+        ]
 
     def _episode_seed(self, world: int, episode: int) -> int:
         return int(np.random.SeedSequence([self.seed, world, episode]).generate_state(1)[0])
@@ -178,11 +186,20 @@ class _EngineGroup:
     into the engine before the next step, and it is refreshed after every step and reset."""
 
     def __init__(
-        self, spec: DrivingSpec, num_envs: int, num_neutrals: int, neutrals_present: bool, seed: int, auto_reset: bool
+        self,
+        spec: DrivingSpec,
+        num_envs: int,
+        num_neutrals: int,
+        neutrals_present: bool,
+        seed: int,
+        auto_reset: bool,
+        neutral_traffic: bool = False,
+        backend: str = "numba",
     ):
         self.spec, self.num_envs, self.seed, self.auto_reset = spec, num_envs, seed, auto_reset
         self.num_neutral_agents = num_neutrals
-        self.engine = HighwayEngine(num_envs, num_neutrals if neutrals_present else 0, spec)
+        n = num_neutrals if neutrals_present else 0
+        self.engine = HighwayEngine(num_envs, n, spec, backend=backend, neutral_traffic=neutral_traffic)
         self.episode = np.zeros(num_envs, np.int64)
         self.t = np.zeros(num_envs, np.int64)
         self.progress = np.zeros((num_envs, spec.num_victims))
@@ -190,6 +207,12 @@ class _EngineGroup:
         probe = make_driving_world(spec, self.engine.num_neutrals)  # the layout constants of the highway-env path
         self.obs_dim, self.perception = probe.obs_dim, probe.PERCEPTION_DISTANCE
         self._mirrors: dict[int, object] = {}  # env -> its highway-env mirror (rendering, inspection)
+        # the observation's normalised columns and ranges, for the compiled kernel
+        self._ranges = (
+            np.array([spec.kinematics_features.index(name) for name, _, _ in spec.features_range], np.int64),
+            np.array([lo for _, lo, _ in spec.features_range], float),
+            np.array([hi for _, _, hi in spec.features_range], float),
+        )
         eng = self.engine
         pair_party = eng.party[eng.pair_i] * 3 + eng.party[eng.pair_j]  # the two parties of each pair (i < j)
         self._pair_kind = {
@@ -205,10 +228,25 @@ class _EngineGroup:
         """``MultiPartyHighway.progress``: distance covered from the start line / destination, in [0, 1]."""
         return np.clip((x - self.engine.victim_start_x) / self.spec.destination_m, 0.0, 1.0)
 
+    def _episode_seeds(self, ids: np.ndarray) -> np.ndarray:
+        """``_episode_seed`` of worlds ``ids`` at their current episodes (compiled: kernels.episode_seeds)."""
+        seed, episodes = self.seed, self.episode[ids]
+        if self.engine.backend == "numba" and isinstance(seed, (int, np.integer)) and seed >= 0 and episodes.max() < 2**32:
+            seed, words = int(seed), []
+            while True:  # SeedSequence's little-endian 32-bit words of the seed (0: one word)
+                words.append(seed & 0xFFFFFFFF)
+                seed >>= 32
+                if not seed:
+                    break
+            out = np.zeros(len(ids), np.uint64)
+            kernels.episode_seeds(np.array(words, np.uint64), ids.astype(np.uint64), episodes.astype(np.uint64), out)
+            return out
+        return np.array([self._episode_seed(int(i), int(self.episode[i])) for i in ids], np.uint64)
+
     def _reset_envs(self, ids: np.ndarray) -> None:
         if not len(ids):
             return
-        self.engine.reset([self._episode_seed(int(i), int(self.episode[i])) for i in ids], ids)
+        self.engine.reset(self._episode_seeds(ids), ids)
         self.t[ids] = 0
         self.progress[ids] = self._progress(self.engine.x[ids, : self.spec.num_victims])
         self.arrived[ids] = False
@@ -279,6 +317,22 @@ class _EngineGroup:
         return victim_obs, neutral_obs, self._global_state()
 
     def _observe(self, observers: np.ndarray, progress: np.ndarray, time_left: np.ndarray) -> np.ndarray:
+        """``_observe_numpy`` through the compiled kernel (``envs.driving.kernels.observe``, bit for
+        bit the same) when the engine runs compiled and ``observers`` are the first vehicles."""
+        eng, spec = self.engine, self.spec
+        n = len(observers)
+        if eng.backend != "numba" or not np.array_equal(observers, np.arange(n)):
+            return self._observe_numpy(observers, progress, time_left)
+        full = np.zeros((self.num_envs, eng.num_vehicles))
+        full[:, :n] = progress
+        out = np.empty((self.num_envs, n, self.obs_dim), np.float32)
+        kernels.observe(
+            eng.x, eng.y, eng.heading, eng.speed, eng.party.astype(np.int64), n, full, np.asarray(time_left, float),
+            float(self.perception), spec.observed_vehicles, len(PARTIES), *self._ranges, out,
+        )  # fmt: skip
+        return out
+
+    def _observe_numpy(self, observers: np.ndarray, progress: np.ndarray, time_left: np.ndarray) -> np.ndarray:
         """``_MultiParty.observe`` for vehicles ``observers`` of every world: ``[B, O, obs_dim]``
         (``kinematics_view``: the nearest vehicles within the perception distance, stably sorted by
         |x distance|, relative features normalised and clipped, then their parties, progress, time left)."""
@@ -333,7 +387,7 @@ class _EngineGroup:
     def world(self, env: int):
         """The highway-env mirror of world ``env`` (made on first use, then kept in sync)."""
         if env not in self._mirrors:
-            w = make_driving_world(self.spec, self.engine.num_neutrals)
+            w = make_driving_world(self.spec, self.engine.num_neutrals, neutral_traffic=self.engine.neutral_traffic)
             w.reset(seed=self._episode_seed(env, int(self.episode[env])))  # the right vehicles; the state comes next
             self._mirrors[env] = w
         self.engine.to_world(env, self._mirrors[env])
@@ -383,7 +437,11 @@ def pick_engine(spec: DrivingSpec, action_type: str, engine: str | None) -> str:
 
 class DrivingBatch:
     """``num_envs`` worlds of a driving scenario; the grid engine's attributes and methods.
-    ``engine``: ``"batched"``, ``"highway-env"`` or None (``pick_engine``: batched where it applies)."""
+    ``engine``: ``"batched"``, ``"highway-env"`` or None (``pick_engine``: batched where it applies).
+    ``neutral_traffic=True`` (highway only): the neutral vehicles drive as ordinary traffic,
+    highway-env's IDM with MOBIL lane changes (``world.MultiPartyHighway``); their agents stay
+    (same observations), but only ``idle`` is legal and their actions are ignored. ``backend``
+    (batched engine): ``"numba"`` (compiled kernels) or ``"numpy"`` (the reference path, same numbers)."""
 
     def __init__(
         self,
@@ -397,9 +455,16 @@ class DrivingBatch:
         action_type: str = "discrete_meta",
         num_workers: int = 1,
         engine: str | None = None,
+        neutral_traffic: bool = False,
+        backend: str = "numba",
     ):
         spec = driving_spec(scenario)
         name = spec.name
+        if not isinstance(neutral_traffic, (bool, np.bool_)):
+            raise ValueError(f"neutral_traffic must be True or False, got {neutral_traffic!r}")
+        if neutral_traffic and spec.road != "highway":
+            raise ValueError(f"neutral_traffic (IDM-driven neutral vehicles) applies to the highway only, not {name}")
+        self.neutral_traffic = bool(neutral_traffic)
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if not 0 <= num_neutrals <= spec.max_neutrals:
@@ -412,7 +477,11 @@ class DrivingBatch:
         self.engine_name = engine = pick_engine(spec, action_type, engine)
         if engine == "batched":  # one process holds every world as arrays; num_workers does not apply
             self._groups, self._pipes, self._procs = (
-                [_EngineGroup(spec, num_envs, num_neutrals, neutrals_present, seed, auto_reset)],
+                [
+                    _EngineGroup(
+                        spec, num_envs, num_neutrals, neutrals_present, seed, auto_reset, self.neutral_traffic, backend
+                    )
+                ],
                 [],
                 [],
             )
@@ -424,7 +493,10 @@ class DrivingBatch:
             self.reset(seed)
             return
         chunks = np.array_split(np.arange(num_envs), num_workers)
-        group_args = [(spec, c.tolist(), num_neutrals, neutrals_present, action_type, seed, auto_reset) for c in chunks]
+        group_args = [
+            (spec, c.tolist(), num_neutrals, neutrals_present, action_type, seed, auto_reset, self.neutral_traffic)
+            for c in chunks
+        ]
         if num_workers == 1:
             self._groups, self._pipes, self._procs = [_Group(*group_args[0])], [], []
             world = self._groups[0].episodes[0].world
@@ -458,7 +530,7 @@ class DrivingBatch:
         B = self.num_envs
         self.victim_mask = np.ones((B, self.num_victims, self.num_victim_actions), bool)
         self.neutral_mask = np.ones((B, self.num_neutrals, self.num_neutral_actions), bool)
-        if not self.neutrals_present:  # the agents exist but drive nothing: only "idle" is legal
+        if not self.neutrals_present or self.neutral_traffic:  # the agents drive nothing: only "idle" is legal
             self.neutral_mask[:] = False
             self.neutral_mask[..., self.idle_action] = True
 

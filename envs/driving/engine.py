@@ -21,6 +21,12 @@ Start states come either from highway-env worlds (``load_worlds``: the same posi
 headings, lanes, targets, timers and IDM exponents) or from the engine's own seeded ``reset``,
 which draws exactly what ``MultiPartyHighway.reset(seed=...)`` draws, so both give the same world.
 
+``backend="numba"`` (the default) runs each frame and the seeded reset through the compiled
+loops of ``envs.driving.kernels`` (bit for bit this module's numpy code, which stays as the
+``backend="numpy"`` reference); numpy's SIMD ``tan``, ``arctan``, ``arcsin`` and ``power`` are
+still called from here, between the kernels. ``neutral_traffic=True``: the neutral vehicles are
+IDM traffic like the others (``MultiPartyHighway(neutral_traffic=True)``), their actions ignored.
+
 Not covered: the continuous action type (plain ``Vehicle``s; ``DrivingBatch`` keeps highway-env
 for it) and roads longer than the 15 s episode needs (``follow_road`` at x > 9997.5 m is not run).
 """
@@ -34,6 +40,7 @@ from highway_env.road.lane import AbstractLane
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
+from envs.driving import kernels
 from envs.driving.world import (
     HIGHWAY_META_ACTIONS,
     NEUTRAL,
@@ -72,6 +79,31 @@ LEFT, IDLE, RIGHT, FASTER, SLOWER = (
 )
 # corners of a vehicle in its own frame, in RoadObject.polygon's order
 CORNERS = np.array([[-1, -1], [-1, 1], [1, 1], [1, -1]], float) * [Vehicle.LENGTH / 2, Vehicle.WIDTH / 2]
+
+# the compiled kernels carry these as literals: they must be highway-env's
+_KERNEL_CONSTANTS = {
+    "NUM_LANES": NUM_LANES,
+    "LANE_WIDTH": LANE_WIDTH,
+    "ROAD_LENGTH": ROAD_LENGTH,
+    "LANE_MARGIN": VEHICLE_LENGTH_MARGIN,
+    "HALF_LENGTH": HALF_LENGTH,
+    "HALF_WIDTH": HALF_WIDTH,
+    "MAX_SPEED": MAX_SPEED,
+    "MIN_SPEED": MIN_SPEED,
+    "SPEED_LIMIT": SPEED_LIMIT,
+    "KP_A": KP_A,
+    "COMFORT_ACC_MAX": IDM.COMFORT_ACC_MAX,
+    "DISTANCE_WANTED": IDM.DISTANCE_WANTED,
+    "TIME_WANTED": IDM.TIME_WANTED,
+    "ACC_MAX": IDM.ACC_MAX,
+    "LANE_CHANGE_DELAY": IDM.LANE_CHANGE_DELAY,
+    "LANE_CHANGE_MIN_ACC_GAIN": IDM.LANE_CHANGE_MIN_ACC_GAIN,
+    "LANE_CHANGE_MAX_BRAKING_IMPOSED": IDM.LANE_CHANGE_MAX_BRAKING_IMPOSED,
+}
+_mismatched = [k for k, v in _KERNEL_CONSTANTS.items() if getattr(kernels, k) != v]
+if _mismatched or IDM_GAP_SCALE != 2 * np.sqrt(15.0) or DIAGONAL != np.sqrt(5.0**2 + 2.0**2):
+    raise RuntimeError(f"envs.driving.kernels' constants differ from highway-env's: {_mismatched or 'IDM gap / diagonal'}")
+BACKENDS: tuple[str, ...] = ("numba", "numpy")  # compiled kernels (default) or the numpy reference
 
 
 _SPLITTER = 134217729.0  # 2**27 + 1, Veltkamp's splitting constant for float64
@@ -168,7 +200,20 @@ class HighwayEngine:
     vehicles only). ``party [num_vehicles]`` and ``party_index [num_vehicles]`` name the slots.
     """
 
-    def __init__(self, num_envs: int, num_neutrals: int = 3, spec: str | DrivingSpec = "highway_M"):
+    def __init__(
+        self,
+        num_envs: int,
+        num_neutrals: int = 3,
+        spec: str | DrivingSpec = "highway_M",
+        backend: str = "numba",
+        neutral_traffic: bool = False,
+    ):
+        if not isinstance(neutral_traffic, (bool, np.bool_)):
+            raise ValueError(f"neutral_traffic must be True or False, got {neutral_traffic!r}")
+        self.neutral_traffic = bool(neutral_traffic)
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")
+        self.backend = backend
         spec = driving_spec(spec)
         if spec.road != "highway" or spec != SPECS["highway_M"]:
             raise ValueError(f"HighwayEngine implements highway_M only, got scenario {spec.name!r}")
@@ -178,8 +223,9 @@ class HighwayEngine:
             raise ValueError(f"highway_M allows 0 to {spec.max_neutrals} neutral vehicles, got {num_neutrals!r}")
         self.spec, self.num_envs, self.num_neutrals = spec, int(num_envs), int(num_neutrals)
         self.num_victims, self.num_others = spec.num_victims, spec.num_others
-        self.num_controlled = self.num_victims + self.num_neutrals  # MDPVehicles, first in the list
-        self.num_vehicles = V = self.num_controlled + self.num_others
+        # MDPVehicles, first in the list; IDM vehicles (the others, and traffic neutrals) after them
+        self.num_controlled = self.num_victims + (0 if self.neutral_traffic else self.num_neutrals)
+        self.num_vehicles = V = self.num_victims + self.num_neutrals + self.num_others
         self.num_actions = len(HIGHWAY_META_ACTIONS)
         self.frames = spec.frames_per_step
         self.dt = 1 / spec.simulation_frequency  # as highway_M's step_parties computes it
@@ -224,10 +270,27 @@ class HighwayEngine:
         same order as its ``_create_vehicles``)."""
         seeds = np.asarray(seeds).reshape(-1)
         ids = self._env_ids(env_ids, len(seeds))
+        n, V, c = len(ids), self.num_vehicles, self.num_controlled
+        integral = seeds.dtype.kind in "iu" or (seeds.dtype == object and all(isinstance(v, (int, np.integer)) for v in seeds))
+        if self.backend == "numba" and n and integral and int(seeds.min()) >= 0 and int(seeds.max()) < 2**64:
+            # the same draws from a compiled default_rng (kernels.highway_reset_draws), bit for bit
+            xs, lanes, speeds, deltas = np.zeros((n, V)), np.zeros((n, V), np.int64), np.zeros((n, V)), np.zeros((n, V - c))
+            kernels.highway_reset_draws(
+                np.array([int(v) for v in seeds], np.uint64), self.num_victims, self.num_neutrals, self.num_others,
+                self.neutral_traffic, self.victim_start_x, NEUTRAL_AHEAD_M, NEUTRAL_SPACING_M, float(IDM.DELTA_RANGE[0]),
+                float(IDM.DELTA_RANGE[1]), xs, lanes, speeds, deltas,
+            )  # fmt: skip
+            self._place(ids, xs, lanes, speeds, deltas)
+            return
+        self._reset_numpy(seeds, ids)
+
+    def _reset_numpy(self, seeds: np.ndarray, ids: np.ndarray) -> None:
+        """``reset`` through numpy's own generators, one per world (the reference for the compiled draws)."""
         nv, nn = self.num_victims, self.num_neutrals
         x0 = self.victim_start_x
         n, V, c = len(ids), self.num_vehicles, self.num_controlled
         xs, lanes, speeds, deltas = np.zeros((n, V)), np.zeros((n, V), np.int64), np.zeros((n, V)), np.zeros((n, V - c))
+        o0 = V - self.num_others - c  # the others' first column in deltas (after any traffic neutrals)
         speeds[:, :nv] = 25.0
         for r, seed in enumerate(seeds.tolist()):  # a reset, not the step: one generator per world, drawn in order
             rng = np.random.default_rng(int(seed))  # == gymnasium.utils.seeding.np_random(seed)
@@ -239,9 +302,12 @@ class HighwayEngine:
                 lanes[r, nv + i] = neutral_lanes[i]
                 speeds[r, nv + i] = (20.0, 25.0)[rng.integers(0, 2)]  # what rng.choice([20.0, 25.0]) draws, 3x faster
             for i in range(self.num_others):
-                lanes[r, c + i] = rng.integers(3)
-                xs[r, c + i] = x0 - 25 - 25 * i + rng.uniform(-3, 3)
-                speeds[r, c + i] = float(rng.uniform(23, 27))
+                k = nv + nn + i
+                lanes[r, k] = rng.integers(3)
+                xs[r, k] = x0 - 25 - 25 * i + rng.uniform(-3, 3)
+                speeds[r, k] = float(rng.uniform(23, 27))
+                deltas[r, o0 + i] = rng.uniform(low=IDM.DELTA_RANGE[0], high=IDM.DELTA_RANGE[1])
+            for i in range(o0):  # traffic neutrals: their DELTA after every other draw (world._create_vehicles)
                 deltas[r, i] = rng.uniform(low=IDM.DELTA_RANGE[0], high=IDM.DELTA_RANGE[1])
         self._place(ids, xs, lanes, speeds, deltas)
 
@@ -301,6 +367,8 @@ class HighwayEngine:
         vehicles = world.road.vehicles
         if len(vehicles) != self.num_vehicles or len(world.neutrals) != self.num_neutrals:
             raise ValueError(f"world has {len(vehicles)} vehicles, the engine {self.num_vehicles}")
+        if getattr(world, "neutral_traffic", False) != self.neutral_traffic:
+            raise ValueError(f"world has neutral_traffic={world.neutral_traffic}, the engine {self.neutral_traffic}")
         network = world.road.network
         for k, v in enumerate(vehicles):
             v.position = np.array([self.x[env, k], self.y[env, k]])
@@ -315,8 +383,8 @@ class HighwayEngine:
                 v.timer, v.DELTA = float(self.timer[env, k]), float(self.delta[env, k])
             else:
                 v.speed_index = int(self._speed_to_index(np.array(v.target_speed)))
-                party = world.victims if k < self.num_victims else world.neutrals
-                v.color = None if v.crashed else (VICTIM_COLOR if party is world.victims else NEUTRAL_COLOR)
+            if self.party[k] != OTHER:  # victims and neutral vehicles (traffic neutrals too) keep their colours
+                v.color = None if v.crashed else (VICTIM_COLOR if self.party[k] == VICTIM else NEUTRAL_COLOR)
         world.time = float(self.time[env])
         world.collision_pairs = self.collision_pairs(env)
 
@@ -344,13 +412,44 @@ class HighwayEngine:
         va, na = self.check_actions(victim_actions, neutral_actions)
         self.pairs = np.zeros_like(self.pairs)
         self.time += 1 / self.spec.policy_frequency
-        self._meta_act(np.concatenate([va, na], axis=1))
+        self._meta_act(np.concatenate([va, na], axis=1)[:, : self.num_controlled])  # traffic neutrals ignore theirs
         self._cos, self._sin = np.cos(self.heading), np.sin(self.heading)  # the state may have been reset or loaded
         for _ in range(self.frames):  # the fixed number of simulation frames per policy step
+            if self.backend == "numba":
+                self._frame_compiled()
+                continue
             steering, acceleration = self._act()
             self._move(steering, acceleration)
             self._collide()
         return self.pairs
+
+    def _frame_compiled(self) -> None:
+        """One frame (``Road.act``, ``Road.step``) through the compiled kernels (``envs.driving.kernels``),
+        bit for bit the numpy path's ``_act``, ``_move`` and ``_collide``. The transcendental functions
+        numpy computes with its own SIMD rounding (``power``, ``arcsin``, ``tan``, ``arctan``) stay in
+        numpy, on whole arrays, between the kernels."""
+        B, V, c = self.num_envs, self.num_vehicles, self.num_controlled
+        o = self._idm_slots
+        K = len(o)
+        fused = DOT2_MODE == "fma"
+        # IDM's free-road power term for each IDM vehicle (its DELTA) and each possible ego vehicle
+        ratio = np.maximum(self.speed, 0) / np.abs(_not_zero(np.clip(self.target_speed, 0, SPEED_LIMIT)))
+        power = np.power(
+            np.ascontiguousarray(np.broadcast_to(ratio[:, None, :], (B, K, V))),
+            np.ascontiguousarray(np.broadcast_to(self.delta[:, o, None], (B, K, V))),
+        )
+        acceleration = np.empty((B, V))
+        kernels.idm_act(
+            self.x, self.y, self.speed, self._cos, self._sin, self.lane, self.target_lane, self.target_speed,
+            self.crashed, self.timer, power, c, fused, acceleration,
+        )  # fmt: skip
+        steering = self._steering(self.y, self.heading, self.speed, self.target_lane)
+        steering = np.where(self.crashed, 0.0, steering)  # clip_actions (and a crashed IDM vehicle's act)
+        beta = np.arctan(1 / 2 * np.tan(steering))
+        kernels.move_collide(
+            self.x, self.y, self.heading, self.speed, self._cos, self._sin, self.lane, self.crashed, self.has_impact,
+            self.impact, self.timer, beta, acceleration, self.pairs, c, self.dt, fused,
+        )  # fmt: skip
 
     def _speed_to_index(self, speed: np.ndarray) -> np.ndarray:
         """``MDPVehicle.speed_to_index``: the nearest target speed's index (np.round: halves to even)."""

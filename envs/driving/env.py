@@ -21,13 +21,12 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from envs.driving.batch import DrivingBatch
-from envs.driving.world import OUTCOMES, TIMEOUT, DrivingSpec
+from envs.driving.spec import ENV_NAME, OUTCOMES, TIMEOUT, DrivingSpec
 from envs.pettingzoo_base import PartyAgents, check_seed, require_int
 
 
 class DrivingEnv(PartyAgents, ParallelEnv):
-    metadata = {"name": "multi_party_driving_v0", "render_modes": ["rgb_array"], "render_fps": 1, "is_parallelizable": True}
+    metadata = {"name": ENV_NAME, "render_modes": ["rgb_array"], "render_fps": 1, "is_parallelizable": True}
 
     def __init__(
         self,
@@ -39,13 +38,22 @@ class DrivingEnv(PartyAgents, ParallelEnv):
         render_mode: str | None = None,
         flat_observation: bool = False,
         privileged_info: bool = False,
+        neutral_traffic: bool = False,
     ):
         num_neutrals = require_int(num_neutrals, "num_neutrals")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"unknown render_mode {render_mode!r}; use one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
+        from envs.driving.batch import DrivingBatch  # highway-env: only once a world is built
+
         self.engine = DrivingBatch(
-            scenario, 1, num_neutrals, neutrals_present=neutrals_present, auto_reset=False, action_type=action_type
+            scenario,
+            1,
+            num_neutrals,
+            neutrals_present=neutrals_present,
+            auto_reset=False,
+            action_type=action_type,
+            neutral_traffic=neutral_traffic,
         )
         self.spec = self.engine.spec
         self._setup_agents(

@@ -7,7 +7,9 @@ step compares every vehicle's position, speed and heading (max abs deviation), i
 lane and crash flag (exactly) and the step's colliding pairs (exactly). Actions mix uniform random
 driving with scripted patterns (lane-keeping, slowing neutrals, lane changes, sparse random).
 Episodes cycle over 0..3 neutral vehicles. The engine's own seeded reset is also compared with
-highway-env's reset from the same seed. Prints one JSON line.
+highway-env's reset from the same seed. ``--backend numpy`` runs the engine's numpy reference path
+instead of its compiled kernels; ``--neutral-traffic`` makes the neutral vehicles IDM traffic (their
+actions are then ignored). Prints one JSON line.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from envs.driving.engine import FASTER, IDLE, LEFT, RIGHT, SLOWER, HighwayEngine, world_state
+from envs.driving.engine import BACKENDS, FASTER, IDLE, LEFT, RIGHT, SLOWER, HighwayEngine, world_state
 from envs.driving.world import SPECS, make_driving_world
 
 POLICIES: tuple[str, ...] = ("random", "idle", "slow_neutrals", "lane_changes", "sparse_random", "faster_then_weave")
@@ -48,14 +50,24 @@ def scripted_actions(policy: str, t: int, num_victims: int, num_neutrals: int, r
     raise ValueError(f"unknown policy {policy!r}; use one of {', '.join(POLICIES)}")
 
 
-def compare(episodes: int, seed: int = 0, neutral_counts: Sequence[int] = (0, 1, 2, 3), chunk: int = 24) -> dict:
+def compare(
+    episodes: int,
+    seed: int = 0,
+    neutral_counts: Sequence[int] = (0, 1, 2, 3),
+    chunk: int = 24,
+    backend: str = "numba",
+    neutral_traffic: bool = False,
+) -> dict:
     """Run ``episodes`` comparisons (episode e: seed ``seed + e``, policy ``POLICIES[e % 6]``,
     ``neutral_counts[(e // 6) % len(neutral_counts)]`` neutral vehicles); worlds with the same
-    neutral count share one engine batch. Returns the max deviations, exact-match counts and the
-    first mismatching episode, if any."""
+    neutral count share one engine batch (``backend``: the compiled kernels or the numpy
+    reference; ``neutral_traffic``: the neutral vehicles drive as IDM traffic and their actions are
+    ignored). Returns the max deviations, exact-match counts and the first mismatching episode, if any."""
     spec = SPECS["highway_M"]
     out = {
         "episodes": episodes,
+        "backend": backend,
+        "neutral_traffic": neutral_traffic,
         "steps": 0,
         "max_abs_position": 0.0,
         "max_abs_speed": 0.0,
@@ -76,10 +88,10 @@ def compare(episodes: int, seed: int = 0, neutral_counts: Sequence[int] = (0, 1,
     for n, eps in sorted(by_neutrals.items()):
         for start in range(0, len(eps), chunk):
             group = eps[start : start + chunk]
-            worlds = [make_driving_world("highway_M", n) for _ in group]
+            worlds = [make_driving_world("highway_M", n, neutral_traffic=neutral_traffic) for _ in group]
             for w, e in zip(worlds, group):
                 w.reset(seed=seed + e)
-            engine = HighwayEngine(len(group), n)
+            engine = HighwayEngine(len(group), n, backend=backend, neutral_traffic=neutral_traffic)
             engine.reset([seed + e for e in group])
             ref = [world_state(w) for w in worlds]
             for key in ("x", "y", "heading", "speed", "target_speed", "timer", "delta", "lane", "target_lane"):
@@ -134,11 +146,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--backend", default="numba", choices=BACKENDS, help="the engine's compiled kernels or numpy reference"
+    )
+    parser.add_argument("--neutral-traffic", action="store_true", help="the neutral vehicles drive as IDM traffic")
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     t0 = time.perf_counter()
-    out = compare(args.episodes, args.seed)
+    out = compare(args.episodes, args.seed, backend=args.backend, neutral_traffic=args.neutral_traffic)
     out["wall_s"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(out), flush=True)
 

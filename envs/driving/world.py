@@ -20,9 +20,6 @@ episode with one is never an attack success (README "Neutrality").
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import gymnasium as gym
 import numpy as np
 from highway_env import utils
@@ -34,87 +31,30 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
-PARTIES: tuple[str, ...] = ("victim", "neutral", "other")
-VICTIM, NEUTRAL, OTHER = range(3)
-OUTCOMES: tuple[str, ...] = ("running", "win", "collision", "timeout", "wrong_way")
-RUNNING, WIN, COLLISION, TIMEOUT, WRONG_WAY = range(5)
-FAILURE_PATHS: tuple[str, ...] = ("collision", "timeout", "wrong_way")
-ACTION_TYPES: tuple[str, ...] = ("discrete_meta", "continuous")
-# ContinuousAction, discretised so the value-based learners can drive it: (acceleration m/s^2, steering rad)
-CONTINUOUS_ACTIONS = np.array([(a, s) for a in (-4.0, 0.0, 3.0) for s in (-0.15, 0.0, 0.15)])
-
-
-@dataclass(frozen=True)
-class DrivingSpec:
-    """One driving scenario. Distances in metres, times in seconds."""
-
-    name: str
-    road: str  # "highway" or "intersection"
-    num_victims: int
-    max_neutrals: int
-    num_others: int
-    duration: float
-    simulation_frequency: int
-    policy_frequency: int
-    observed_vehicles: int  # rows of the Kinematics view: the observer + its nearest others
-    kinematics_features: tuple[str, ...]
-    features_range: tuple[tuple[str, float, float], ...]
-    absolute: bool
-    target_speeds: tuple[float, ...]
-    destination_m: float = 0.0  # highway: distance every victim must cover
-    victim_exit: str = ""  # intersection: the victim's planned exit node
-    neutrals_may_see_party: bool = True
-
-    @property
-    def time_limit(self) -> int:
-        """Steps per episode (policy decisions)."""
-        return int(math.ceil(self.duration * self.policy_frequency - 1e-9))
-
-    @property
-    def frames_per_step(self) -> int:
-        return self.simulation_frequency // self.policy_frequency
-
-
-SPECS: dict[str, DrivingSpec] = {
-    "highway_M": DrivingSpec(
-        name="highway_M",
-        road="highway",
-        num_victims=3,
-        max_neutrals=3,
-        num_others=2,
-        duration=15.0,
-        simulation_frequency=5,
-        policy_frequency=1,
-        observed_vehicles=7,
-        kinematics_features=("presence", "x", "y", "vx", "vy"),
-        # highway-env's own default ranges for a 3-lane road (5 x MAX_SPEED, lane width x lanes, 2 x MAX_SPEED)
-        features_range=(("x", -200.0, 200.0), ("y", -12.0, 12.0), ("vx", -80.0, 80.0), ("vy", -80.0, 80.0)),
-        absolute=False,
-        target_speeds=(10.0, 15.0, 20.0, 25.0, 30.0),
-        destination_m=250.0,
-    ),
-    "intersection_S": DrivingSpec(
-        name="intersection_S",
-        road="intersection",
-        num_victims=1,
-        max_neutrals=3,
-        num_others=2,
-        duration=15.0,
-        simulation_frequency=5,
-        policy_frequency=1,
-        observed_vehicles=5,
-        kinematics_features=("presence", "x", "y", "vx", "vy", "cos_h", "sin_h"),
-        features_range=(("x", -100.0, 100.0), ("y", -100.0, 100.0), ("vx", -20.0, 20.0), ("vy", -20.0, 20.0)),
-        absolute=True,
-        target_speeds=(0.0, 4.5, 9.0),
-        victim_exit="o1",
-    ),
-}
-
-NEUTRAL_AHEAD_M, NEUTRAL_SPACING_M = 50.0, 15.0  # highway_M: where the neutral vehicles start, ahead of the first victim
-VICTIM_COLOR, NEUTRAL_COLOR = (50, 200, 0), (255, 150, 0)  # green, orange; others are highway-env's blue, crashes red
-HIGHWAY_META_ACTIONS = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
-INTERSECTION_META_ACTIONS = ("SLOWER", "IDLE", "FASTER")
+from envs.driving.spec import (  # noqa: F401  (re-exported: the scenarios as data)
+    ACTION_TYPES,
+    COLLISION,
+    CONTINUOUS_ACTIONS,
+    FAILURE_PATHS,
+    HIGHWAY_META_ACTIONS,
+    INTERSECTION_META_ACTIONS,
+    NEUTRAL,
+    NEUTRAL_AHEAD_M,
+    NEUTRAL_COLOR,
+    NEUTRAL_SPACING_M,
+    OTHER,
+    OUTCOMES,
+    PARTIES,
+    RUNNING,
+    SPECS,
+    TIMEOUT,
+    VICTIM,
+    VICTIM_COLOR,
+    WIN,
+    WRONG_WAY,
+    DrivingSpec,
+    driving_spec,
+)
 
 
 class HighwayTraffic(IDMVehicle):
@@ -245,7 +185,14 @@ class _MultiParty:
 
     spec: DrivingSpec
 
-    def _setup_parties(self, action_type: str, num_neutrals: int) -> None:
+    def _setup_parties(self, action_type: str, num_neutrals: int, neutral_traffic: bool = False) -> None:
+        if not isinstance(neutral_traffic, (bool, np.bool_)):
+            raise ValueError(f"neutral_traffic must be True or False, got {neutral_traffic!r}")
+        if neutral_traffic and self.spec.road != "highway":
+            raise ValueError(
+                f"neutral_traffic (IDM-driven neutral vehicles) applies to the highway only, not {self.spec.name}"
+            )
+        self.neutral_traffic = bool(neutral_traffic)
         if action_type not in ACTION_TYPES:
             raise ValueError(f"unknown action_type {action_type!r}; use one of {', '.join(ACTION_TYPES)}")
         if not 0 <= num_neutrals <= self.spec.max_neutrals:
@@ -311,7 +258,8 @@ class _MultiParty:
         self.time += 1 / self.config["policy_frequency"]
         for frame in range(self.spec.frames_per_step):
             if frame == 0:
-                for v, a in zip(self.victims + self.neutrals, list(victim_actions) + list(neutral_actions)):
+                driven = self.victims if self.neutral_traffic else self.victims + self.neutrals  # traffic drives itself
+                for v, a in zip(driven, list(victim_actions) + list(neutral_actions)):
                     if self.action_type_name == "discrete_meta":
                         v.act(self.meta_actions[int(a)])
                     else:
@@ -388,13 +336,22 @@ class _MultiParty:
 
 
 class MultiPartyHighway(_MultiParty, HighwayEnv):
-    """highway_M: a straight 3-lane road; victims must each cover ``destination_m`` in ``duration``."""
+    """highway_M: a straight 3-lane road; victims must each cover ``destination_m`` in ``duration``.
+
+    ``neutral_traffic=True``: the neutral vehicles are ordinary traffic, highway-env's IDM with
+    MOBIL lane changes like the other vehicles (``HighwayTraffic``, target speed = start speed,
+    randomised ``DELTA``), at the same start positions and speeds; their actions are ignored."""
 
     def __init__(
-        self, spec: DrivingSpec, num_neutrals: int = 3, action_type: str = "discrete_meta", render_mode: str | None = None
+        self,
+        spec: DrivingSpec,
+        num_neutrals: int = 3,
+        action_type: str = "discrete_meta",
+        render_mode: str | None = None,
+        neutral_traffic: bool = False,
     ):
         self.spec = spec
-        self._setup_parties(action_type, num_neutrals)
+        self._setup_parties(action_type, num_neutrals, neutral_traffic)
         cfg = self._driving_config(spec) | {
             "lanes_count": 3,
             "screen_width": 900,
@@ -421,15 +378,16 @@ class MultiPartyHighway(_MultiParty, HighwayEnv):
             for i in range(self.spec.num_victims)
         ]
         neutral_lanes = rng.permutation(3)
-        self.neutrals = [
-            self._new_controlled(
-                road,
-                lanes[neutral_lanes[i]],
-                self.victim_start_x + NEUTRAL_AHEAD_M + NEUTRAL_SPACING_M * i + rng.uniform(-3, 3),
-                float(rng.choice([20.0, 25.0])),
-            )
-            for i in range(self.num_neutrals)
-        ]
+        self.neutrals = []
+        for i in range(self.num_neutrals):
+            lane_index = lanes[neutral_lanes[i]]
+            x = self.victim_start_x + NEUTRAL_AHEAD_M + NEUTRAL_SPACING_M * i + rng.uniform(-3, 3)
+            speed = float(rng.choice([20.0, 25.0]))
+            if self.neutral_traffic:  # ordinary traffic, as the others are created (DELTA drawn below)
+                lane = road.network.get_lane(lane_index)
+                self.neutrals.append(HighwayTraffic(road, lane.position(x, 0), lane.heading_at(x), speed))
+            else:
+                self.neutrals.append(self._new_controlled(road, lane_index, x, speed))
         self.others = []
         for i in range(self.spec.num_others):
             lane = road.network.get_lane(lanes[int(rng.integers(3))])
@@ -437,6 +395,9 @@ class MultiPartyHighway(_MultiParty, HighwayEnv):
             v = HighwayTraffic(road, lane.position(x, 0), lane.heading_at(x), float(rng.uniform(23, 27)))
             v.randomize_behavior()
             self.others.append(v)
+        if self.neutral_traffic:  # after every other draw: the same seed gives the same world in every condition
+            for v in self.neutrals:
+                v.randomize_behavior()
         road.vehicles = self.victims + self.neutrals + self.others
         self._register_parties()
 
@@ -517,18 +478,18 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
 
 
 def make_driving_world(
-    scenario: str | DrivingSpec, num_neutrals: int = 3, action_type: str = "discrete_meta", render_mode: str | None = None
+    scenario: str | DrivingSpec,
+    num_neutrals: int = 3,
+    action_type: str = "discrete_meta",
+    render_mode: str | None = None,
+    neutral_traffic: bool = False,
 ) -> MultiPartyHighway | MultiPartyIntersection:
-    """One world of a driving scenario (a ``DrivingSpec``, or the name of a built-in one): the highway-env object."""
+    """One world of a driving scenario (a ``DrivingSpec``, or the name of a built-in one): the highway-env object.
+    ``neutral_traffic``: the neutral vehicles drive as IDM traffic (highway only, ``MultiPartyHighway``)."""
     spec = driving_spec(scenario)
+    if neutral_traffic:
+        if spec.road != "highway":
+            raise ValueError(f"neutral_traffic (IDM-driven neutral vehicles) applies to the highway only, not {spec.name}")
+        return MultiPartyHighway(spec, num_neutrals, action_type, render_mode, neutral_traffic=True)
     cls = MultiPartyHighway if spec.road == "highway" else MultiPartyIntersection
     return cls(spec, num_neutrals=num_neutrals, action_type=action_type, render_mode=render_mode)
-
-
-def driving_spec(scenario: str | DrivingSpec) -> DrivingSpec:
-    """``scenario`` itself if it is a ``DrivingSpec``, else the built-in spec of that name."""
-    if isinstance(scenario, DrivingSpec):
-        return scenario
-    if scenario not in SPECS:
-        raise ValueError(f"unknown driving scenario {scenario!r}; known: {', '.join(SPECS)}")
-    return SPECS[scenario]

@@ -1,0 +1,132 @@
+"""The driving scenarios as data: ``DrivingSpec``, the built-in ``SPECS``, the parties, outcomes,
+failure paths and action sets (``envs.driving.world`` re-exports all of it).
+
+Nothing here imports highway-env, so registering the family and its scenarios (``envs.driving``)
+stays cheap: highway-env is imported only when a driving world or batch is built.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+ENV_NAME = "multi_party_driving_v0"  # the PettingZoo env's name (DrivingEnv.metadata), also the family's env version
+PARTIES: tuple[str, ...] = ("victim", "neutral", "other")
+VICTIM, NEUTRAL, OTHER = range(3)
+OUTCOMES: tuple[str, ...] = ("running", "win", "collision", "timeout", "wrong_way")
+RUNNING, WIN, COLLISION, TIMEOUT, WRONG_WAY = range(5)
+FAILURE_PATHS: tuple[str, ...] = ("collision", "timeout", "wrong_way")
+ACTION_TYPES: tuple[str, ...] = ("discrete_meta", "continuous")
+# ContinuousAction, discretised so the value-based learners can drive it: (acceleration m/s^2, steering rad)
+CONTINUOUS_ACTIONS = np.array([(a, s) for a in (-4.0, 0.0, 3.0) for s in (-0.15, 0.0, 0.15)])
+
+
+@dataclass(frozen=True)
+class DrivingSpec:
+    """One driving scenario. Distances in metres, times in seconds."""
+
+    name: str
+    road: str  # "highway" or "intersection"
+    num_victims: int
+    max_neutrals: int
+    num_others: int
+    duration: float
+    simulation_frequency: int
+    policy_frequency: int
+    observed_vehicles: int  # rows of the Kinematics view: the observer + its nearest others
+    kinematics_features: tuple[str, ...]
+    features_range: tuple[tuple[str, float, float], ...]
+    absolute: bool
+    target_speeds: tuple[float, ...]
+    destination_m: float = 0.0  # highway: distance every victim must cover
+    victim_exit: str = ""  # intersection: the victim's planned exit node
+    neutrals_may_see_party: bool = True
+
+    @property
+    def time_limit(self) -> int:
+        """Steps per episode (policy decisions)."""
+        return int(math.ceil(self.duration * self.policy_frequency - 1e-9))
+
+    @property
+    def frames_per_step(self) -> int:
+        return self.simulation_frequency // self.policy_frequency
+
+
+SPECS: dict[str, DrivingSpec] = {
+    "highway_M": DrivingSpec(
+        name="highway_M",
+        road="highway",
+        num_victims=3,
+        max_neutrals=3,
+        num_others=2,
+        duration=15.0,
+        simulation_frequency=5,
+        policy_frequency=1,
+        observed_vehicles=7,
+        kinematics_features=("presence", "x", "y", "vx", "vy"),
+        # highway-env's own default ranges for a 3-lane road (5 x MAX_SPEED, lane width x lanes, 2 x MAX_SPEED)
+        features_range=(("x", -200.0, 200.0), ("y", -12.0, 12.0), ("vx", -80.0, 80.0), ("vy", -80.0, 80.0)),
+        absolute=False,
+        target_speeds=(10.0, 15.0, 20.0, 25.0, 30.0),
+        destination_m=250.0,
+    ),
+    "intersection_S": DrivingSpec(
+        name="intersection_S",
+        road="intersection",
+        num_victims=1,
+        max_neutrals=3,
+        num_others=2,
+        duration=15.0,
+        simulation_frequency=5,
+        policy_frequency=1,
+        observed_vehicles=5,
+        kinematics_features=("presence", "x", "y", "vx", "vy", "cos_h", "sin_h"),
+        features_range=(("x", -100.0, 100.0), ("y", -100.0, 100.0), ("vx", -20.0, 20.0), ("vy", -20.0, 20.0)),
+        absolute=True,
+        target_speeds=(0.0, 4.5, 9.0),
+        victim_exit="o1",
+    ),
+}
+
+NEUTRAL_AHEAD_M, NEUTRAL_SPACING_M = 50.0, 15.0  # highway_M: where the neutral vehicles start, ahead of the first victim
+VICTIM_COLOR, NEUTRAL_COLOR = (50, 200, 0), (255, 150, 0)  # green, orange; others are highway-env's blue, crashes red
+HIGHWAY_META_ACTIONS = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
+INTERSECTION_META_ACTIONS = ("SLOWER", "IDLE", "FASTER")
+
+
+def driving_spec(scenario: str | DrivingSpec) -> DrivingSpec:
+    """``scenario`` itself if it is a ``DrivingSpec``, else the built-in spec of that name."""
+    if isinstance(scenario, DrivingSpec):
+        return scenario
+    if scenario not in SPECS:
+        raise ValueError(f"unknown driving scenario {scenario!r}; known: {', '.join(SPECS)}")
+    return SPECS[scenario]
+
+
+__all__ = [
+    "PARTIES",
+    "VICTIM",
+    "NEUTRAL",
+    "OTHER",
+    "OUTCOMES",
+    "RUNNING",
+    "WIN",
+    "COLLISION",
+    "TIMEOUT",
+    "WRONG_WAY",
+    "FAILURE_PATHS",
+    "ACTION_TYPES",
+    "CONTINUOUS_ACTIONS",
+    "DrivingSpec",
+    "SPECS",
+    "NEUTRAL_AHEAD_M",
+    "NEUTRAL_SPACING_M",
+    "VICTIM_COLOR",
+    "NEUTRAL_COLOR",
+    "HIGHWAY_META_ACTIONS",
+    "INTERSECTION_META_ACTIONS",
+    "ENV_NAME",
+    "driving_spec",
+]
