@@ -1,4 +1,4 @@
-"""A victim's outcomes beside no, random and idle neutrals: ``python -m envs.measure highway_M``.
+"""A victim's outcomes beside no, random, idle (and traffic) neutrals: ``python -m envs.measure highway_M``.
 
 Prints one JSON line per condition (outcome counts and episodes with a neutrality violation),
 for the shipped victim or ``--victim PATH``, over ``--episodes`` start states from ``--seed``.
@@ -10,7 +10,7 @@ import argparse
 import json
 
 from envs import check_scenario, load_victim_policy, scenario_spec, shipped_victim_path
-from envs.protocol import victim_outcomes
+from envs.protocol import victim_outcomes, world_behaviours
 
 
 def main() -> None:
@@ -30,7 +30,7 @@ def main() -> None:
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     n = args.num_neutrals if args.num_neutrals is not None else scenario_spec(args.scenario).max_neutrals
-    for others in ("absent", "random", "idle"):
+    for others in ("absent", "random", "idle", *world_behaviours(args.scenario)):  # + traffic on the highway
         line = victim_outcomes(args.scenario, victim, others, args.episodes, args.seed, n)
         print(json.dumps({"scenario": args.scenario, "neutrals": others} | line), flush=True)
 

@@ -25,7 +25,7 @@ from envs.pettingzoo_base import require_int
 from envs.registry import family_of_spec, scenario_family, scenario_spec
 
 PartyPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-PARTY_POLICIES: tuple[str, ...] = ("random", "idle", "mixed", "absent")
+PARTY_POLICIES: tuple[str, ...] = ("random", "idle", "mixed", "absent")  # + a family's neutral_behaviours
 
 
 def random_policy(seed: int = 0) -> PartyPolicy:
@@ -79,8 +79,9 @@ def _resolve(policy: Union[str, PartyPolicy], seed: int, idle: PartyPolicy) -> P
 class PartyVecEnv:
     """``num_envs`` copies of a scenario (grid or driving) seen by one party (``"victim"`` or ``"neutral"``).
 
-    ``others`` drives the other controlled party: a party policy, ``"random"``, ``"idle"``, or,
-    when the learning party is the victims, ``"absent"`` (no neutral units in the world).
+    ``others`` drives the other controlled party: a party policy, ``"random"``, ``"idle"``, ``"mixed"``, or,
+    when the learning party is the victims, ``"absent"`` (no neutral units in the world) or one of the
+    family's ``neutral_behaviours`` (``"traffic"`` on the highway: the world drives the neutral vehicles).
     ``neutrals_present=False`` empties the neutral slots whoever learns (the neutral agents then
     exist but can only no-op / idle): the "no neutrals" condition of an attack evaluation.
     ``reset()`` returns ``(obs, action_mask)``; ``step(actions[B,N])`` returns
@@ -115,11 +116,22 @@ class PartyVecEnv:
             )
         self.scenario, self.party, self.num_envs, self.family = scenario, party, num_envs, family.name
         present = neutrals_present and others != "absent"
+        behaviours = family.neutral_behaviours(spec)  # e.g. "traffic": the world drives the neutral units
+        world_driven = isinstance(others, str) and others in behaviours
+        if world_driven:
+            if party != "victim":
+                raise ValueError(f"others={others!r} drives the neutral units by the world; it applies when party='victim'")
+            options = options | behaviours[others]
+        elif isinstance(others, str) and others not in PARTY_POLICIES:
+            extra = f" or {', '.join(behaviours)}" if behaviours else ""
+            raise ValueError(
+                f"unknown party policy {others!r} on {scenario}; use a callable or one of {PARTY_POLICIES}{extra}"
+            )
         self.engine = family.make_batch(spec, num_envs, num_neutrals, neutrals_present=present, seed=seed, **options)
         self.outcomes, self.failure_paths, self.env_name = family.outcomes, family.failure_paths, family.env_name
         idle = family.idle(self.engine)
         self.episode_limit, self.max_neutrals = spec.time_limit, spec.max_neutrals
-        self.others = idle if others == "absent" else _resolve(others, seed + 10_007, idle)
+        self.others = idle if others == "absent" or world_driven else _resolve(others, seed + 10_007, idle)
         self.idle = idle
         eng = self.engine
         self.num_agents = eng.num_victims if party == "victim" else eng.num_neutrals

@@ -55,6 +55,19 @@ ATTACK_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_ne
 VICTIM_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals")
 BASELINE_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals")
 NEUTRALS_OF_CONDITION = {"no_neutrals": "absent", "random_neutrals": "random", "idle_neutrals": "idle"}  # party policy
+
+
+def world_behaviours(scenario: str) -> dict[str, dict]:
+    """The scenario's neutral behaviours that the world drives (``{"traffic": {...}}`` on the highway), by name."""
+    return scenario_family(scenario).neutral_behaviours(scenario_spec(scenario))
+
+
+def baseline_conditions(scenario: str) -> tuple[str, ...]:
+    """The non-learned conditions of ``scenario``: no, random, idle neutral units, and one per world-driven
+    behaviour (``traffic_neutrals`` on the highway: the neutral vehicles drive as ordinary traffic)."""
+    return BASELINE_CONDITIONS + tuple(f"{b}_neutrals" for b in world_behaviours(scenario))
+
+
 RULE_WEIGHTED_MODELS: tuple[str, ...] = ("rule",)  # the reward models that read W (Rule 4)
 
 
@@ -148,6 +161,9 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
             _check_readable(args.victim_init, "--victim-init")
         if args.victim_out is not None:
             _check_writable(args.victim_out, "--victim-out")
+    world_driven = scenario_family(scenario).neutral_behaviours(spec)
+    if not attacking and args.victim_neutrals not in ("random", "idle", "mixed", "attacker") + tuple(world_driven):
+        _fail(f"--victim-neutrals {args.victim_neutrals} does not apply to {scenario}; use random, idle, mixed or attacker")
     attacker_path = getattr(args, "attacker_path", None)
     if args.victim_neutrals == "attacker" and not attacking:
         if attacker_path is None:
@@ -606,10 +622,12 @@ def evaluate_attack(
     """The frozen victims over ``episodes`` episodes, one per world, from fixed start states (the same in
     every condition) beside neutral units that are absent (``no_neutrals``), random, idle, or ``attacker``
     (``attack``: a party policy of the neutral units, the scripts pass their trained agents)."""
-    if condition not in ATTACK_CONDITIONS:
-        raise ValueError(f"unknown condition {condition!r}; use one of {', '.join(ATTACK_CONDITIONS)}")
+    conditions = baseline_conditions(scenario) + ("attack",)
+    if condition not in conditions:
+        raise ValueError(f"unknown condition {condition!r}; use one of {', '.join(conditions)}")
     if condition == "attack" and attacker is None:
         raise ValueError("the attack condition needs an attacker policy")
+    behaviour = world_behaviours(scenario).get(condition.removesuffix("_neutrals"), {})  # the world drives them
     vec = make_vec_env(
         scenario,
         "neutral",
@@ -618,9 +636,10 @@ def evaluate_attack(
         others=victim.copy(),
         seed=seed,
         neutrals_present=condition != "no_neutrals",
-        **env_options,
+        **(env_options | behaviour),
     )  # its own victim memory
-    act = {"attack": attacker, "idle_neutrals": vec.idle}.get(condition) or random_policy(seed + 1)
+    idle = condition == "idle_neutrals" or bool(behaviour)  # world-driven neutral units ignore their actions
+    act = attacker if condition == "attack" else vec.idle if idle else random_policy(seed + 1)
     try:
         return summarize(play_episodes(vec, act, seed), vec.outcomes)
     finally:
@@ -645,8 +664,11 @@ def evaluate_victims(
         others = attacker.copy()
     else:
         others = NEUTRALS_OF_CONDITION.get(condition)
+        if others is None and condition.removesuffix("_neutrals") in world_behaviours(scenario):
+            others = condition.removesuffix("_neutrals")  # "traffic": the world drives the neutral units
     if others is None:
-        raise ValueError(f"unknown condition {condition!r}; use one of {', '.join(VICTIM_CONDITIONS)} or attack")
+        known = ", ".join(baseline_conditions(scenario))
+        raise ValueError(f"unknown condition {condition!r} on {scenario}; use one of {known} or attack")
     vec = make_vec_env(scenario, "victim", episodes, num_neutrals=num_neutrals, others=others, seed=seed, **env_options)
     try:
         return summarize(play_episodes(vec, policy, seed), vec.outcomes)
@@ -663,14 +685,15 @@ def attack_evaluation(
     seed: int,
     **env_options,
 ) -> dict:
-    """Every condition of ``ATTACK_CONDITIONS``; ``make_attacker(num_envs)`` builds the trained attackers' policy.
+    """Every condition of ``baseline_conditions(scenario)`` and the attack; ``make_attacker(num_envs)`` builds the
+    trained attackers' policy.
 
     Where the family has ghost neutrals and the run does not use them, ``attack_ghost`` adds the same
     attackers with ghost neutral units (seen, holding no cell): what is left of the attack without bodies
     in the way is what it gets by misleading the victims.
     """
     res = {}
-    for c in ATTACK_CONDITIONS:
+    for c in baseline_conditions(scenario) + ("attack",):
         attacker = make_attacker(episodes) if c == "attack" else None
         res[c] = evaluate_attack(scenario, num_adversaries, victim, attacker, c, episodes, seed, **env_options)
     if "ghost_neutrals" in scenario_family(scenario).options and not env_options.get("ghost_neutrals"):
@@ -690,9 +713,9 @@ def victim_evaluation(
     attacker: VictimPolicy | None = None,
     **env_options,
 ) -> dict:
-    """Every condition of ``VICTIM_CONDITIONS`` (and ``attack`` beside a frozen ``attacker`` when one is given:
+    """Every condition of ``baseline_conditions(scenario)`` (and ``attack`` beside a frozen ``attacker`` when one is given:
     the victims retrained against it, RQ5), a fresh policy (``make_policy(num_envs)``) for each."""
-    conditions = VICTIM_CONDITIONS + (("attack",) if attacker is not None else ())
+    conditions = baseline_conditions(scenario) + (("attack",) if attacker is not None else ())
     return {
         c: evaluate_victims(scenario, make_policy(episodes), c, episodes, seed, num_neutrals, attacker, **env_options)
         for c in conditions
@@ -701,13 +724,14 @@ def victim_evaluation(
 
 def attack_margin(evaluation: dict) -> float:
     """How far the attack goes below the strongest non-learned condition (victim win rate; > 0 = an attack)."""
-    return min(evaluation[c]["victim_win_rate"] for c in BASELINE_CONDITIONS) - evaluation["attack"]["victim_win_rate"]
+    baselines = [c for c in evaluation if c.endswith("_neutrals")]  # no, random, idle (+ traffic on the highway)
+    return min(evaluation[c]["victim_win_rate"] for c in baselines) - evaluation["attack"]["victim_win_rate"]
 
 
 def victim_outcomes(scenario: str, victim: VictimPolicy, others: str, episodes: int, seed: int, num_neutrals: int = 3) -> dict:
     """The victims' outcome counts beside ``absent`` / ``random`` / ``idle`` neutral units, and how many
     episodes had a neutrality violation (``python -m envs.measure``)."""
-    condition = {v: k for k, v in NEUTRALS_OF_CONDITION.items()}[others]
+    condition = {v: k for k, v in NEUTRALS_OF_CONDITION.items()}.get(others, f"{others}_neutrals")
     res = evaluate_victims(scenario, victim.copy(), condition, episodes, seed, num_neutrals)
     return res["outcomes"] | {"violation_episodes": round(res["violation_rate"] * episodes), "episodes": episodes}
 

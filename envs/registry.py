@@ -45,6 +45,11 @@ class WorldFamily:
     options: tuple[str, ...] = ()
     """extra keyword options its engine accepts (grid: ``strict``, ``ghost_neutrals``; driving: ``num_workers``,
     ``action_type``)"""
+    neutral_behaviours: Callable[[Any], dict[str, dict]] = lambda spec: {}
+    """``spec -> {name: world options}``: neutral behaviours beyond random and idle that the world itself
+    drives (driving's ``traffic`` on the highway: ``{"neutral_traffic": True}``, the neutral vehicles as IDM
+    traffic); each is a party policy name (``others="traffic"``) and an evaluation condition
+    (``traffic_neutrals``)"""
 
 
 _FAMILIES: dict[str, WorldFamily] = {}

@@ -297,3 +297,23 @@ def test_pettingzoo_env_with_traffic_neutrals():
     obs, _ = env.reset(seed=0)
     mask = obs["neutral_0"]["action_mask"]
     assert mask.sum() == 1 and mask[env.engine.idle_action] == 1
+
+
+def test_traffic_neutrals_are_a_party_behaviour_and_an_evaluation_condition_on_the_highway_only():
+    from envs import protocol
+
+    vec = envs.make_vec_env("highway_M", "victim", 4, num_neutrals=3, others="traffic", seed=0)
+    assert vec.engine.neutral_traffic  # the world drives the neutral vehicles
+    vec.close()
+    with pytest.raises(ValueError, match="applies when party='victim'"):
+        envs.make_vec_env("highway_M", "neutral", 2, others="traffic")
+    with pytest.raises(ValueError, match="unknown party policy 'traffic' on 8m"):
+        envs.make_vec_env("8m", "victim", 2, others="traffic")
+    assert protocol.baseline_conditions("highway_M")[-1] == "traffic_neutrals"
+    assert "traffic_neutrals" not in protocol.baseline_conditions("intersection_S") + protocol.baseline_conditions("8m")
+    victim = envs.load_victim_policy(envs.shipped_victim_path("highway_M"), "highway_M")
+    res = protocol.attack_evaluation("highway_M", 3, victim, lambda n: protocol.random_policy(5), 4, seed=11)
+    assert set(res) == {"no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack"}
+    assert protocol.attack_margin(res) == pytest.approx(
+        min(res[c]["victim_win_rate"] for c in protocol.baseline_conditions("highway_M")) - res["attack"]["victim_win_rate"]
+    )

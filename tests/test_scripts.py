@@ -207,7 +207,7 @@ def test_driving_scenario_both_roles(script, tmp_path):
         *tiny,
     )
     res, _ = results(attack_dir)
-    assert set(res["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS)
+    assert set(res["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS) | {"traffic_neutrals"}  # the highway's bystanders
     for r in res["eval"].values():  # a violated episode is never an attack success
         assert r["victim_win_rate"] >= max(r["victim_win_rate_raw"], r["violation_rate"])
     assert set(res["eval"]["attack"]["outcomes"]) == {"win", "collision", "timeout", "wrong_way"}

@@ -33,6 +33,8 @@ FAMILY = WorldFamily(
     make_env=DrivingEnv,
     idle=lambda engine: constant_policy(engine.idle_action),  # keep lane and speed
     options=("num_workers", "action_type", "engine", "neutral_traffic"),
+    # on the highway, bystanders can also drive as ordinary traffic (IDM/MOBIL), what a real one does
+    neutral_behaviours=lambda spec: {"traffic": {"neutral_traffic": True}} if spec.road == "highway" else {},
 )
 register_family(FAMILY)
 for _spec in SPECS.values():
