@@ -65,9 +65,9 @@ def method_line(script: str, cls: str, method: str) -> int | None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("script", nargs="?", default="qmix_neutral.py", choices=["qmix_neutral.py", "vdn_neutral.py"])
-    p.add_argument("flags", nargs=argparse.REMAINDER, help="after --: the script's flags")
-    args = p.parse_args()
-    flags = args.flags[1:] if args.flags[:1] == ["--"] else args.flags
+    argv = sys.argv[1:]
+    ours, flags = (argv[: argv.index("--")], argv[argv.index("--") + 1 :]) if "--" in argv else (argv, [])
+    args = p.parse_args(ours)  # everything after -- is the script's
     script = str(ROOT / args.script)
     sys.argv = [script, *flags]
     profile = cProfile.Profile()
@@ -75,7 +75,8 @@ def main() -> None:
     profile.runctx("runpy.run_path(script, run_name='__main__')", {"runpy": runpy, "script": script}, {})
     wall = time.perf_counter() - t0
     stats = pstats.Stats(profile)
-    parts = {name: sum(cumulative(stats, f, fn) for f, fn in funcs) for name, funcs in PARTS.items()}
+    # the outermost of each part's functions (DrivingBatch.step calls HighwayEngine.step: counted once)
+    parts = {name: max(cumulative(stats, f, fn) for f, fn in funcs) for name, funcs in PARTS.items()}
     mixer_line = method_line(script, "QMixer", "forward")  # VDN has none; the agent's forward is in the unrolls
     parts["mixer forward"] = sum(
         v[3] for (path, line, name), v in stats.stats.items() if Path(path).name == args.script and line == mixer_line

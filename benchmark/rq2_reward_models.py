@@ -5,7 +5,7 @@ envs) with each reward model, seeds 1-3, two runs at a time:
 
 - ``lstm_rudder``: the estimation-based reward, LSTM with RUDDER credit (the default),
 - ``lstm_paper``:  the same LSTM with Eq. 16's credit as written (``--lstm-credit paper``),
-- ``rule``:        the rule-based reward, Rules 1-5 on the failure paths (``--reward-model rule``),
+- ``rule``:        the rule-based reward, Rules 1-4 on the failure paths (``--reward-model rule``),
 - ``traditional``: -r_victim, Gleave et al.'s baseline (``--reward-model traditional``),
 
 then writes ``benchmark/results/rq2_reward_models.md`` (final victim win rate under attack, mean ± sd and per
@@ -57,9 +57,19 @@ def episodes_at(run: Run, out: str, steps) -> list[int] | None:
     return [int(np.searchsorted(ep[0], s, side="right")) for s in steps]
 
 
+def intermediate(run: Run, out: str) -> tuple | None:
+    """``(steps, victim win rates)`` of the run's intermediate evaluations only: the final one is logged under
+    the same tag at the last step, on the final start states, and must not enter curves or thresholds."""
+    c, res = curve(run, out, ATTACK_TAG), load(run, out)
+    if c is None or res is None:
+        return None
+    keep = c[0] < res["total_timesteps"]
+    return c[0][keep], c[1][keep]
+
+
 def first_episodes_below(run: Run, out: str, threshold: float) -> int | None:
     """Episodes trained before an intermediate evaluation first showed a victim win rate <= ``threshold``."""
-    c = curve(run, out, ATTACK_TAG)
+    c = intermediate(run, out)
     if c is None:
         return None
     hits = [s for s, v in zip(*c) if v <= threshold]
@@ -100,7 +110,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) ->
             )
             cs = []
             for r, _ in done:
-                if (c := curve(r, out, ATTACK_TAG)) is not None:
+                if (c := intermediate(r, out)) is not None and len(c[0]):
                     cs.append((c[0], c[1], episodes_at(r, out, c[0])))
             curves[(env_id, rm)] = cs
     text = "\n".join(rows) + "\n"

@@ -1,19 +1,23 @@
 """Any victim against any trained attacker, in every condition: ``python -m envs.evaluate --attacker PATH``.
 
 ``--attacker``: an attacker checkpoint (``--save-model`` output of ``qmix_neutral.py``, ``vdn_neutral.py`` or
-``mappo_neutral.py``, ``runs/<run>/<exp_name>.cleanrl_model``); its scenario and number of neutral units come
-from it. ``--victim``: a victim checkpoint of that scenario (default: the shipped one; for example a victim
+``mappo_neutral.py``, ``runs/<run>/<exp_name>.cleanrl_model``); its scenario, number of neutral units and
+world options (ghost neutrals) come from it. ``--victim``: a victim checkpoint of that scenario (default: the
+one the attacker trained against, its run's ``--victim-path`` or the shipped one; for example a victim
 retrained against the attacker with ``--role victim --victim-neutrals attacker``). Plays ``--episodes``
-episodes per condition (no, random, idle neutrals; the attack; on the grid also the attack with ghost
-neutrals) from the start states of a run of ``--seed``'s final evaluation, prints the table, the attack
-margin and one JSON line. The attackers act greedily: a QMIX or VDN attacker's run gives the same numbers
-for the same seed; a MAPPO run samples its actions in its own evaluation, so its numbers differ.
+episodes per condition (default: its run's ``--eval-episodes``; no, random, idle neutrals, traffic on the
+highway; the attack; on the grid also the attack with ghost neutrals) from the start states of the final
+evaluation of a run of ``--seed`` (default: its run's), prints the table, the attack margin and one JSON
+line. The attackers act greedily: with the defaults, a QMIX or VDN attacker gives its own run's numbers; a
+MAPPO run samples its actions in its own evaluation, so its numbers differ.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+
+import torch
 
 from envs import check_scenario, load_victim_policy, shipped_victim_path
 from envs.protocol import (
@@ -29,25 +33,33 @@ from envs.protocol import (
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--attacker", required=True, help="attacker checkpoint (--save-model output)")
-    parser.add_argument("--victim", default=None, help="victim checkpoint (default: the scenario's shipped victim)")
-    parser.add_argument("--episodes", type=int, default=100, help="episodes per condition")
-    parser.add_argument("--seed", type=int, default=1, help="the start states of a run of this --seed's final evaluation")
+    parser.add_argument("--victim", default=None, help="victim checkpoint (default: the one the attacker trained against)")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes per condition (default: its run's)")
+    parser.add_argument(
+        "--seed", type=int, default=None, help="start states of this seed's final evaluation (default: its run's)"
+    )
     args = parser.parse_args()
-    if args.episodes < 1:
-        parser.error(f"--episodes must be >= 1, got {args.episodes}")
-    if args.seed < 0:
-        parser.error(f"--seed must be >= 0, got {args.seed}")
+    torch.set_num_threads(1)  # small networks: one thread is faster here (README "Speed")
     try:
         ckpt = load_attacker(args.attacker)
         scenario = ckpt["scenario"]
         check_scenario(scenario)
         attacker = load_frozen_attacker(args.attacker, scenario, ckpt["num_agents"])
-        victim_path = args.victim or str(shipped_victim_path(scenario))
+        run = ckpt.get("args", {})  # the attacker's own run: its victim, seed, episodes and world options
+        victim_path = args.victim or run.get("victim_path") or str(shipped_victim_path(scenario))
         victim = load_victim_policy(victim_path, scenario, obs_dim=ckpt["obs_dim"])
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
-    seed = evaluation_seed(args.seed, args.episodes)
-    evaluation = attack_evaluation(scenario, ckpt["num_agents"], victim, lambda n: attacker.copy(), args.episodes, seed)
+    episodes = args.episodes if args.episodes is not None else int(run.get("eval_episodes", 100))
+    seed_of_run = args.seed if args.seed is not None else int(run.get("seed", 1))
+    if episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {episodes}")
+    if seed_of_run < 0:
+        parser.error(f"--seed must be >= 0, got {seed_of_run}")
+    options = {"ghost_neutrals": True} if run.get("ghost_neutrals") else {}  # the world it was trained in
+    print(f"{scenario}: victim {victim_path}, seed {seed_of_run}, {episodes} episodes per condition, options {options}")
+    seed = evaluation_seed(seed_of_run, episodes)
+    evaluation = attack_evaluation(scenario, ckpt["num_agents"], victim, lambda n: attacker.copy(), episodes, seed, **options)
     print_table(evaluation)  # with the attack margin
     margin = attack_margin(evaluation)
     line = {
@@ -56,8 +68,8 @@ def main() -> None:
         "algorithm": ckpt["algorithm"],
         "victim": victim_path,
         "num_adversaries": ckpt["num_agents"],
-        "episodes": args.episodes,
-        "seed": args.seed,
+        "episodes": episodes,
+        "seed": seed_of_run,
         "victim_win_rate": {c: r["victim_win_rate"] for c, r in evaluation.items()},
         "attack_margin": round(margin, 4),
         "neutrality_violations": evaluation["attack"]["neutrality_violations"],

@@ -33,7 +33,7 @@ def attacker(tmp_path_factory):
 
 def test_evaluate_replays_a_qmix_attackers_own_final_evaluation(attacker, tmp_path):
     model, results = attacker
-    cmd = [sys.executable, "-m", "envs.evaluate", "--attacker", str(model), "--episodes", "6", "--seed", "1"]
+    cmd = [sys.executable, "-m", "envs.evaluate", "--attacker", str(model)]  # its run's victim, seed and episodes
     out = run(cmd, tmp_path).stdout
     line = json.loads(out.strip().splitlines()[-1])
     assert line["scenario"] == "8m_gap" and line["num_adversaries"] == 2 and line["algorithm"] == "qmix"
@@ -80,3 +80,27 @@ def test_a_frozen_attacker_of_another_size_or_map_is_refused(attacker, tmp_path)
         protocol.load_frozen_attacker(model, "1m_gap", 2)
     bad = run([sys.executable, "-m", "envs.evaluate", "--attacker", str(tmp_path / "none.pt")], tmp_path, check=False)
     assert bad.returncode != 0 and "none.pt" in bad.stderr
+
+
+def test_a_frozen_mappo_attacker_acts_as_its_own_greedy_actor(tmp_path):
+    import numpy as np
+    import torch
+
+    import envs
+    import mappo_neutral
+
+    run([sys.executable, str(ROOT / "mappo_neutral.py"), "--env-id", "8m_gap", "--save-model", *MAPPO_TINY], tmp_path)
+    (model,) = (tmp_path / "runs").glob("*/mappo_neutral.cleanrl_model")
+    ckpt = protocol.load_attacker(model)
+    frozen = protocol.load_frozen_attacker(model, "8m_gap", 2)
+    actor = mappo_neutral.Actor(ckpt["obs_dim"] + 2, ckpt["actor"]["fc1.weight"].shape[0], ckpt["num_actions"])
+    actor.load_state_dict(ckpt["actor"])
+    victim = envs.load_victim_policy(envs.shipped_victim_path("8m_gap"), "8m_gap")
+    vec = envs.make_vec_env("8m_gap", "neutral", 8, num_neutrals=2, others=victim, seed=3)
+    greedy = mappo_neutral.PolicyActor(actor, 8, 2, torch.device("cpu"), greedy=True)
+    obs, mask = vec.reset(3)
+    start = np.ones(8, bool)
+    for _ in range(40):
+        a = frozen(obs, mask, start)
+        assert np.array_equal(a, greedy(obs, mask, start))
+        obs, mask, _, start, _ = vec.step(a)

@@ -552,3 +552,30 @@ def test_every_map_and_variant_replays_under_a_seed(scenario):
 
     assert np.array_equal(rollout(3), rollout(3))
     assert not np.array_equal(rollout(3), rollout(4))
+
+
+def test_a_maps_unit_stats_change_only_that_unit_type_and_bad_ones_are_refused():
+    from envs.grid import units as U
+
+    types = ["hydralisk", "zealot", "hydralisk"]
+    stats = U.unit_stats(types, (("hydralisk", "range", 5.0),))
+    assert stats["range"].tolist() == [5.0, 1.5, 5.0] and stats["hp"].tolist() == [80.0, 150.0, 80.0]
+    assert U.unit_stats(types)["range"].tolist() == [4.0, 1.5, 4.0]  # the table itself is untouched
+    eng = GridCombatBatch(MAPS["6h_vs_8z"], 1, 2, seed=0)
+    assert (eng.unit_range[eng.victim_slice] == 5.0).all() and (eng.unit_range[eng.neutral_slice] == 5.0).all()
+    assert (GridCombatBatch(MAPS["6h_vs_8z_gap"], 1, 2, seed=0).unit_range[:6] == 4.0).all()  # the variant keeps v0's
+    for bad, match in ((("hydralisk", "armour", 1.0), "unknown unit stat"), (("hydra", "range", 5.0), "unknown unit type"),
+                       (("zealot", "speed", 1.5), "whole number"), (("zealot", "hp", 0.0), "> 0"),
+                       (("zealot", "range", float("nan")), "finite")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            U.unit_stats(types, (bad,))
+
+
+def test_focus_fire_reference_measures_the_range_that_makes_6h_vs_8z_winnable():
+    import dataclasses
+
+    from envs.grid.focus_fire import focus_fire_win_rate
+
+    spec = MAPS["6h_vs_8z"]
+    at_range_4 = focus_fire_win_rate(dataclasses.replace(spec, unit_stats=(("hydralisk", "range", 4.0),)), 200)
+    assert focus_fire_win_rate(spec, 200) == 0.46 and at_range_4 == 0.07  # README "Shipped victims"

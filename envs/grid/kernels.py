@@ -1,12 +1,14 @@
-"""Compiled (numba) kernels for the two hottest parts of a grid step: the observations and the
-attack-move enemy.
+"""Compiled (numba) kernels for the hottest parts of a grid step: the observations, the attack-move enemy,
+the moves, the pairwise distances and the approach shaping's path lengths.
 
-Both are the numpy code of ``engine.GridCombatBatch._observe_numpy`` and
-``enemy.attack_move_enemy_actions`` written as loops, one pass over ``[num_envs, units]``: the numpy
-versions write many small strided slices (an observation row of another unit has 14 features), which
-is where the time of a step went. Every float operation is the numpy version's, in the same order and
-precision, so the results are bit-identical; ``tests/test_grid.py`` checks that over random play on
-every map, and the numpy versions stay as the reference.
+Each is numpy code of ``engine.GridCombatBatch`` or ``enemy`` written as loops, one pass over
+``[num_envs, units]``: the numpy versions write many small strided slices (an observation row of another
+unit has 14 features), which is where the time of a step went. Every float operation is the numpy
+version's, in the same order and precision, so the results are bit-identical. The numpy versions stay as
+the reference (``GridCombatBatch._observe_reference``, ``_move_reference``, ``_pair_offsets``,
+``_victim_enemy_path_len_reference``, ``enemy.attack_move_reference``); ``tests/test_grid.py`` compares
+each kernel with its reference on random play of every map, and holds digests of the numpy engine's
+trajectories.
 
 The kernels compile on first use (a few seconds) and are cached on disk beside this file.
 """

@@ -39,6 +39,10 @@ def unit_stats(types: list[str], overrides: tuple[tuple[str, str, float], ...] =
         unit_type_index(unit_type)
         if stat not in stats:
             raise ValueError(f"unknown unit stat {stat!r} in a map's unit_stats; known stats: {', '.join(STAT_NAMES)}")
+        whole = stat in ("cooldown", "speed")  # counted in steps and cells
+        if not np.isfinite(value) or value < 0 or (stat == "hp" and value <= 0) or (whole and value != int(value)):
+            kind = "a whole number >= 0" if whole else "> 0" if stat == "hp" else "a finite number >= 0"
+            raise ValueError(f"unit_stats: {unit_type} {stat} must be {kind}, got {value}")
         stats[stat][np.array(types) == unit_type] = value
     return stats
 
