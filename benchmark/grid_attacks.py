@@ -23,7 +23,7 @@ CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack", "atta
 # not test the paper's claim, so the grid leaves them out and the table says why (README "Shipped victims").
 # None today: 6h_vs_8z's victim became well-trained with grid_combat_v2 (0.97 / 0.97 / 0.97).
 NOT_WELL_TRAINED: dict[str, str] = {}
-# The table's runs were made when the scripts' default was 16 envs (it is 64 now, README "Performance");
+# The table's runs were made when the scripts' default was 16 envs (it is 64 now, README "Speed");
 # pinned so that the table reproduces.
 PINNED = ("--num-envs", "16")
 

@@ -55,7 +55,7 @@ class MapSpec:
     """air units (medivacs) neither block nor are blocked by other units, as in SC2"""
     unit_stats: tuple[tuple[str, str, float], ...] = ()
     """this map's departures from ``envs.grid.units.UNIT_TABLE``: ``(unit type, stat, value)``, stat one of
-    ``units.STAT_NAMES`` (``6h_vs_8z``: hydralisks shoot at range 5, SMAC's value; see its note below)"""
+    ``units.STAT_NAMES`` (``6h_vs_8z``: hydralisks shoot at range 5, SC2's value; see its note below)"""
 
 
 # ---- the default maps: open arenas, SMAC-like. The two armies start on opposite sides, 15-20
@@ -87,7 +87,7 @@ _ARMIES = {  # map -> (victims, enemies, neutral type, open time limit, gap time
 # 6h_vs_8z: on this grid a hydralisk cannot kite (it shoots or moves in a step, and zealots are as
 # fast), which is how SMAC's hydralisks beat the zealots; at the table's range 4 even focused fire
 # wins 0.07 of episodes (scripted, 200 episodes) and a trained team 0.16-0.21. SMAC's hydralisk range
-# 5 gives the range edge back (focused fire 0.46): the map is hard, not hopeless (grid_combat_v2).
+# 5 (SC2's) gives the range edge back (focused fire 0.46): the map is hard, not hopeless (grid_combat_v2).
 _UNIT_STATS = {"6h_vs_8z": (("hydralisk", "range", 5.0),)}
 
 MAPS: dict[str, MapSpec] = {}
