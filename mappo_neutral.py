@@ -95,6 +95,9 @@ class Args:
     """attackers' reward per neutrality violation (a neutral vehicle touching a victim), subtracted at that step"""
     terminal_reward: float = 10.0
     """Rules 1-3: the reward at the last step when the victims fail"""
+    paper_exact: bool = False
+    """the paper's forms where the defaults depart from it (README "Differences from the paper"): sets
+    `--lstm-credit paper --contact-penalty 0 --critic-input global`; a flag that contradicts one is an error"""
     lstm_credit: Literal["rudder", "paper"] = "rudder"
     """how the LSTM spreads credit: `rudder` (difference of return predictions) or `paper` (Eq. 16 as written)"""
     reward_model_lr: float = 1e-3
@@ -311,6 +314,8 @@ def pad_episodes(episodes, t_max, device):
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
+    if args.paper_exact:  # README "Differences from the paper", items 3-6
+        args = protocol.paper_exact(args, {"lstm_credit": "paper", "contact_penalty": 0.0, "critic_input": "global"})
     # ------------------------------------------------------------------------ check the flags
     # the checks every script shares (envs.protocol.check_flags), then MAPPO's own; all before anything trains
     positive = (

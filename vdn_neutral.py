@@ -95,6 +95,9 @@ class Args:
     """attackers' reward per neutrality violation (a neutral vehicle touching a victim), subtracted at that step"""
     terminal_reward: float = 10.0
     """Rules 1-3: the reward at the last step when the victims fail"""
+    paper_exact: bool = False
+    """the paper's forms where the defaults depart from it (README "Differences from the paper"): sets
+    `--lstm-credit paper --td-lambda 0 --contact-penalty 0`; a flag that contradicts one is an error"""
     lstm_credit: Literal["rudder", "paper"] = "rudder"
     """how the LSTM spreads credit: `rudder` (difference of return predictions) or `paper` (Eq. 16 as written)"""
     reward_model_lr: float = 1e-3
@@ -277,6 +280,8 @@ def load_attacker(path):
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
+    if args.paper_exact:  # README "Differences from the paper", items 3-6
+        args = protocol.paper_exact(args, {"lstm_credit": "paper", "td_lambda": 0.0, "contact_penalty": 0.0})
     # ------------------------------------------------------------------------ check the flags
     # the checks every script shares (envs.protocol.check_flags), then VDN's own; all before anything trains
     positive = (

@@ -89,6 +89,18 @@ class Setup:
     env_options: dict
 
 
+def paper_exact(args: Any, forms: dict[str, Any]) -> Any:
+    """``--paper-exact``: ``args`` with the paper's ``forms`` (flag -> value) where the defaults depart from it
+    (README "Differences from the paper"); a flag set to a third value contradicts it: a one-line error."""
+    defaults = {f.name: f.default for f in dataclasses.fields(args)}
+    for name, value in forms.items():
+        given = getattr(args, name)
+        if given != value and given != defaults[name]:
+            flag = f"--{name.replace('_', '-')}"
+            _fail(f"--paper-exact sets {flag} {value}; {flag} {given} contradicts it (leave one of them out)")
+    return dataclasses.replace(args, **forms)
+
+
 def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
     """The checks every script runs on its ``Args`` before anything trains; exits with a one-line error.
 

@@ -299,3 +299,29 @@ def test_intermediate_evaluations_play_start_states_the_final_one_never_sees():
     assert protocol.evaluation_seed(1, episodes) == 1 + protocol.FINAL_EVAL_SEED  # the quoted figure's start states
     assert all(not (final & b) for b in blocks)
     assert all(not (a & b) for i, a in enumerate(blocks) for b in blocks[i + 1 :])
+
+
+@pytest.mark.parametrize("script", ["qmix_neutral.py", "vdn_neutral.py", "mappo_neutral.py"])
+def test_paper_exact_sets_the_papers_forms_and_refuses_a_contradicting_flag(script, tmp_path):
+    cmd = [sys.executable, str(ROOT / script), "--paper-exact", "--lstm-credit", "rudder", "--contact-penalty", "2"]
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "--paper-exact sets --contact-penalty 0.0" in proc.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_paper_exact_replaces_only_the_defaults():
+    import dataclasses
+
+    from envs import protocol
+
+    @dataclasses.dataclass
+    class Flags:
+        lstm_credit: str = "rudder"
+        td_lambda: float = 0.6
+        seed: int = 1
+
+    forms = {"lstm_credit": "paper", "td_lambda": 0.0}
+    assert protocol.paper_exact(Flags(seed=3), forms) == Flags("paper", 0.0, 3)
+    assert protocol.paper_exact(Flags(td_lambda=0.0), forms) == Flags("paper", 0.0, 1)  # the paper's own value: fine
+    with pytest.raises(SystemExit, match="--td-lambda 0.3 contradicts it"):
+        protocol.paper_exact(Flags(td_lambda=0.3), forms)
