@@ -2,7 +2,7 @@
 
 ``python benchmark/rq5_retrain.py`` runs, per seed, three stages of ``qmix_neutral.py`` on ``--map``
 (default ``1c_vs_30zg``, the open map where the default attack bites; the paper used ``6h_vs_8z`` with 3
-adversaries, where this project's attack does not, README):
+adversaries, where this project's attack does not: README, the open maps' table):
 
 1. ``rq5_attack``:   the default attack on the shipped victims, ``--save-model``;
 2. ``rq5_retrain``:  ``--role victim --victim-init <shipped victim> --victim-neutrals attacker --attacker-path
@@ -104,10 +104,11 @@ if __name__ == "__main__":
     args = p.parse_args()
     env_id, seeds = ("1m", (1,)) if args.quick else (args.map, tuple(args.seeds))
     out = Path(args.out)
-    if handle_cluster_flags(args, stage_runs(1, env_id, seeds, args.quick, out)):  # later stages need earlier outputs
+    if handle_cluster_flags(args, stage_runs(1, env_id, seeds, args.quick, out)):
+        print("(stage 1 only: stages 2 and 3 name files of the stage before, so rerun this after it)", file=sys.stderr)
         raise SystemExit(0)
     if not args.aggregate_only:
         for stage in (1, 2, 3):
             run_grid(stage_runs(stage, env_id, seeds, args.quick, out), out, args.jobs)
     results_dir = out / "results" if args.quick else ROOT / "benchmark" / "results"
-    aggregate(env_id, seeds, args.quick, out, results_dir)
+    aggregate(env_id, (1,) if args.quick else (1, 2, 3), args.quick, out, results_dir)  # every seed that has finished
