@@ -43,7 +43,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
         "attack, ghost neutrals | margin | attacked episodes lost / timed out | violations | wall time | paper |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    cells = sorted({(r.env_id, r.exp_name) for r in runs}, key=lambda c: [r.env_id for r in runs].index(c[0]))
+    cells = sorted({(r.env_id, r.exp_name) for r in runs}, key=lambda c: ([r.env_id for r in runs].index(c[0]), c[1]))
     cells += [(m, f"grid_attack_{n}adv") for m, n in CELLS if m in NOT_WELL_TRAINED] if len(runs) > 1 else []
     curves = {}
     for env_id, exp in cells:
