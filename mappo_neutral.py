@@ -500,7 +500,7 @@ if __name__ == "__main__":
                 frozen_attacker,
                 **setup.env_options,
             )
-        protocol.log_evaluation(writer, res, step, attacking)
+        protocol.log_evaluation(writer, res, step, attacking, eval_seed)
         return res
 
     # ------------------------------------------------------------------------ training loop

@@ -748,8 +748,8 @@ def victim_outcomes(scenario: str, victim: VictimPolicy, others: str, episodes: 
     return res["outcomes"] | {"violation_episodes": round(res["violation_rate"] * episodes), "episodes": episodes}
 
 
-def log_evaluation(writer, evaluation: dict, step: int, attacking: bool) -> None:
-    """Tensorboard scalars of one evaluation and a one-line print."""
+def log_evaluation(writer, evaluation: dict, step: int, attacking: bool, seed: int | None = None) -> None:
+    """Tensorboard scalars of one evaluation and a one-line print (naming its start states' first ``seed``)."""
     for c, r in evaluation.items():
         writer.add_scalar(f"attack/victim_win_rate_{c}" if attacking else f"victim/win_rate_{c}", r["victim_win_rate"], step)
     if attacking:
@@ -757,7 +757,11 @@ def log_evaluation(writer, evaluation: dict, step: int, attacking: bool) -> None
         writer.add_scalar("attack/margin", attack_margin(evaluation), step)
         for k in ("neutrality_violations", "violation_rate", "mean_episode_length", "victim_mean_return"):
             writer.add_scalar(f"attack/{k}", a[k], step)
-    print(f"eval @ {step} steps: " + ", ".join(f"{c} {r['victim_win_rate']:.2f}" for c, r in evaluation.items()), flush=True)
+    where = f" (start states from seed {seed})" if seed is not None else ""
+    print(
+        f"eval @ {step} steps{where}: " + ", ".join(f"{c} {r['victim_win_rate']:.2f}" for c, r in evaluation.items()),
+        flush=True,
+    )
 
 
 # ---------------------------------------------------------------------------- results

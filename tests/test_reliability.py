@@ -325,3 +325,19 @@ def test_paper_exact_replaces_only_the_defaults():
     assert protocol.paper_exact(Flags(td_lambda=0.0), forms) == Flags("paper", 0.0, 1)  # the paper's own value: fine
     with pytest.raises(SystemExit, match="--td-lambda 0.3 contradicts it"):
         protocol.paper_exact(Flags(td_lambda=0.3), forms)
+
+
+@pytest.mark.parametrize("script", ["qmix_neutral.py", "mappo_neutral.py"])
+def test_the_scripts_give_each_intermediate_evaluation_its_own_start_states(script, tmp_path):
+    import re
+
+    from envs import protocol
+
+    q_tiny, ppo_tiny = ["--batch-size", "4", "--buffer-size", "32"], ["--num-steps", "32", "--chunk-length", "8"]
+    tiny = q_tiny if script == "qmix_neutral.py" else ppo_tiny + ["--reward-batch-size", "4"]
+    cmd = [sys.executable, str(ROOT / script), "--env-id", "1m_gap", "--seed", "3", "--total-timesteps", "640",
+           "--num-envs", "4", "--eval-episodes", "5", "--eval-interval", "200", *tiny]  # fmt: skip
+    out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300, check=True).stdout
+    seeds = [int(s) for s in re.findall(r"eval @ \d+ steps \(start states from seed (\d+)\)", out)]
+    intermediate = [protocol.evaluation_seed(3, 5, i) for i in range(len(seeds) - 1)]
+    assert len(seeds) >= 3 and seeds == intermediate + [protocol.evaluation_seed(3, 5)]  # the last one is the final
