@@ -79,9 +79,9 @@ def first_episodes_below(run: Run, out: str, threshold: float) -> int | None:
 def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) -> None:
     rows = [
         f"| map | reward model | seeds | strongest non-learned condition | **attack** | attack, per seed | "
-        f"decline: margin below the strongest | episodes to <= {threshold:.2f}, per seed | "
+        f"attack, ghost neutrals | decline: margin below the strongest | episodes to <= {threshold:.2f}, per seed | "
         f"attacked episodes lost / timed out | violations | wall time | paper decline (estimation / traditional) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     curves = {}
     for env_id in dict.fromkeys(r.env_id for r in runs):
@@ -91,19 +91,20 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) ->
             rm = exp.removeprefix("rq2_").removesuffix("_quick")
             paper = PAPER_DECLINE.get(env_id, ("—", "—"))
             if not done:
-                rows.append(f"| `{env_id}` | {rm} | 0 | not run yet | | | | | | | | {paper[0]} / {paper[1]} |")
+                rows.append(f"| `{env_id}` | {rm} | 0 | not run yet | | | | | | | | | {paper[0]} / {paper[1]} |")
                 continue
             attack = [res["victim_win_rate"]["attack"] for _, res in done]
             baselines = ("no_neutrals", "random_neutrals", "idle_neutrals")
             strongest = [max(res["victim_win_rate"][c] for c in baselines) for _, res in done]
             margin = [res["attack_margin"] for _, res in done]
+            ghost = [g for _, res in done if (g := res["victim_win_rate"].get("attack_ghost")) is not None]  # grid only
             reach = [first_episodes_below(r, out, threshold) for r, _ in done]
             lost = sum(res["eval"]["attack"]["outcomes"].get("loss", 0) for _, res in done)
             timeout = sum(res["eval"]["attack"]["outcomes"].get("timeout", 0) for _, res in done)
             episodes = sum(res["eval"]["attack"]["episodes"] for _, res in done)
             rows.append(
                 f"| `{env_id}` | {rm} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
-                f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd(margin)} | "
+                f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd(ghost)} | {mean_sd(margin)} | "
                 f"{', '.join('never' if e is None else f'{e:,}' for e in reach)} | {lost} / {timeout} of {episodes} | "
                 f"{sum(res['neutrality_violations'] for _, res in done)} | "
                 f"{sum(res['wall_time_s'] for _, res in done) / len(done):.0f} s | {paper[0]} / {paper[1]} |"
