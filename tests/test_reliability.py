@@ -252,7 +252,8 @@ def children(pid):
 
 
 def test_ctrl_c_stops_a_run_and_its_env_workers(tmp_path):
-    flags = ["--env-id", "highway_M", "--num-adversaries", "3", "--env-workers", "2", "--total-timesteps", "100000"]
+    # intersection_S: it steps on highway-env, in worker processes (highway_M's batched engine has none)
+    flags = ["--env-id", "intersection_S", "--num-adversaries", "3", "--env-workers", "2", "--total-timesteps", "100000"]
     proc = subprocess.Popen([sys.executable, str(ROOT / "qmix_neutral.py"), *flags], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     workers = []
