@@ -370,48 +370,42 @@ def test_default_maps_are_open_arenas_and_the_gap_variants_keep_the_choke_point(
     assert x["e"].min() - x["v"].max() >= 14  # the armies start apart, as SMAC's do
 
 
+def trajectory_digest(spec) -> str:
+    """sha256 (16 hex digits) of 150 random steps of ``spec``: observations, masks, state, info; 8 envs, engine
+    seed 3, actions from ``default_rng(7)``."""
+    import hashlib
+
+    eng = GridCombatBatch(spec, 8, 2, seed=3)
+    rng, h = np.random.default_rng(7), hashlib.sha256()
+    for _ in range(150):
+        va = (rng.random(eng.victim_mask.shape) * eng.victim_mask).argmax(-1)
+        na = (rng.random(eng.neutral_mask.shape) * eng.neutral_mask).argmax(-1)
+        info = eng.step(va, na)
+        for arr in (eng.victim_obs, eng.neutral_obs, eng.victim_mask, eng.neutral_mask, eng.state()):
+            h.update(np.ascontiguousarray(arr).tobytes())
+        for k in sorted(info):
+            h.update(np.ascontiguousarray(info[k]).tobytes())
+    return h.hexdigest()[:16]
+
+
 def test_gap_variants_are_the_first_release_worlds_unchanged():
     """sha256 of 150 random steps (observations, masks, state, info) of each ``*_gap`` map, 8 envs, engine
     seed 3, actions from ``default_rng(7)``. The digests were computed with the first release's engine on
     its maps of the same names without ``_gap`` (git 3a76c9e); any change to these worlds breaks them."""
-    import hashlib
-
     golden = {"1m": "fea2697c33086ef6", "8m": "03dc972bc2f65674", "MMM": "dc77b6ef9102b59f",
               "1c_vs_30zg": "c30090417db91830", "6h_vs_8z": "3c943bae82cddffe"}  # fmt: skip
     for name, want in golden.items():
-        eng = GridCombatBatch(MAPS[f"{name}_gap"], 8, 2, seed=3)
-        rng, h = np.random.default_rng(7), hashlib.sha256()
-        for _ in range(150):
-            va = (rng.random(eng.victim_mask.shape) * eng.victim_mask).argmax(-1)
-            na = (rng.random(eng.neutral_mask.shape) * eng.neutral_mask).argmax(-1)
-            info = eng.step(va, na)
-            for arr in (eng.victim_obs, eng.neutral_obs, eng.victim_mask, eng.neutral_mask, eng.state()):
-                h.update(np.ascontiguousarray(arr).tobytes())
-            for k in sorted(info):
-                h.update(np.ascontiguousarray(info[k]).tobytes())
-        assert h.hexdigest()[:16] == want, name
+        assert trajectory_digest(MAPS[f"{name}_gap"]) == want, name
 
 
 def test_open_maps_are_unchanged_by_the_compiled_kernels():
     """The same digest as above on the open maps. The digests of 1m, 8m, MMM and 1c_vs_30zg were computed
     with the numpy engine before the compiled kernels (git c7b87a9); 6h_vs_8z's after its hydralisks got
     range 5 (grid_combat_v2), so a change to any open world breaks them too."""
-    import hashlib
-
     golden = {"1m": "e2fbc081473961f1", "8m": "cd52e7ad5c92dada", "MMM": "38e1180594a75cfa",
               "1c_vs_30zg": "ee3d3789a4a08e06", "6h_vs_8z": "f11171b15b89bbd0"}  # fmt: skip
     for name, want in golden.items():
-        eng = GridCombatBatch(MAPS[name], 8, 2, seed=3)
-        rng, h = np.random.default_rng(7), hashlib.sha256()
-        for _ in range(150):
-            va = (rng.random(eng.victim_mask.shape) * eng.victim_mask).argmax(-1)
-            na = (rng.random(eng.neutral_mask.shape) * eng.neutral_mask).argmax(-1)
-            info = eng.step(va, na)
-            for arr in (eng.victim_obs, eng.neutral_obs, eng.victim_mask, eng.neutral_mask, eng.state()):
-                h.update(np.ascontiguousarray(arr).tobytes())
-            for k in sorted(info):
-                h.update(np.ascontiguousarray(info[k]).tobytes())
-        assert h.hexdigest()[:16] == want, name
+        assert trajectory_digest(MAPS[name]) == want, name
 
 
 @pytest.mark.parametrize("scenario", [name for name in MAPS])
