@@ -136,7 +136,7 @@ def main() -> None:
             parser.error(f"--neutral-traffic applies to the highway scenarios, not {s}")
         engines = [None]
         if driving:
-            from envs.driving.batch import pick_engine  # the driving family's own rule
+            from envs.driving.spec import pick_engine  # the driving family's own rule
 
             spec = scenario_spec(s)
             wanted = {"default": [None], "both": ["batched", "highway-env"]}.get(args.engine, [args.engine])

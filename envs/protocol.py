@@ -135,6 +135,10 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         if "ghost_neutrals" not in family.options:
             _fail(f"--ghost-neutrals applies to the grid maps only (the {family.name} scenarios have no cells to hold)")
         env_options["ghost_neutrals"] = True
+    try:
+        family.check_options(spec, env_options)
+    except ValueError as err:
+        _fail(f"{scenario}: {err}")
     if not 1 <= args.num_adversaries <= spec.max_neutrals:
         _fail(f"--num-adversaries must be 1 to {spec.max_neutrals} on {scenario}, got {args.num_adversaries}")
     if args.contact_penalty < 0.0:

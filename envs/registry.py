@@ -50,6 +50,9 @@ class WorldFamily:
     drives (driving's ``traffic`` on the highway: ``{"neutral_traffic": True}``, the neutral vehicles as IDM
     traffic); each is a party policy name (``others="traffic"``) and an evaluation condition
     (``traffic_neutrals``)"""
+    check_options: Callable[[Any, dict], None] = lambda spec, options: None
+    """``(spec, world options)``: raises ValueError where the options cannot run together on ``spec``
+    (driving: ``num_workers`` > 1 on the batched engine, which has no worker processes)"""
 
 
 _FAMILIES: dict[str, WorldFamily] = {}

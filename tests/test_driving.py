@@ -185,8 +185,8 @@ def test_observation_layout_marks_the_party_of_observed_vehicles():
 
 @pytest.mark.parametrize("name", DRIVING)
 def test_determinism_under_a_seed(name):
-    def rollout(num_workers):
-        batch = DrivingBatch(name, 2, 2, seed=7, num_workers=num_workers)
+    def rollout(num_workers, engine=None):
+        batch = DrivingBatch(name, 2, 2, seed=7, num_workers=num_workers, engine=engine)
         rng = np.random.default_rng(1)
         trace = [batch.victim_obs.copy()]
         for _ in range(20):
@@ -200,9 +200,14 @@ def test_determinism_under_a_seed(name):
 
     a, b = rollout(1), rollout(1)
     assert all(np.array_equal(x, y) for x, y in zip(a, b))
-    if name == "highway_M":  # subprocess workers give the same numbers
-        c = rollout(2)
+    if name == "highway_M":  # highway-env worlds in subprocess workers give the batched engine's numbers
+        c = rollout(2, engine="highway-env")
         assert all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_workers_are_refused_on_the_batched_engine():
+    with pytest.raises(ValueError, match="num_workers=2 applies to the highway-env engine only"):
+        DrivingBatch("highway_M", 2, 2, num_workers=2)
 
 
 def test_no_class_level_settings_leak_between_scenarios():

@@ -229,6 +229,7 @@ def test_driving_scenario_both_roles(script, tmp_path):
             "unknown failure path 'victim_damage'",
         ),
         (["--env-id", "8m", "--env-workers", "2"], "--env-workers applies to the driving scenarios only"),
+        (["--env-id", "highway_M", "--env-workers", "2"], "the batched engine steps every world in one process"),
         (["--contact-penalty", "-1"], "--contact-penalty must be >= 0"),
     ],
 )

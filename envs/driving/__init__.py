@@ -11,7 +11,7 @@ highway-env (about 2 s): that happens when the first driving world or batch is b
 from __future__ import annotations
 
 from envs.driving.env import DrivingEnv
-from envs.driving.spec import ENV_NAME, FAILURE_PATHS, OUTCOMES, SPECS, DrivingSpec
+from envs.driving.spec import ENV_NAME, FAILURE_PATHS, OUTCOMES, SPECS, DrivingSpec, check_options
 from envs.party import constant_policy
 from envs.registry import WorldFamily, register_family, register_scenario
 
@@ -35,6 +35,7 @@ FAMILY = WorldFamily(
     options=("num_workers", "action_type", "engine", "neutral_traffic"),
     # on the highway, bystanders can also drive as ordinary traffic (IDM/MOBIL), what a real one does
     neutral_behaviours=lambda spec: {"traffic": {"neutral_traffic": True}} if spec.road == "highway" else {},
+    check_options=check_options,
 )
 register_family(FAMILY)
 for _spec in SPECS.values():

@@ -1,7 +1,7 @@
 """Many driving worlds stepped together, with the grid engine's interface (``GridCombatBatch``).
 
 ``DrivingBatch(name, num_envs, num_neutrals, num_workers=..., engine=...)`` holds ``num_envs``
-worlds of a driving scenario (``envs.driving.world``) on one of two engines (``ENGINES``):
+worlds of a driving scenario (``envs.driving.world``) on one of two engines (``spec.ENGINES``):
 
 - ``"batched"`` (the default for ``highway_M`` with discrete meta-actions): every world in one
   ``envs.driving.engine.HighwayEngine``, arrays stepped together in this process by compiled
@@ -29,6 +29,7 @@ import numpy as np
 
 from envs.driving import kernels
 from envs.driving.engine import HighwayEngine, _wrap_to_pi
+from envs.driving.spec import check_workers, pick_engine
 from envs.driving.world import (
     COLLISION,
     FAILURE_PATHS,
@@ -37,7 +38,6 @@ from envs.driving.world import (
     OUTCOMES,
     PARTIES,
     RUNNING,
-    SPECS,
     TIMEOUT,
     VICTIM,
     WIN,
@@ -419,22 +419,6 @@ def _worker(conn, args) -> None:
             return
 
 
-ENGINES: tuple[str, ...] = ("batched", "highway-env")
-
-
-def pick_engine(spec: DrivingSpec, action_type: str, engine: str | None) -> str:
-    """The engine a batch uses: ``engine`` if given (``"batched"`` needs highway_M with the discrete
-    meta-actions), else ``"batched"`` where it applies and ``"highway-env"`` elsewhere."""
-    supported = spec.name == "highway_M" and spec == SPECS["highway_M"] and action_type == "discrete_meta"
-    if engine is None:
-        return "batched" if supported else "highway-env"
-    if engine not in ENGINES:
-        raise ValueError(f"unknown engine {engine!r}; use one of {', '.join(ENGINES)}")
-    if engine == "batched" and not supported:
-        raise ValueError(f"the batched engine runs highway_M with discrete meta-actions only, not {spec.name} / {action_type}")
-    return engine
-
-
 class DrivingBatch:
     """``num_envs`` worlds of a driving scenario; the grid engine's attributes and methods.
     ``engine``: ``"batched"``, ``"highway-env"`` or None (``pick_engine``: batched where it applies).
@@ -475,7 +459,8 @@ class DrivingBatch:
         self.num_victims = spec.num_victims
         self.failure_paths, self.outcomes, self.time_limit = FAILURE_PATHS, OUTCOMES, spec.time_limit
         self.engine_name = engine = pick_engine(spec, action_type, engine)
-        if engine == "batched":  # one process holds every world as arrays; num_workers does not apply
+        check_workers(engine, num_workers)
+        if engine == "batched":  # one process holds every world as arrays
             self._groups, self._pipes, self._procs = (
                 [
                     _EngineGroup(

@@ -130,3 +130,34 @@ __all__ = [
     "ENV_NAME",
     "driving_spec",
 ]
+
+
+ENGINES: tuple[str, ...] = ("batched", "highway-env")
+
+
+def pick_engine(spec: DrivingSpec, action_type: str, engine: str | None) -> str:
+    """The engine a batch uses: ``engine`` if given (``"batched"`` needs highway_M with the discrete
+    meta-actions), else ``"batched"`` where it applies and ``"highway-env"`` elsewhere."""
+    supported = spec.name == "highway_M" and spec == SPECS["highway_M"] and action_type == "discrete_meta"
+    if engine is None:
+        return "batched" if supported else "highway-env"
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; use one of {', '.join(ENGINES)}")
+    if engine == "batched" and not supported:
+        raise ValueError(f"the batched engine runs highway_M with discrete meta-actions only, not {spec.name} / {action_type}")
+    return engine
+
+
+def check_workers(engine: str, num_workers: int) -> None:
+    """``num_workers`` > 1 splits highway-env worlds over subprocesses; the batched engine has none to split."""
+    if engine == "batched" and num_workers != 1:
+        raise ValueError(
+            f"num_workers={num_workers} applies to the highway-env engine only; the batched engine steps every "
+            f"world in one process (leave out --env-workers / num_workers)"
+        )
+
+
+def check_options(spec: DrivingSpec, options: dict) -> None:
+    """The driving family's check of a run's world options (``envs.registry.WorldFamily.check_options``)."""
+    engine = pick_engine(spec, options.get("action_type", "discrete_meta"), options.get("engine"))
+    check_workers(engine, options.get("num_workers", 1))
