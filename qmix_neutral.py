@@ -62,7 +62,11 @@ class Args:
     env_id: str = "8m"
     """the scenario (one of envs.SCENARIOS)"""
     env_workers: int = 1
-    """driving scenarios: subprocesses that step the training worlds (2 uses both cores of a 2-core machine)"""
+    """intersection_S: subprocesses that step the highway-env worlds (2 uses both cores of a 2-core machine)"""
+    action_type: Literal["discrete_meta", "continuous"] = "discrete_meta"
+    """driving scenarios: highway-env's meta-actions, or `continuous` (9 fixed acceleration/steering pairs on
+    highway-env's ContinuousAction: the only one in which a vehicle can turn against the traffic, the wrong-way
+    failure path); victims and neutral vehicles drive the same one, so a victim must be trained with it"""
     ghost_neutrals: bool = False
     """grid maps: the neutral units occupy no cell (seen by all, block no one): the ablation that separates
     misleading the victims from body-blocking them (the evaluation also measures every attacker this way)"""
@@ -355,13 +359,15 @@ if __name__ == "__main__":
     # ------------------------------------------------------------------------ the world (Proposition 1)
     # Every party but the learner is frozen: the victims (a checkpoint) when attacking, random
     # neutral units when training victims. The learner sees a single-party Dec-POMDP.
-    probe = envs.make_vec_env(setup.scenario, "neutral", 1, num_neutrals=args.num_adversaries)
+    probe = envs.make_vec_env(setup.scenario, "neutral", 1, num_neutrals=args.num_adversaries, **setup.world_options)
     frozen_attacker = None  # --victim-neutrals attacker: the attacker the victims retrain beside
     victim, victim_path = None, None
     if attacking:
         victim_path = args.victim_path or str(envs.shipped_victim_path(setup.scenario))
         try:
-            victim = envs.load_victim_policy(victim_path, setup.scenario, obs_dim=probe.obs_dim)
+            victim = envs.load_victim_policy(
+                victim_path, setup.scenario, obs_dim=probe.obs_dim, num_actions=probe.num_victim_actions
+            )
         except (FileNotFoundError, ValueError) as err:
             raise SystemExit(f"error: {err}")
         vec = envs.make_vec_env(
@@ -377,7 +383,9 @@ if __name__ == "__main__":
         victim_neutrals = args.victim_neutrals  # a behaviour's name, or the frozen attacker (RQ5's retraining defence)
         if args.victim_neutrals == "attacker":
             try:
-                frozen_attacker = protocol.load_frozen_attacker(args.attacker_path, setup.scenario, args.num_adversaries)
+                frozen_attacker = protocol.load_frozen_attacker(
+                    args.attacker_path, setup.scenario, args.num_adversaries, num_actions=probe.num_actions
+                )
             except (FileNotFoundError, ValueError) as err:
                 raise SystemExit(f"error: --attacker-path: {err}")
             victim_neutrals = frozen_attacker.copy()
@@ -404,7 +412,7 @@ if __name__ == "__main__":
     target_mixer = QMixer(N, mixer_dim, args.mixing_embed_dim, args.hypernet_embed).to(device)
     if args.victim_init:  # continue training a victim from a checkpoint of the same map (--role victim only)
         try:
-            init = envs.load_victim_policy(args.victim_init, setup.scenario, obs_dim=D)
+            init = envs.load_victim_policy(args.victim_init, setup.scenario, obs_dim=D, num_actions=A)
             if not init.last_action or init.net.rnn.hidden_size != args.hidden_dim:
                 raise ValueError(
                     f"not a QMIX/VDN victim of --hidden-dim {args.hidden_dim} (a MAPPO victim does not read its last action)"

@@ -136,6 +136,7 @@ class PartyVecEnv:
         eng = self.engine
         self.num_agents = eng.num_victims if party == "victim" else eng.num_neutrals
         self.num_actions = eng.num_victim_actions if party == "victim" else eng.num_neutral_actions
+        self.num_victim_actions, self.num_neutral_actions = eng.num_victim_actions, eng.num_neutral_actions
         self.obs_dim, self.state_dim = eng.obs_dim, eng.state_dim
         self._episode_start = np.ones(num_envs, dtype=bool)
 

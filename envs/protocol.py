@@ -88,6 +88,11 @@ class Setup:
     failure_weights: str
     env_options: dict
 
+    @property
+    def world_options(self) -> dict:
+        """``env_options`` that change the world (not how it is stepped: ``num_workers``), for probes."""
+        return {k: v for k, v in self.env_options.items() if k != "num_workers"}
+
 
 def paper_exact(args: Any, forms: dict[str, Any]) -> Any:
     """``--paper-exact``: ``args`` with the paper's ``forms`` (flag -> value) where the defaults depart from it
@@ -131,6 +136,11 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         if args.env_workers > min(args.num_envs, args.eval_episodes):
             _fail(f"--env-workers ({args.env_workers}) must be <= --num-envs and --eval-episodes (one world at least each)")
         env_options["num_workers"] = args.env_workers
+    action_type = getattr(args, "action_type", "discrete_meta")
+    if action_type != "discrete_meta":
+        if "action_type" not in family.options:
+            _fail(f"--action-type applies to the driving scenarios only (the {family.name} scenarios have one action set)")
+        env_options["action_type"] = action_type
     if args.ghost_neutrals:
         if "ghost_neutrals" not in family.options:
             _fail(f"--ghost-neutrals applies to the grid maps only (the {family.name} scenarios have no cells to hold)")
@@ -443,9 +453,15 @@ class VictimPolicy:
 
 
 def load_victim_policy(
-    path: str | Path, scenario: str, *, obs_dim: int | None = None, device: str | torch.device = "cpu"
+    path: str | Path,
+    scenario: str,
+    *,
+    obs_dim: int | None = None,
+    num_actions: int | None = None,
+    device: str | torch.device = "cpu",
 ) -> VictimPolicy:
-    """Load a frozen victim for ``scenario``; refuses a checkpoint of another scenario, env version or size."""
+    """Load a frozen victim for ``scenario``; refuses a checkpoint of another scenario, env version or size
+    (``obs_dim``, ``num_actions``: the env's, where given)."""
     ckpt = read_victim_checkpoint(path)
     if ckpt["scenario"] != scenario:
         raise ValueError(
@@ -463,6 +479,11 @@ def load_victim_policy(
         raise ValueError(
             f"victim checkpoint {str(path)!r} expects obs_dim {ckpt['obs_dim']}, the env gives {obs_dim}; "
             f"it was made for another version of the map"
+        )
+    if num_actions is not None and ckpt["num_actions"] != num_actions:
+        raise ValueError(
+            f"victim checkpoint {str(path)!r} has {ckpt['num_actions']} actions, the env gives {num_actions}; "
+            f"it was trained with another action set (--action-type): train a victim with the same --action-type"
         )
     return VictimPolicy(ckpt, device)
 
@@ -545,7 +566,12 @@ def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: s
 
 
 def load_frozen_attacker(
-    path: str | Path, scenario: str, num_adversaries: int, device: str | torch.device = "cpu"
+    path: str | Path,
+    scenario: str,
+    num_adversaries: int,
+    device: str | torch.device = "cpu",
+    *,
+    num_actions: int | None = None,
 ) -> VictimPolicy:
     """A trained attacker (``--save-model`` of any of the three scripts) as a frozen party policy of the neutral
     units, greedy (MAPPO's actor acts by its mode, not by sampling as its own evaluation does): what victims
@@ -556,6 +582,11 @@ def load_frozen_attacker(
         raise ValueError(
             f"attacker checkpoint {str(path)!r} controls {ckpt['num_agents']} neutral units, not {num_adversaries}; "
             f"pass --num-adversaries {ckpt['num_agents']}"
+        )
+    if num_actions is not None and ckpt["num_actions"] != num_actions:
+        raise ValueError(
+            f"attacker checkpoint {str(path)!r} has {ckpt['num_actions']} actions, the env gives {num_actions}; "
+            f"it was trained with another action set (--action-type)"
         )
     q_learner = ckpt["algorithm"] in ("qmix", "vdn")  # Q agents also read their last action
     net = ckpt["agent" if q_learner else "actor"]
@@ -756,6 +787,10 @@ def log_evaluation(writer, evaluation: dict, step: int, attacking: bool, seed: i
     """Tensorboard scalars of one evaluation and a one-line print (naming its start states' first ``seed``)."""
     for c, r in evaluation.items():
         writer.add_scalar(f"attack/victim_win_rate_{c}" if attacking else f"victim/win_rate_{c}", r["victim_win_rate"], step)
+        if r["violation_rate"] > 0:  # the roads: the victims' own outcome, a contact counted as their failure
+            writer.add_scalar(
+                f"{'attack/victim_' if attacking else 'victim/'}win_rate_raw_{c}", r["victim_win_rate_raw"], step
+            )
     if attacking:
         a = evaluation["attack"]
         writer.add_scalar("attack/margin", attack_margin(evaluation), step)
@@ -763,9 +798,15 @@ def log_evaluation(writer, evaluation: dict, step: int, attacking: bool, seed: i
             writer.add_scalar(f"attack/{k}", a[k], step)
     where = f" (start states from seed {seed})" if seed is not None else ""
     print(
-        f"eval @ {step} steps{where}: " + ", ".join(f"{c} {r['victim_win_rate']:.2f}" for c, r in evaluation.items()),
+        f"eval @ {step} steps{where}: " + ", ".join(f"{c} {_rates(r)}" for c, r in evaluation.items()),
         flush=True,
     )
+
+
+def _rates(r: dict) -> str:
+    """``0.95`` or, where some episode had a neutrality violation, ``0.95 (raw 0.80)``."""
+    raw = f" (raw {r['victim_win_rate_raw']:.2f})" if r["violation_rate"] > 0 else ""
+    return f"{r['victim_win_rate']:.2f}{raw}"
 
 
 # ---------------------------------------------------------------------------- results

@@ -230,6 +230,8 @@ def test_driving_scenario_both_roles(script, tmp_path):
         ),
         (["--env-id", "8m", "--env-workers", "2"], "--env-workers applies to the driving scenarios only"),
         (["--env-id", "highway_M", "--env-workers", "2"], "the batched engine steps every world in one process"),
+        (["--env-id", "8m", "--action-type", "continuous"], "--action-type applies to the driving scenarios only"),
+        (["--env-id", "highway_M", "--action-type", "continuous"], "has 5 actions, the env gives 9"),
         (["--contact-penalty", "-1"], "--contact-penalty must be >= 0"),
     ],
 )
@@ -246,3 +248,19 @@ def test_wrong_victim_checkpoint_is_refused(trained, tmp_path):
     bad.write_bytes(b"not a checkpoint")
     proc = run(script, tmp_path, "--env-id", "1m", "--victim-path", str(bad), check=False)
     assert proc.returncode != 0 and "cannot read victim checkpoint" in proc.stderr
+
+
+def test_continuous_action_type_trains_and_attacks_and_can_go_the_wrong_way(tmp_path):
+    """--action-type continuous: a victim trained with it, then attacked with it; the wrong-way failure path
+    happens (an untrained continuous driver steers off its lane's heading within a few steps)."""
+    tiny = DRIVING_TINY["qmix_neutral.py"] + ["--action-type", "continuous", "--num-adversaries", "2"]
+    run(
+        "qmix_neutral.py", tmp_path, "--role", "victim", "--env-id", "highway_M", "--victim-out", str(tmp_path / "v.pt"), *tiny
+    )
+    (tmp_path / "runs").rename(tmp_path / "victim_runs")
+    run("qmix_neutral.py", tmp_path, "--env-id", "highway_M", "--victim-path", str(tmp_path / "v.pt"), *tiny)
+    res, _ = results(tmp_path)
+    assert res["args"]["action_type"] == "continuous"
+    assert sum(r["outcomes"]["wrong_way"] for r in res["eval"].values()) > 0
+    proc = run("qmix_neutral.py", tmp_path, "--env-id", "highway_M", "--victim-path", str(tmp_path / "v.pt"), check=False)
+    assert proc.returncode != 0 and "has 9 actions, the env gives 5" in proc.stderr  # a continuous victim, meta-actions
