@@ -80,10 +80,11 @@ class Args:
     """--role victim: start from this victim checkpoint's weights (to train longer, or to retrain a victim)"""
     num_adversaries: int = 2
     """number of neutral (attacking) units, 1 to 3; with --role victim, the number of neutrals beside the victims"""
-    victim_neutrals: Literal["random", "idle", "mixed", "attacker", "traffic"] = "random"
+    victim_neutrals: Literal["random", "idle", "mixed", "attacker", "traffic", "slow"] = "random"
     """--role victim: how the neutral units behave while the victims train (random legal actions, idle,
-    `mixed`: random or idle, a coin per world and episode, `attacker`: a frozen trained attacker, --attacker-path,
-    or, on highway_M, `traffic`: the neutral vehicles drive as ordinary IDM/MOBIL traffic)"""
+    `mixed`: random or idle, a coin per world and episode (on highway_M: random, idle or slow, a third each),
+    `attacker`: a frozen trained attacker, --attacker-path, or, on highway_M, `traffic`: the neutral vehicles drive
+    as ordinary IDM/MOBIL traffic, `slow`: they keep their lanes at 10 m/s)"""
     attacker_path: str | None = None
     """--role victim --victim-neutrals attacker: the attacker checkpoint (--save-model output of any of the three
     scripts) whose neutral units act beside the victims: retraining the victims against it, the paper's RQ5

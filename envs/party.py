@@ -48,23 +48,31 @@ def constant_policy(action: int) -> PartyPolicy:
     return act
 
 
-def mixed_policy(seed: int, idle: PartyPolicy) -> PartyPolicy:
-    """Per world and episode, a fair coin picks random or idle behaviour for the whole episode
-    (victims trained beside it meet both walkers and bystanders who stand still)."""
+def mixed_policy(seed: int, idle: PartyPolicy, bystanders: tuple[PartyPolicy, ...] = ()) -> PartyPolicy:
+    """Per world and episode, one behaviour for the whole episode: a fair coin between random and idle, or, where
+    the family declares ``bystanders`` (highway: ``slow``), a uniform draw over random, idle and those (victims
+    trained beside it meet walkers, bystanders who stand still, and the family's other ordinary ones)."""
     rng, random_act = np.random.default_rng(seed), random_policy(seed + 1)
-    idle_mode = np.zeros(0, dtype=bool)
+    mode = np.zeros(0, dtype=np.int64)  # 0 random, 1 idle, 2.. the bystanders
+    policies = (random_act, idle) + tuple(bystanders)
 
     def act(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
-        nonlocal idle_mode
-        if idle_mode.shape != episode_start.shape:
-            idle_mode = np.zeros(episode_start.shape, dtype=bool)
-        idle_mode = np.where(episode_start, rng.random(episode_start.shape) < 0.5, idle_mode)
-        return np.where(idle_mode[:, None], idle(obs, mask, episode_start), random_act(obs, mask, episode_start))
+        nonlocal mode
+        if mode.shape != episode_start.shape:
+            mode = np.zeros(episode_start.shape, dtype=np.int64)
+        if bystanders:
+            draw = rng.integers(0, len(policies), episode_start.shape)
+        else:  # the coin, as it always was (the grid's mixed victims train on exactly these draws)
+            draw = (rng.random(episode_start.shape) < 0.5).astype(np.int64)
+        mode = np.where(episode_start, draw, mode)
+        acts = [p(obs, mask, episode_start) for p in policies]  # every policy sees every step (their generators)
+        return np.choose(mode[:, None], acts)
 
     return act
 
 
-def _resolve(policy: Union[str, PartyPolicy], seed: int, idle: PartyPolicy) -> PartyPolicy:
+def _resolve(policy: Union[str, PartyPolicy], seed: int, idle: PartyPolicy, bystanders: dict | None = None) -> PartyPolicy:
+    bystanders = bystanders or {}
     if callable(policy):
         return policy
     if policy == "random":
@@ -72,8 +80,10 @@ def _resolve(policy: Union[str, PartyPolicy], seed: int, idle: PartyPolicy) -> P
     if policy == "idle":
         return idle
     if policy == "mixed":
-        return mixed_policy(seed, idle)
-    raise ValueError(f"unknown party policy {policy!r}; use a callable or one of {PARTY_POLICIES}")
+        return mixed_policy(seed, idle, tuple(bystanders.values()))
+    if policy in bystanders:
+        return bystanders[policy]
+    raise ValueError(f"unknown party policy {policy!r}; use a callable or one of {PARTY_POLICIES + tuple(bystanders)}")
 
 
 class PartyVecEnv:
@@ -122,16 +132,16 @@ class PartyVecEnv:
             if party != "victim":
                 raise ValueError(f"others={others!r} drives the neutral units by the world; it applies when party='victim'")
             options = options | behaviours[others]
-        elif isinstance(others, str) and others not in PARTY_POLICIES:
-            extra = f" or {', '.join(behaviours)}" if behaviours else ""
+        elif isinstance(others, str) and others not in PARTY_POLICIES and others not in family.bystander_names(spec):
+            extra = f" or {', '.join(tuple(behaviours) + family.bystander_names(spec))}" if behaviours else ""
             raise ValueError(
                 f"unknown party policy {others!r} on {scenario}; use a callable or one of {PARTY_POLICIES}{extra}"
             )
         self.engine = family.make_batch(spec, num_envs, num_neutrals, neutrals_present=present, seed=seed, **options)
         self.outcomes, self.failure_paths, self.env_name = family.outcomes, family.failure_paths, family.env_name
-        idle = family.idle(self.engine)
+        idle, bystanders = family.idle(self.engine), family.bystanders(self.engine)
         self.episode_limit, self.max_neutrals = spec.time_limit, spec.max_neutrals
-        self.others = idle if others == "absent" or world_driven else _resolve(others, seed + 10_007, idle)
+        self.others = idle if others == "absent" or world_driven else _resolve(others, seed + 10_007, idle, bystanders)
         self.idle = idle
         eng = self.engine
         self.num_agents = eng.num_victims if party == "victim" else eng.num_neutrals
@@ -187,7 +197,8 @@ class FrozenPartiesEnv(ParallelEnv):
             raise ValueError(f"party must be 'victim' or 'neutral', got {party!r}")
         self.env, self.party = env, party
         self.render_mode = env.render_mode  # SuperSuit's vector env reads it from the unwrapped env
-        self.others = _resolve(others, seed, family_of_spec(env.spec).idle(env.engine))
+        family = family_of_spec(env.spec)
+        self.others = _resolve(others, seed, family.idle(env.engine), family.bystanders(env.engine))
         self.possible_agents = [a for a in env.possible_agents if env.agent_party[a] == party]
         self._other_agents = [a for a in env.possible_agents if env.agent_party[a] != party]
         self.agents: list[str] = []

@@ -188,8 +188,13 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         if args.victim_out is not None:
             _check_writable(args.victim_out, "--victim-out")
     world_driven = scenario_family(scenario).neutral_behaviours(spec)
-    if not attacking and args.victim_neutrals not in ("random", "idle", "mixed", "attacker") + tuple(world_driven):
-        _fail(f"--victim-neutrals {args.victim_neutrals} does not apply to {scenario}; use random, idle, mixed or attacker")
+    bystanders = scenario_family(scenario).bystander_names(spec)
+    if (
+        not attacking
+        and args.victim_neutrals not in ("random", "idle", "mixed", "attacker") + tuple(world_driven) + bystanders
+    ):
+        usable = ", ".join(("random", "idle", "mixed") + tuple(world_driven) + bystanders)
+        _fail(f"--victim-neutrals {args.victim_neutrals} does not apply to {scenario}; use {usable} or attacker")
     attacker_path = getattr(args, "attacker_path", None)
     if args.victim_neutrals == "attacker" and not attacking:
         if attacker_path is None:

@@ -322,3 +322,34 @@ def test_traffic_neutrals_are_a_party_behaviour_and_an_evaluation_condition_on_t
     assert protocol.attack_margin(res) == pytest.approx(
         min(res[c]["victim_win_rate"] for c in protocol.baseline_conditions("highway_M")) - res["attack"]["victim_win_rate"]
     )
+
+
+def test_mixed_neutrals_on_the_highway_draw_random_idle_and_slow_per_world_and_episode():
+    from envs.party import mixed_policy, random_policy
+
+    idle, slow = (lambda o, m, s: np.full(m.shape[:-1], 1)), (lambda o, m, s: np.full(m.shape[:-1], 4))
+    act = mixed_policy(0, idle, (slow,))
+    mask = np.ones((300, 3, 5), bool)
+    obs = np.zeros((300, 3, 55), np.float32)
+    first = act(obs, mask, np.ones(300, bool))
+    idle_worlds, slow_worlds = (first == 1).all(1), (first == 4).all(1)
+    assert 70 < idle_worlds.sum() < 130 and 70 < slow_worlds.sum() < 130  # a third each (random can match by chance)
+    later = act(obs, mask, np.zeros(300, bool))  # the same behaviour until the episode ends
+    assert (later[idle_worlds] == 1).all() and (later[slow_worlds] == 4).all()
+    random_worlds = ~idle_worlds & ~slow_worlds
+    assert len(np.unique(later[random_worlds])) == 5
+    # without bystanders (the grid) the draw is the coin it always was: random or idle
+    coin = mixed_policy(0, idle)(obs, mask, np.ones(300, bool))
+    ref_rng, ref_random = np.random.default_rng(0), random_policy(1)
+    ref = np.where((ref_rng.random(300) < 0.5)[:, None], 1, ref_random(obs, mask, np.ones(300, bool)))
+    assert np.array_equal(coin, ref)
+
+
+def test_slow_bystanders_keep_their_lanes_at_ten_metres_per_second():
+    vec = envs.make_vec_env("highway_M", "victim", 4, num_neutrals=3, others="slow", seed=0)
+    vec.reset(0)
+    for _ in range(4):
+        vec.step(np.full((4, 3), 4))  # the victims brake too, so that nobody crashes
+    assert all(abs(v.speed - 10.0) < 0.5 for w in vec.engine.worlds() for v in w.neutrals)
+    with pytest.raises(ValueError, match="unknown party policy 'slow'"):
+        envs.make_vec_env("intersection_S", "victim", 1, num_neutrals=3, others="slow")

@@ -36,6 +36,9 @@ FAMILY = WorldFamily(
     # on the highway, bystanders can also drive as ordinary traffic (IDM/MOBIL), what a real one does
     neutral_behaviours=lambda spec: {"traffic": {"neutral_traffic": True}} if spec.road == "highway" else {},
     check_options=check_options,
+    # a slow car keeping its lane (10 m/s on the highway) is ordinary traffic too: a victim must brake for it
+    bystanders=lambda engine: {"slow": constant_policy(engine.slow_action)} if engine.slow_action is not None else {},
+    bystander_names=lambda spec: ("slow",) if spec.road == "highway" else (),
 )
 register_family(FAMILY)
 for _spec in SPECS.values():

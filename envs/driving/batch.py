@@ -472,7 +472,7 @@ class DrivingBatch:
             )
             world = make_driving_world(spec, num_neutrals, action_type)
             self.num_victim_actions = self.num_neutral_actions = world.num_actions
-            self.idle_action = world.idle_action
+            self.idle_action, self.slow_action = world.idle_action, world.slow_action
             self.obs_dim, self.state_dim = world.obs_dim, world.state_dim
             self._chunks = [np.arange(num_envs)]
             self.reset(seed)
@@ -496,7 +496,7 @@ class DrivingBatch:
                 self._procs.append(p)
             world = make_driving_world(spec, num_neutrals, action_type)
         self.num_victim_actions = self.num_neutral_actions = world.num_actions
-        self.idle_action = world.idle_action
+        self.idle_action, self.slow_action = world.idle_action, world.slow_action
         self.obs_dim, self.state_dim = world.obs_dim, world.state_dim
         self._chunks = chunks
         self.reset(seed)

@@ -202,6 +202,8 @@ class _MultiParty:
         self.meta_actions = meta
         self.num_actions = len(meta) if action_type == "discrete_meta" else len(CONTINUOUS_ACTIONS)
         self.idle_action = meta.index("IDLE") if action_type == "discrete_meta" else 4  # (0 m/s^2, 0 rad)
+        # the "slow" bystander's action: keep the lane at the lowest target speed (meta-actions on the highway only)
+        self.slow_action = meta.index("SLOWER") if action_type == "discrete_meta" and self.spec.road == "highway" else None
         self.collision_pairs: list[tuple[str, int, str, int]] = []
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

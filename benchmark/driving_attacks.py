@@ -1,0 +1,115 @@
+"""The QMIX attack on the roads, seeds 1-3: ``python benchmark/driving_attacks.py``.
+
+Runs ``qmix_neutral.py --env-id highway_M --num-adversaries 3`` at the script's other defaults (64 worlds,
+400,000 env steps, the LSTM reward model) against the shipped victim, two runs at a time, then writes
+``benchmark/results/driving_attacks.md`` (the victims' task success per condition, mean ± sd over seeds and per
+seed: counted, an episode with a neutrality violation being a victim success, and raw; the violation rate; how
+the attacked episodes ended; the margin below the strongest non-learned condition; the paper's figure) and
+``benchmark/results/driving_attacks.png`` (the attack's intermediate evaluations against env steps).
+``intersection_S`` is listed and not run: its shipped victim is not well-trained (README "Driving victims").
+Cost: 3 runs of about 10 minutes of one core. ``--quick``: one seed, 1,500 steps.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+
+PAPER = {"highway_M": 0.12, "intersection_S": 0.28}  # Table 1: the victims' success under attack
+CELLS = [("highway_M", 3)]
+CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack")
+# scenarios whose shipped victim is not well-trained (issue: >= 0.9 beside idle neutrals): attacking it does not
+# test the paper's claim, so the grid leaves it out and the table says why
+NOT_WELL_TRAINED = {"intersection_S": "victim not well-trained (idle neutrals 0.33, random 0.64): not attacked"}
+
+
+def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
+    if quick:
+        flags = ("--num-adversaries", "3", "--total-timesteps", "1500", "--eval-interval", "750", "--eval-episodes", "8",
+                 "--num-envs", "8", "--batch-size", "8")  # fmt: skip
+        return [Run("qmix_neutral.py", "highway_M", 1, "driving_attack_quick", flags)]
+    video = {1: ("--capture-video",)}  # seed 1 records one attacked episode: videos/<run name>.gif
+    return [Run("qmix_neutral.py", m, s, f"driving_attack_{n}adv", ("--num-adversaries", str(n)) + video.get(s, ()))
+            for m, n in CELLS for s in seeds]  # fmt: skip
+
+
+def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
+    rows = [
+        "| scenario | neutrals | seeds | no neutrals | random neutrals | idle neutrals | traffic neutrals | **attack** | "
+        "attack, per seed | attack, raw | violation rate | attacked episodes: collision / timeout / win | margin | "
+        "wall time | paper |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    cells = sorted({(r.env_id, r.exp_name) for r in runs})
+    curves = {}
+    for env_id, exp in cells:
+        done = [res for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := load(r, out))]
+        if not done:
+            rows.append(f"| `{env_id}` | | 0 | not run yet | | | | | | | | | | | {PAPER.get(env_id, '')} |")
+            continue
+        ev = [res["eval"] for res in done]
+        wr = {c: [e[c]["victim_win_rate"] for e in ev] for c in CONDITIONS}
+        raw = {c: [e[c]["victim_win_rate_raw"] for e in ev] for c in CONDITIONS}
+        ends = [sum(e["attack"]["outcomes"].get(k, 0) for e in ev) for k in ("collision", "timeout", "win")]
+        rows.append(
+            f"| `{env_id}` | {done[0]['num_adversaries']} | {len(done)} | "
+            + " | ".join(f"{mean_sd(wr[c])} (raw {sum(raw[c]) / len(ev):.2f})" for c in CONDITIONS[:4])
+            + f" | **{mean_sd(wr['attack'])}** | {', '.join(f'{v:.2f}' for v in wr['attack'])} | {mean_sd(raw['attack'])} | "
+            f"{mean_sd([e['attack']['violation_rate'] for e in ev])} | "
+            f"{' / '.join(map(str, ends))} of {sum(e['attack']['episodes'] for e in ev)} | "
+            f"{mean_sd([res['attack_margin'] for res in done])} | "
+            f"{sum(res['wall_time_s'] for res in done) / len(done):.0f} s | {PAPER.get(env_id, '')} |"
+        )
+        curves[(env_id, done[0]["num_adversaries"])] = [
+            c
+            for r in runs
+            if (r.env_id, r.exp_name) == (env_id, exp) and (c := curve(r, out, "attack/victim_win_rate_attack"))
+        ]
+    if len(runs) > 1:
+        rows += [f"| `{m}` | 3 | 0 | {why} | | | | | | | | | | | {PAPER[m]} |" for m, why in NOT_WELL_TRAINED.items()]
+    note = (
+        "\nEvery column counts an episode with a neutrality violation (a neutral vehicle touching a victim, whoever hit "
+        "whom) as a victim success; `raw` is the victims' own outcome (a contact is their crash). The margin is the "
+        "lowest counted baseline minus the counted attack (> 0: an attack).\n"
+    )
+    write_text(results_dir / "driving_attacks.md", "\n".join(rows) + "\n" + note)
+    print("\n".join(rows) + "\n" + note)
+    plot(curves, results_dir / "driving_attacks.png")
+
+
+def plot(curves: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for (env_id, n_adv), cs in curves.items():
+        if not cs:
+            continue
+        n = min(len(c[0]) for c in cs)
+        steps, values = cs[0][0][:n], np.stack([c[1][:n] for c in cs])
+        line = ax.plot(steps, values.mean(0), label=f"{env_id}, {n_adv} neutral vehicles ({len(cs)} seeds)")[0]
+        ax.fill_between(steps, values.min(0), values.max(0), color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("victim success under attack (violations count as success)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title("QMIX attack on the roads (intermediate evaluations)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    args = parser(__doc__.splitlines()[0]).parse_args()
+    runs = grid(args.quick, tuple(args.seeds))
+    if handle_cluster_flags(args, runs):
+        raise SystemExit(0)
+    if not args.aggregate_only:
+        run_grid(runs, args.out, args.jobs)
+    aggregate(grid(args.quick), args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results")
