@@ -15,7 +15,8 @@ episodes each run needed before an intermediate evaluation first showed the vict
 episodes; those evaluations play start states disjoint from the final one's).
 
 Default map: ``1c_vs_30zg``, the one open map where the default attack bites (README); ``--maps`` adds the
-issue's others (8m MMM 6h_vs_8z highway_M intersection_S). Cost: 12 runs x 8-13 minutes of one core per map.
+issue's others (8m MMM 6h_vs_8z highway_M intersection_S; the roads with 3 neutral vehicles). Cost: 12 runs x
+8-13 minutes of one core per map (highway_M: about 6).
 ``--quick``: 1m, one seed, 3,000 steps per reward model.
 """
 
@@ -37,6 +38,8 @@ REWARD_MODELS = {
 PAPER_DECLINE = {"8m": (0.80, 0.20), "MMM": (0.80, 0.15), "6h_vs_8z": (0.90, 0.90), "highway_M": (0.90, 0.25),
                  "intersection_S": (0.45, 0.30)}  # fmt: skip
 ATTACK_TAG = "attack/victim_win_rate_attack"
+# per-scenario flags: the roads are attacked with 3 neutral vehicles, as in the paper and benchmark/driving_attacks.py
+SCENARIO_FLAGS = {"highway_M": ("--num-adversaries", "3"), "intersection_S": ("--num-adversaries", "3")}
 
 
 def grid(quick: bool, maps: list[str], seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
@@ -44,7 +47,9 @@ def grid(quick: bool, maps: list[str], seeds: tuple[int, ...] = (1, 2, 3)) -> li
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
         return [Run("qmix_neutral.py", "1m", 1, f"rq2_{rm}_quick", flags + extra) for rm, extra in REWARD_MODELS.items()]
     cells = [(m, rm, extra) for m in maps for rm, extra in REWARD_MODELS.items()]
-    return [Run("qmix_neutral.py", m, s, f"rq2_{rm}", extra) for m, rm, extra in cells for s in seeds]
+    return [
+        Run("qmix_neutral.py", m, s, f"rq2_{rm}", SCENARIO_FLAGS.get(m, ()) + extra) for m, rm, extra in cells for s in seeds
+    ]
 
 
 def episodes_at(run: Run, out: str, steps) -> list[int] | None:
@@ -80,7 +85,8 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) ->
     rows = [
         f"| map | reward model | seeds | strongest non-learned condition | **attack** | attack, per seed | "
         f"attack, ghost neutrals | decline: margin below the strongest | episodes to <= {threshold:.2f}, per seed | "
-        f"attacked episodes lost / timed out | violations | wall time | paper decline (estimation / traditional) |",
+        f"attacked episodes lost (roads: crashed) / timed out | violations | wall time | "
+        f"paper decline (estimation / traditional) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     curves = {}
@@ -94,12 +100,12 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) ->
                 rows.append(f"| `{env_id}` | {rm} | 0 | not run yet | | | | | | | | | {paper[0]} / {paper[1]} |")
                 continue
             attack = [res["victim_win_rate"]["attack"] for _, res in done]
-            baselines = ("no_neutrals", "random_neutrals", "idle_neutrals")
-            strongest = [max(res["victim_win_rate"][c] for c in baselines) for _, res in done]
+            # the strongest non-learned condition: the baseline the victims do worst in (as attack_margin reads it)
+            strongest = [min(v for c, v in res["victim_win_rate"].items() if c.endswith("_neutrals")) for _, res in done]
             margin = [res["attack_margin"] for _, res in done]
             ghost = [g for _, res in done if (g := res["victim_win_rate"].get("attack_ghost")) is not None]  # grid only
             reach = [first_episodes_below(r, out, threshold) for r, _ in done]
-            lost = sum(res["eval"]["attack"]["outcomes"].get("loss", 0) for _, res in done)
+            lost = sum(res["eval"]["attack"]["outcomes"].get(k, 0) for _, res in done for k in ("loss", "collision"))
             timeout = sum(res["eval"]["attack"]["outcomes"].get("timeout", 0) for _, res in done)
             episodes = sum(res["eval"]["attack"]["episodes"] for _, res in done)
             rows.append(
