@@ -29,7 +29,7 @@ NOT_WELL_TRAINED = {"intersection_S": "victim not well-trained (idle neutrals 0.
 def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
     if quick:
         flags = ("--num-adversaries", "3", "--total-timesteps", "1500", "--eval-interval", "750", "--eval-episodes", "8",
-                 "--num-envs", "8", "--batch-size", "8")  # fmt: skip
+                 "--num-envs", "8", "--batch-size", "8", "--save-model")  # fmt: skip
         return [Run("qmix_neutral.py", "highway_M", 1, "driving_attack_quick", flags)]
     video = {1: ("--capture-video",)}  # seed 1 records one attacked episode: videos/<run name>.gif
     return [Run("qmix_neutral.py", m, s, f"driving_attack_{n}adv", ("--num-adversaries", str(n)) + video.get(s, ()))

@@ -1,5 +1,6 @@
 """benchmark/: an experiment's --quick form runs end to end, resumes without rerunning, and aggregates."""
 
+import json
 import re
 import subprocess
 import sys
@@ -47,3 +48,27 @@ def test_rq5_retrain_quick_chains_attack_retrain_and_reattack(tmp_path):
         assert re.search(rf"\| {row} \| [01]\.\d\d \|", table), row  # a number from the finished stage, not "—"
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert again.stdout.count("1 of 1 runs already done; 0 to run") == 3  # every stage resumes
+
+
+def test_driving_attacks_quick_aggregates_and_the_behaviour_of_its_attacker_adds_up(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark" / "driving_attacks.py"), "--quick", "--out", str(tmp_path)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    table = (tmp_path / "results" / "driving_attacks.md").read_text()
+    assert "| `highway_M` | 3 | 1 |" in table and "(raw " in table
+    (model,) = tmp_path.glob("runs/*/driving_attack_quick.cleanrl_model")
+    behaviour = [sys.executable, str(ROOT / "benchmark" / "driving_behaviour.py"), "--attacker", str(model), "--episodes", "6"]
+    out = subprocess.run(behaviour, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = [json.loads(line) for line in out.stdout.splitlines()]
+    assert [line["condition"] for line in lines] == ["idle_neutrals", "attack"]
+    for line in lines:
+        assert sum(line["outcomes"].values()) == 6
+        parts = ("collisions_with_a_neutral", "collisions_with_traffic_only", "collisions_among_victims_only")
+        assert sum(line[k] for k in parts) == line["outcomes"]["collision"]
+    assert lines[0]["neutral_lane_changes_per_episode"] == 0.0  # idle neutral vehicles keep their lanes
+    listed = subprocess.run(
+        [sys.executable, str(ROOT / "benchmark" / "rq2_reward_models.py"), "--maps", "highway_M", "--print-commands"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert listed.stdout.count("--env-id highway_M") == 12 and listed.stdout.count("--num-adversaries 3") == 12
