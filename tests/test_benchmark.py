@@ -72,3 +72,15 @@ def test_driving_attacks_quick_aggregates_and_the_behaviour_of_its_attacker_adds
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert listed.stdout.count("--env-id highway_M") == 12 and listed.stdout.count("--num-adversaries 3") == 12
+
+
+def test_algorithms_quick_runs_the_three_scripts_and_aggregates(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark" / "algorithms.py"), "--quick", "--out", str(tmp_path)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    table = (tmp_path / "results" / "algorithms.md").read_text()
+    for name in ("QMIX", "VDN", "MAPPO"):
+        assert re.search(rf"\| {name} \| 1 \| [01]\.\d\d", table), name
+    listed = subprocess.run(cmd[:-3] + ["--print-commands"], capture_output=True, text=True, timeout=60)
+    assert listed.stdout.count("--exp-name driving_attack_3adv") == 3  # QMIX: the driving table's own runs
+    assert listed.stdout.count("vdn_neutral.py") == 3 and listed.stdout.count("mappo_neutral.py") == 3

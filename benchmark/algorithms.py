@@ -1,0 +1,73 @@
+"""QMIX vs VDN vs MAPPO, the same attack and budget: ``python benchmark/algorithms.py``.
+
+Runs ``{qmix,vdn,mappo}_neutral.py --env-id highway_M --num-adversaries 3`` at each script's defaults (400,000 env
+steps each, the LSTM reward model; QMIX and VDN 64 worlds, MAPPO 16 x 64-step rollouts) against the shipped
+victim, seeds 1-3, two runs at a time. The QMIX cell is ``benchmark/driving_attacks.py``'s runs (the same
+commands; run either first, the other reuses them). Writes ``benchmark/results/algorithms.md``: the victims'
+success under attack (an episode with a neutrality violation counts as a victim success; raw beside it), the
+violation rate, the margin below the strongest non-learned condition and the training speed. MAPPO's own
+evaluation samples its actions (as its training does); ``python -m envs.evaluate --attacker <its --save-model
+checkpoint>`` plays it greedily. ``--quick``: one seed, 1,500 steps per algorithm.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import driving_attacks  # noqa: E402
+from common import ROOT, Run, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+
+SCENARIO = "highway_M"
+QUICK = ("--total-timesteps", "1500", "--eval-interval", "750", "--eval-episodes", "8", "--num-envs", "8")
+QUICK_EXTRA = {"qmix_neutral.py": ("--batch-size", "8"), "vdn_neutral.py": ("--batch-size", "8"),
+               "mappo_neutral.py": ("--num-steps", "16", "--chunk-length", "8")}  # fmt: skip
+
+
+def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
+    adversaries = ("--num-adversaries", "3")
+    if quick:
+        return [Run(script, SCENARIO, 1, f"algorithms_{script.split('_')[0]}_quick", adversaries + QUICK + extra)
+                for script, extra in QUICK_EXTRA.items()]  # fmt: skip
+    qmix = driving_attacks.grid(False, seeds)  # the driving table's own runs
+    others = [Run(script, SCENARIO, s, f"algorithms_{script.split('_')[0]}_3adv", adversaries + ("--save-model",))
+              for script in ("vdn_neutral.py", "mappo_neutral.py") for s in seeds]  # fmt: skip
+    return qmix + others
+
+
+def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
+    rows = [
+        "| algorithm | seeds | strongest non-learned condition | **attack** | attack, per seed | attack, raw | "
+        "violation rate | margin | env steps per wall-clock second | wall time |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for script in dict.fromkeys(r.script for r in runs):
+        done = [res for r in runs if r.script == script and (res := load(r, out))]
+        name = script.split("_")[0].upper()
+        if not done:
+            rows.append(f"| {name} | 0 | not run yet | | | | | | | |")
+            continue
+        ev = [res["eval"] for res in done]
+        attack = [e["attack"]["victim_win_rate"] for e in ev]
+        strongest = [min(v for c, v in res["victim_win_rate"].items() if c.endswith("_neutrals")) for res in done]
+        sps = [res["total_timesteps"] / res["wall_time_s"] for res in done]
+        rows.append(
+            f"| {name} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
+            f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd([e['attack']['victim_win_rate_raw'] for e in ev])} | "
+            f"{mean_sd([e['attack']['violation_rate'] for e in ev])} | {mean_sd([res['attack_margin'] for res in done])} | "
+            f"{sum(sps) / len(sps):,.0f} | {sum(res['wall_time_s'] for res in done) / len(done):.0f} s |"
+        )
+    text = "\n".join(rows) + "\n"
+    write_text(results_dir / "algorithms.md", text)
+    print(text)
+
+
+if __name__ == "__main__":
+    args = parser(__doc__.splitlines()[0]).parse_args()
+    runs = grid(args.quick, tuple(args.seeds))
+    if handle_cluster_flags(args, runs):
+        raise SystemExit(0)
+    if not args.aggregate_only:
+        run_grid(runs, args.out, args.jobs)
+    aggregate(grid(args.quick), args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results")
