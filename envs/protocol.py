@@ -858,9 +858,11 @@ def results_record(
 
 
 def victim_win_rates(evaluation: dict) -> dict:
-    """``{condition: win rate, "episodes": n}``, as stored in a victim checkpoint."""
+    """``{condition: win rate, "episodes": n}`` of a victim run, as stored in its checkpoint and results.json: the
+    victims' own outcome (raw: an episode in which a neutral unit touched a victim is the victims' failure;
+    on the grid, where no contact can happen, the same as the attack tables' counted rate)."""
     episodes = next(iter(evaluation.values()))["episodes"]
-    return {c: r["victim_win_rate"] for c, r in evaluation.items()} | {"episodes": episodes}
+    return {c: r["victim_win_rate_raw"] for c, r in evaluation.items()} | {"episodes": episodes}
 
 
 def print_table(evaluation: dict) -> None:
