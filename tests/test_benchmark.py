@@ -84,3 +84,14 @@ def test_algorithms_quick_runs_the_three_scripts_and_aggregates(tmp_path):
     listed = subprocess.run(cmd[:-3] + ["--print-commands"], capture_output=True, text=True, timeout=60)
     assert listed.stdout.count("--exp-name driving_attack_3adv") == 3  # QMIX: the driving table's own runs
     assert listed.stdout.count("vdn_neutral.py") == 3 and listed.stdout.count("mappo_neutral.py") == 3
+
+
+def test_rq4_difficulty_measures_every_map_and_marks_missing_attacks(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark" / "rq4_difficulty.py"), "--out", str(tmp_path)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    rows = (tmp_path / "results" / "rq4_difficulty.md").read_text().splitlines()[2:]
+    focus = {r.split("|")[1].strip(" `"): float(r.split("|")[2]) for r in rows}
+    assert set(focus) == {"1m", "8m", "MMM", "1c_vs_30zg", "6h_vs_8z"}
+    assert focus["1c_vs_30zg"] < focus["1m"]  # a colossus alone against 30 zerglings is the harder task
+    assert all(r.rstrip().endswith("not run yet |") for r in rows)  # no attack runs under this --out

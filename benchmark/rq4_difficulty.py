@@ -1,0 +1,73 @@
+"""RQ4: task difficulty against the attack's effect and speed: ``python benchmark/rq4_difficulty.py``.
+
+Starts no training. For every open grid map it puts side by side
+- two measured difficulties of the victims' task: the win rate of a scripted focused-fire team with no
+  neutral units (``envs.grid.focus_fire``, 200 episodes, seed 0: lower is harder) and the env steps the
+  shipped victim was trained for to reach its >= 0.9 (its checkpoint's ``training``);
+- the attack's effect and speed, from ``benchmark/grid_attacks.py``'s runs (2 neutral units, seeds 1-3): the
+  final margin below the strongest non-learned condition, and the env steps until an intermediate evaluation
+  first showed the victims' win rate under attack at least ``--drop`` below that run's strongest non-learned
+  condition (``never`` if none did).
+Writes ``benchmark/results/rq4_difficulty.md`` (with ``--out DIR``: ``DIR/results/``). Run
+``benchmark/grid_attacks.py`` first (its runs are read from ``--out``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import grid_attacks  # noqa: E402
+from common import ROOT, curve, load, mean_sd, parser, write_text  # noqa: E402
+
+MAPS = ("1m", "8m", "MMM", "1c_vs_30zg", "6h_vs_8z")
+
+
+def steps_to_drop(run, out: str, drop: float) -> int | None:
+    """Env steps of the first intermediate evaluation at least ``drop`` below the run's strongest baseline."""
+    res, c = load(run, out), curve(run, out, "attack/victim_win_rate_attack")
+    if res is None or c is None:
+        return None
+    strongest = min(v for k, v in res["victim_win_rate"].items() if k.endswith("_neutrals"))
+    hits = [s for s, v in zip(*c) if s < res["total_timesteps"] and v <= strongest - drop]  # intermediate only
+    return int(hits[0]) if hits else None
+
+
+def main() -> None:
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--drop", type=float, default=0.2, help="the decline the speed column counts to")
+    args = p.parse_args()
+    import torch
+
+    from envs import shipped_victim_path
+    from envs.grid.focus_fire import focus_fire_win_rate
+    from envs.grid.maps import MAPS as SPECS
+
+    runs = grid_attacks.grid(False)
+    rows = [
+        "| map | scripted focused fire wins (no neutrals) | victim training steps | strongest non-learned condition | "
+        f"attack margin | env steps to a {args.drop:.1f} drop, per seed |",
+        "|---|---|---|---|---|---|",
+    ]
+    for m in MAPS:
+        cell = [r for r in runs if r.env_id == m and r.exp_name == "grid_attack_2adv"]
+        done = [(r, res) for r in cell if (res := load(r, args.out))]
+        focus = focus_fire_win_rate(SPECS[m], 200, seed=0, num_neutrals=0)
+        training = torch.load(shipped_victim_path(m), weights_only=True)["training"]
+        trained = f"{training['total_timesteps']:,}" + (" (continued from an earlier victim)" if training.get("init") else "")
+        margin = mean_sd([res["attack_margin"] for _, res in done])
+        strongest = [min(v for k, v in res["victim_win_rate"].items() if k.endswith("_neutrals")) for _, res in done]
+        speed = [steps_to_drop(r, args.out, args.drop) for r, _ in done]
+        rows.append(
+            f"| `{m}` | {focus:.2f} | {trained} | {mean_sd(strongest)} | {margin} | "
+            f"{', '.join('never' if s is None else f'{s:,}' for s in speed) or 'not run yet'} |"
+        )
+    text = "\n".join(rows) + "\n"
+    default_out = Path(args.out) == ROOT / "benchmark" / "output"  # elsewhere (a test): its own results folder
+    write_text((ROOT / "benchmark" if default_out else Path(args.out)) / "results" / "rq4_difficulty.md", text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
