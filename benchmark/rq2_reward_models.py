@@ -26,6 +26,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import driving_attacks  # noqa: E402
 from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
 
 REWARD_MODELS = {
@@ -40,16 +41,29 @@ PAPER_DECLINE = {"8m": (0.80, 0.20), "MMM": (0.80, 0.15), "6h_vs_8z": (0.90, 0.9
 ATTACK_TAG = "attack/victim_win_rate_attack"
 # per-scenario flags: the roads are attacked with 3 neutral vehicles, as in the paper and benchmark/driving_attacks.py
 SCENARIO_FLAGS = {"highway_M": ("--num-adversaries", "3"), "intersection_S": ("--num-adversaries", "3")}
+# highway_M's default attack is benchmark/driving_attacks.py's table, the same command (its seed 1 also records a
+# video, which changes no number): its runs are the lstm_rudder cell here
+REUSED = {("highway_M", "lstm_rudder"): lambda seeds: driving_attacks.grid(False, seeds)}
+REUSED_NAMES = {"driving_attack_3adv": "lstm_rudder"}
 
 
 def grid(quick: bool, maps: list[str], seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
     if quick:
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
         return [Run("qmix_neutral.py", "1m", 1, f"rq2_{rm}_quick", flags + extra) for rm, extra in REWARD_MODELS.items()]
-    cells = [(m, rm, extra) for m in maps for rm, extra in REWARD_MODELS.items()]
-    return [
-        Run("qmix_neutral.py", m, s, f"rq2_{rm}", SCENARIO_FLAGS.get(m, ()) + extra) for m, rm, extra in cells for s in seeds
-    ]
+    runs = []
+    for m in maps:
+        for rm, extra in REWARD_MODELS.items():
+            if (m, rm) in REUSED:  # the same command as another table's runs: those runs, not a second copy
+                runs += [r for r in REUSED[(m, rm)](seeds) if r.env_id == m]
+            else:
+                runs += [Run("qmix_neutral.py", m, s, f"rq2_{rm}", SCENARIO_FLAGS.get(m, ()) + extra) for s in seeds]
+    return runs
+
+
+def reward_model_of(exp_name: str) -> str:
+    """The reward model a cell's runs used (``rq2_rule`` -> ``rule``; a reused table's runs -> its model)."""
+    return REUSED_NAMES.get(exp_name, exp_name.removeprefix("rq2_").removesuffix("_quick"))
 
 
 def episodes_at(run: Run, out: str, steps) -> list[int] | None:
@@ -94,7 +108,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) ->
         for exp in dict.fromkeys(r.exp_name for r in runs if r.env_id == env_id):
             cell = [r for r in runs if (r.env_id, r.exp_name) == (env_id, exp)]
             done = [(r, res) for r in cell if (res := load(r, out))]
-            rm = exp.removeprefix("rq2_").removesuffix("_quick")
+            rm = reward_model_of(exp)
             paper = PAPER_DECLINE.get(env_id, ("—", "—"))
             if not done:
                 rows.append(f"| `{env_id}` | {rm} | 0 | not run yet | | | | | | | | | {paper[0]} / {paper[1]} |")

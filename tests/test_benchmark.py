@@ -72,6 +72,7 @@ def test_driving_attacks_quick_aggregates_and_the_behaviour_of_its_attacker_adds
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert listed.stdout.count("--env-id highway_M") == 12 and listed.stdout.count("--num-adversaries 3") == 12
+    assert listed.stdout.count("--exp-name driving_attack_3adv ") == 3  # lstm_rudder: the driving table's runs
 
 
 def test_algorithms_quick_runs_the_three_scripts_and_aggregates(tmp_path):
