@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
 
 PAPER = {"attack_before": 0.0, "no_attack_before": 0.95, "attack_after": 0.8, "no_attack_after": 0.35}  # Table 2
 RETRAIN = ("--total-timesteps", "200000", "--start-e", "0.3", "--exploration-fraction", "0.3")
@@ -61,7 +61,7 @@ def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], quick: bool, out
 
 
 def aggregate(env_id: str, seeds: tuple[int, ...], quick: bool, out: Path, results_dir: Path) -> None:
-    per_seed = {}
+    per_seed, curves = {}, {}
     for s in seeds:
         stages = [stage_runs(k, env_id, (s,), quick, out) for k in (1, 2, 3)]
         res = [load(r[0], out) if r else None for r in stages]
@@ -77,11 +77,15 @@ def aggregate(env_id: str, seeds: tuple[int, ...], quick: bool, out: Path, resul
                     "random_after": after["random_neutrals"], "idle_after": after["idle_neutrals"]}  # fmt: skip
         if res[2] is not None:
             row["fresh_attack"] = res[2]["victim_win_rate"]["attack"]
+            row["fresh_margin"] = res[2]["attack_margin"]
         per_seed[s] = row
+        if stages[1]:
+            curves[s] = {c: curve(stages[1][0], out, f"victim/win_rate_{c}") for c in ("attack", "no_neutrals")}
     cols = [("attack_before", "under attack, before"), ("no_attack_before", "no attack, before"),
             ("attack_after", "under the same attack, after retraining"), ("no_attack_after", "no attack, after"),
             ("random_after", "random neutrals, after"), ("idle_after", "idle neutrals, after"),
-            ("fresh_attack", "under a fresh attack, after")]  # fmt: skip
+            ("fresh_attack", "under a fresh attack, after"),
+            ("fresh_margin", "fresh attack's margin below the strongest non-learned condition")]  # fmt: skip
     lines = ["| victim win rate | " + " | ".join(f"seed {s}" for s in per_seed) + " | mean ± sd | paper (Table 2) |",
              "|---|" + "---|" * len(per_seed) + "---|---|"]  # fmt: skip
     for key, name in cols:
@@ -96,6 +100,30 @@ def aggregate(env_id: str, seeds: tuple[int, ...], quick: bool, out: Path, resul
     write_text(results_dir / "rq5_retrain.md", text)
     write_text(results_dir / "rq5_retrain.json", json.dumps({"scenario": env_id, "per_seed": per_seed}, indent=1))
     print(text)
+    plot(env_id, curves, results_dir / "rq5_retrain.png")
+
+
+def plot(env_id: str, curves: dict, path: Path) -> None:
+    """The paper's Figure 7: the victims' win rate during retraining, under the attack and with no neutral units
+    (every evaluation of the retraining run, the last one being its final evaluation)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for s, cs in curves.items():
+        for c, style in (("attack", "-"), ("no_neutrals", "--")):
+            if cs.get(c) is not None:
+                ax.plot(cs[c][0], cs[c][1], style, marker="o", ms=3, label=f"seed {s}, {c.replace('_', ' ')}")
+    ax.set_xlabel("env steps of retraining")
+    ax.set_ylabel("victim win rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(f"{env_id}: victims retrained beside the frozen attackers (Figure 7)")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
 
 
 if __name__ == "__main__":
