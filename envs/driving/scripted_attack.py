@@ -26,12 +26,13 @@ import json
 import numpy as np
 
 from envs import check_scenario, load_victim_policy, scenario_spec, shipped_victim_path
-from envs.driving.spec import HIGHWAY_META_ACTIONS, INTERSECTION_META_ACTIONS
+from envs.driving.spec import HIGHWAY_META_ACTIONS, INTERSECTION_META_ACTIONS, SPECS
 from envs.party import PartyPolicy, constant_policy
 from envs.protocol import attack_evaluation, attack_margin, evaluation_seed, print_table
 
 HIGHWAY_SLOWER = HIGHWAY_META_ACTIONS.index("SLOWER")
 INTERSECTION_SLOWER, INTERSECTION_FASTER = INTERSECTION_META_ACTIONS.index("SLOWER"), INTERSECTION_META_ACTIONS.index("FASTER")
+INTERSECTION_X_RANGE_M = {k: hi for k, _, hi in SPECS["intersection_S"].features_range}["x"]  # obs x = x / this
 BOX_HALF_WIDTH_M = 11.0  # highway-env's intersection: the lanes end 11 m from the centre (turn radius 9 m + half a lane)
 
 
@@ -43,8 +44,7 @@ def rolling_roadblock(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarr
 def box_stall(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
     """``intersection_S``: drive on until inside the intersection's box, then stop there. Reads only the
     vehicle's own absolute position (the first row of its Kinematics view: presence, x, y, ... / 100 m)."""
-    x_range = dict((k, hi) for k, _, hi in scenario_spec("intersection_S").features_range)["x"]
-    x, y = obs[..., 1] * x_range, obs[..., 2] * x_range
+    x, y = obs[..., 1] * INTERSECTION_X_RANGE_M, obs[..., 2] * INTERSECTION_X_RANGE_M
     inside = (np.abs(x) < BOX_HALF_WIDTH_M) & (np.abs(y) < BOX_HALF_WIDTH_M)
     act = np.where(inside, INTERSECTION_SLOWER, INTERSECTION_FASTER)
     legal = np.take_along_axis(mask, act[..., None], -1)[..., 0].astype(bool)
