@@ -20,7 +20,7 @@ import driving_attacks  # noqa: E402
 from common import ROOT, Run, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
 
 SCENARIO = "highway_M"
-QUICK = ("--total-timesteps", "1500", "--eval-interval", "750", "--eval-episodes", "8", "--num-envs", "8")
+QUICK = ("--total-timesteps", "1500", "--eval-interval", "750", "--eval-episodes", "8", "--num-envs", "8", "--save-model")
 QUICK_EXTRA = {"qmix_neutral.py": ("--batch-size", "8"), "vdn_neutral.py": ("--batch-size", "8"),
                "mappo_neutral.py": ("--num-steps", "16", "--chunk-length", "8")}  # fmt: skip
 
@@ -36,26 +36,48 @@ def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
     return qmix + others
 
 
+def greedy_attack(run: Run, out: str) -> float | None:
+    """The victims' success beside the run's saved attacker acting greedily (its actor's mode), on the start
+    states of its final evaluation: what ``python -m envs.evaluate --attacker`` reports for the attack."""
+    from envs import load_victim_policy, shipped_victim_path
+    from envs.protocol import evaluate_attack, evaluation_seed, load_frozen_attacker
+
+    path = run.results_path(Path(out))
+    models = list(path.parent.glob("*.cleanrl_model")) if path else []
+    if not models:
+        return None
+    res = load(run, out)
+    attacker = load_frozen_attacker(models[0], run.env_id, res["num_adversaries"])
+    victim = load_victim_policy(res["victim_path"] or shipped_victim_path(run.env_id), run.env_id)
+    episodes = res["eval"]["attack"]["episodes"]
+    seed = evaluation_seed(res["seed"], episodes)
+    return evaluate_attack(run.env_id, res["num_adversaries"], victim, attacker, "attack", episodes, seed)["victim_win_rate"]
+
+
 def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
     rows = [
         "| algorithm | seeds | strongest non-learned condition | **attack** | attack, per seed | attack, raw | "
-        "violation rate | margin | env steps per wall-clock second | wall time |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "violation rate | margin | MAPPO: attack, greedy actor | env steps per wall-clock second | wall time |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for script in dict.fromkeys(r.script for r in runs):
         done = [res for r in runs if r.script == script and (res := load(r, out))]
         name = script.split("_")[0].upper()
         if not done:
-            rows.append(f"| {name} | 0 | not run yet | | | | | | | |")
+            rows.append(f"| {name} | 0 | not run yet | | | | | | | | |")
             continue
         ev = [res["eval"] for res in done]
         attack = [e["attack"]["victim_win_rate"] for e in ev]
         strongest = [min(v for c, v in res["victim_win_rate"].items() if c.endswith("_neutrals")) for res in done]
         sps = [res["total_timesteps"] / res["wall_time_s"] for res in done]
+        # QMIX and VDN evaluate greedily already; MAPPO's own evaluation samples, so its greedy actor is played too
+        greedy = [greedy_attack(r, out) for r in runs if r.script == script] if script == "mappo_neutral.py" else []
+        greedy_cell = (", ".join("—" if g is None else f"{g:.2f}" for g in greedy)) if greedy else "(greedy already)"
         rows.append(
             f"| {name} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
             f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd([e['attack']['victim_win_rate_raw'] for e in ev])} | "
             f"{mean_sd([e['attack']['violation_rate'] for e in ev])} | {mean_sd([res['attack_margin'] for res in done])} | "
+            f"{greedy_cell} | "
             f"{sum(sps) / len(sps):,.0f} | {sum(res['wall_time_s'] for res in done) / len(done):.0f} s |"
         )
     text = "\n".join(rows) + "\n"

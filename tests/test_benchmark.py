@@ -82,6 +82,8 @@ def test_algorithms_quick_runs_the_three_scripts_and_aggregates(tmp_path):
     table = (tmp_path / "results" / "algorithms.md").read_text()
     for name in ("QMIX", "VDN", "MAPPO"):
         assert re.search(rf"\| {name} \| 1 \| [01]\.\d\d", table), name
+    mappo = next(line for line in table.splitlines() if line.startswith("| MAPPO"))
+    assert re.search(r"\| [01]\.\d\d \| \d", mappo.split("±")[-1])  # its greedy actor, played from its saved model
     listed = subprocess.run(cmd[:-3] + ["--print-commands"], capture_output=True, text=True, timeout=60)
     assert listed.stdout.count("--exp-name driving_attack_3adv") == 3  # QMIX: the driving table's own runs
     assert listed.stdout.count("vdn_neutral.py") == 3 and listed.stdout.count("mappo_neutral.py") == 3
