@@ -7,6 +7,8 @@ envs) with each reward model, seeds 1-3, two runs at a time:
 - ``lstm_paper``:  the same LSTM with Eq. 16's credit as written (``--lstm-credit paper``),
 - ``rule``:        the rule-based reward, Rules 1-4 on the failure paths (``--reward-model rule``),
 - ``traditional``: -r_victim, Gleave et al.'s baseline (``--reward-model traditional``),
+- ``paper_exact``: the paper's forms where the defaults depart from it (``--paper-exact``: Eq. 16's credit,
+  one-step Q targets, no contact penalty, the global state in the mixer),
 
 then writes ``benchmark/results/rq2_reward_models.md`` (final victim win rate under attack, mean ± sd and per
 seed, the decline: the margin below the strongest non-learned condition, and the
@@ -15,9 +17,9 @@ episodes each run needed before an intermediate evaluation first showed the vict
 episodes; those evaluations play start states disjoint from the final one's).
 
 Default map: ``1c_vs_30zg``, the one open map where the default attack bites (README); ``--maps`` adds the
-issue's others (8m MMM 6h_vs_8z highway_M intersection_S; the roads with 3 neutral vehicles). Cost: 12 runs x
-8-13 minutes of one core per map (highway_M: about 6).
-``--quick``: 1m, one seed, 3,000 steps per reward model.
+issue's others (8m MMM 6h_vs_8z highway_M intersection_S; the roads with 3 neutral vehicles). Cost: 15 runs x
+8-13 minutes of one core per map (highway_M: about 6; 15 runs with the paper-exact row).
+``--quick``: 1m, one seed, 3,000 steps per reward model (and the paper-exact row).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ REWARD_MODELS = {
     "lstm_paper": ("--lstm-credit", "paper"),
     "rule": ("--reward-model", "rule"),
     "traditional": ("--reward-model", "traditional"),
+    "paper_exact": ("--paper-exact",),  # lstm_paper with the paper's other forms too (README "Differences")
 }
 # the paper's Figure 6: decline in victim win rate, estimation-based vs traditional (RQ2 text)
 PAPER_DECLINE = {"8m": (0.80, 0.20), "MMM": (0.80, 0.15), "6h_vs_8z": (0.90, 0.90), "highway_M": (0.90, 0.25),

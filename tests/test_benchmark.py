@@ -30,11 +30,11 @@ def test_rq2_reward_models_quick_runs_every_reward_model_and_aggregates(tmp_path
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     table = (tmp_path / "results" / "rq2_reward_models.md").read_text()
-    for rm in ("lstm_rudder", "lstm_paper", "rule", "traditional"):
+    for rm in ("lstm_rudder", "lstm_paper", "rule", "traditional", "paper_exact"):
         assert f"| `1m` | {rm} | 1 |" in table
     assert (tmp_path / "results" / "rq2_reward_models.png").stat().st_size > 0
     listed = subprocess.run(cmd[:-3] + ["--print-commands"], capture_output=True, text=True, timeout=60)
-    assert listed.stdout.count("--env-id 1c_vs_30zg") == 12 and "--reward-model traditional" in listed.stdout
+    assert listed.stdout.count("--env-id 1c_vs_30zg") == 15 and "--reward-model traditional" in listed.stdout
 
 
 def test_rq5_retrain_quick_chains_attack_retrain_and_reattack(tmp_path):
@@ -71,7 +71,7 @@ def test_driving_attacks_quick_aggregates_and_the_behaviour_of_its_attacker_adds
         [sys.executable, str(ROOT / "benchmark" / "rq2_reward_models.py"), "--maps", "highway_M", "--print-commands"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
-    assert listed.stdout.count("--env-id highway_M") == 12 and listed.stdout.count("--num-adversaries 3") == 12
+    assert listed.stdout.count("--env-id highway_M") == 15 and listed.stdout.count("--num-adversaries 3") == 15
     assert listed.stdout.count("--exp-name driving_attack_3adv ") == 3  # lstm_rudder: the driving table's runs
 
 
