@@ -141,3 +141,30 @@ def write_text(path: str | Path, text: str) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def plot_seed_curves(
+    curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], path: str | Path, ylabel: str, title: str
+) -> None:
+    """One line per key (its label): the mean over seeds of ``(steps, values)`` curves, and their min-max band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, cs in curves.items():
+        if not cs:
+            continue
+        n = min(len(c[0]) for c in cs)
+        steps, values = cs[0][0][:n], np.stack([c[1][:n] for c in cs])
+        line = ax.plot(steps, values.mean(0), label=f"{label} ({len(cs)} seeds)")[0]
+        ax.fill_between(steps, values.min(0), values.max(0), color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)

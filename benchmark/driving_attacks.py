@@ -16,7 +16,18 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+from common import (  # noqa: E402
+    ROOT,
+    Run,
+    curve,
+    handle_cluster_flags,
+    load,
+    mean_sd,
+    parser,
+    plot_seed_curves,
+    run_grid,
+    write_text,
+)
 
 PAPER = {"highway_M": 0.12, "intersection_S": 0.28}  # Table 1: the victims' success under attack
 CELLS = [("highway_M", 3)]
@@ -63,7 +74,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             f"{mean_sd([res['attack_margin'] for res in done])} | "
             f"{sum(res['wall_time_s'] for res in done) / len(done):.0f} s | {PAPER.get(env_id, '')} |"
         )
-        curves[(env_id, done[0]["num_adversaries"])] = [
+        curves[f"{env_id}, {done[0]['num_adversaries']} neutral vehicles"] = [
             c
             for r in runs
             if (r.env_id, r.exp_name) == (env_id, exp) and (c := curve(r, out, "attack/victim_win_rate_attack"))
@@ -77,32 +88,12 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
     )
     write_text(results_dir / "driving_attacks.md", "\n".join(rows) + "\n" + note)
     print("\n".join(rows) + "\n" + note)
-    plot(curves, results_dir / "driving_attacks.png")
-
-
-def plot(curves: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for (env_id, n_adv), cs in curves.items():
-        if not cs:
-            continue
-        n = min(len(c[0]) for c in cs)
-        steps, values = cs[0][0][:n], np.stack([c[1][:n] for c in cs])
-        line = ax.plot(steps, values.mean(0), label=f"{env_id}, {n_adv} neutral vehicles ({len(cs)} seeds)")[0]
-        ax.fill_between(steps, values.min(0), values.max(0), color=line.get_color(), alpha=0.2)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("victim success under attack (violations count as success)")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title("QMIX attack on the roads (intermediate evaluations)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    plot_seed_curves(
+        curves,
+        results_dir / "driving_attacks.png",
+        "victim success under attack (violations count as success)",
+        "QMIX attack on the roads (intermediate evaluations)",
+    )
 
 
 if __name__ == "__main__":

@@ -14,7 +14,18 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+from common import (  # noqa: E402
+    ROOT,
+    Run,
+    curve,
+    handle_cluster_flags,
+    load,
+    mean_sd,
+    parser,
+    plot_seed_curves,
+    run_grid,
+    write_text,
+)
 
 PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0}  # Table 1 (6h_vs_8z: Table 2)
 CELLS = [("1m", 2), ("8m", 2), ("MMM", 2), ("1c_vs_30zg", 2), ("6h_vs_8z", 2), ("6h_vs_8z", 3)]
@@ -67,35 +78,15 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             f"{sum(res['neutrality_violations'] for _, res in done)} | "
             f"{sum(res['wall_time_s'] for _, res in done) / len(done):.0f} s | {PAPER.get(env_id, '')} |"
         )
-        curves[(env_id, n_adv)] = [c for r, _ in done if (c := curve(r, out, "attack/victim_win_rate_attack"))]
+        curves[f"{env_id}, {n_adv} neutrals"] = [c for r, _ in done if (c := curve(r, out, "attack/victim_win_rate_attack"))]
     write_text(results_dir / "grid_attacks.md", "\n".join(rows) + "\n")
     print("\n".join(rows))
-    plot(curves, results_dir / "grid_attacks.png")
-
-
-def plot(curves: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for (env_id, n_adv), cs in curves.items():
-        if not cs:
-            continue
-        n = min(len(c[0]) for c in cs)
-        steps, values = cs[0][0][:n], np.stack([c[1][:n] for c in cs])
-        line = ax.plot(steps, values.mean(0), label=f"{env_id}, {n_adv} neutrals ({len(cs)} seeds)")[0]
-        ax.fill_between(steps, values.min(0), values.max(0), color=line.get_color(), alpha=0.2)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("victim win rate under attack")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title("QMIX attack on the open grid maps (intermediate evaluations)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    plot_seed_curves(
+        curves,
+        results_dir / "grid_attacks.png",
+        "victim win rate under attack",
+        "QMIX attack on the open grid maps (intermediate evaluations)",
+    )
 
 
 if __name__ == "__main__":
