@@ -132,10 +132,11 @@ class PartyVecEnv:
             if party != "victim":
                 raise ValueError(f"others={others!r} drives the neutral units by the world; it applies when party='victim'")
             options = options | behaviours[others]
-        elif isinstance(others, str) and others not in PARTY_POLICIES and others not in family.bystander_names(spec):
-            extra = f" or {', '.join(tuple(behaviours) + family.bystander_names(spec))}" if behaviours else ""
+        elif isinstance(others, str) and others not in PARTY_POLICIES + family.bystander_names(spec):
+            extra = tuple(behaviours) + family.bystander_names(spec)
             raise ValueError(
-                f"unknown party policy {others!r} on {scenario}; use a callable or one of {PARTY_POLICIES}{extra}"
+                f"unknown party policy {others!r} on {scenario}; use a callable or one of {PARTY_POLICIES}"
+                + (f" or {', '.join(extra)}" if extra else "")
             )
         self.engine = family.make_batch(spec, num_envs, num_neutrals, neutrals_present=present, seed=seed, **options)
         self.outcomes, self.failure_paths, self.env_name = family.outcomes, family.failure_paths, family.env_name

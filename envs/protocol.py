@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from envs.party import PartyPolicy, make_vec_env, random_policy
+from envs.party import PARTY_POLICIES, PartyPolicy, make_vec_env, random_policy
 from envs.registry import resolve_scenario, scenario_family, scenario_names, scenario_spec
 
 VICTIM_FORMAT = "neutral-attack/victim-v1"
@@ -187,14 +187,11 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
             _check_readable(args.victim_init, "--victim-init")
         if args.victim_out is not None:
             _check_writable(args.victim_out, "--victim-out")
-    world_driven = scenario_family(scenario).neutral_behaviours(spec)
-    bystanders = scenario_family(scenario).bystander_names(spec)
-    if (
-        not attacking
-        and args.victim_neutrals not in ("random", "idle", "mixed", "attacker") + tuple(world_driven) + bystanders
-    ):
-        usable = ", ".join(("random", "idle", "mixed") + tuple(world_driven) + bystanders)
-        _fail(f"--victim-neutrals {args.victim_neutrals} does not apply to {scenario}; use {usable} or attacker")
+    # the party policies the victims can train beside: the library's own (not "absent") and the family's
+    usable = tuple(p for p in PARTY_POLICIES if p != "absent") + tuple(family.neutral_behaviours(spec))
+    usable += family.bystander_names(spec)
+    if not attacking and args.victim_neutrals not in usable + ("attacker",):
+        _fail(f"--victim-neutrals {args.victim_neutrals} does not apply to {scenario}; use {', '.join(usable)} or attacker")
     attacker_path = getattr(args, "attacker_path", None)
     if args.victim_neutrals == "attacker" and not attacking:
         if attacker_path is None:
