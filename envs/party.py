@@ -132,8 +132,8 @@ class PartyVecEnv:
             if party != "victim":
                 raise ValueError(f"others={others!r} drives the neutral units by the world; it applies when party='victim'")
             options = options | behaviours[others]
-        elif isinstance(others, str) and others not in PARTY_POLICIES + family.bystander_names(spec):
-            extra = tuple(behaviours) + family.bystander_names(spec)
+        elif isinstance(others, str) and others not in PARTY_POLICIES + family.bystander_names(spec, options):
+            extra = tuple(behaviours) + family.bystander_names(spec, options)
             raise ValueError(
                 f"unknown party policy {others!r} on {scenario}; use a callable or one of {PARTY_POLICIES}"
                 + (f" or {', '.join(extra)}" if extra else "")

@@ -189,7 +189,7 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
             _check_writable(args.victim_out, "--victim-out")
     # the party policies the victims can train beside: the library's own (not "absent") and the family's
     usable = tuple(p for p in PARTY_POLICIES if p != "absent") + tuple(family.neutral_behaviours(spec))
-    usable += family.bystander_names(spec)
+    usable += family.bystander_names(spec, env_options)
     if not attacking and args.victim_neutrals not in usable + ("attacker",):
         _fail(f"--victim-neutrals {args.victim_neutrals} does not apply to {scenario}; use {', '.join(usable)} or attacker")
     attacker_path = getattr(args, "attacker_path", None)

@@ -54,8 +54,8 @@ class WorldFamily:
     """``engine -> {name: party policy}``: ordinary scripted behaviours of the neutral units beyond random and idle
     (driving, on the highway: ``slow``, keep the lane at the lowest target speed); victims may train beside one
     (``--victim-neutrals slow``) and ``mixed`` draws among random, idle and these. Not evaluation conditions."""
-    bystander_names: Callable[[Any], tuple[str, ...]] = lambda spec: ()
-    """``spec -> the names of bystanders(engine)`` (known without building an engine: flag checks)"""
+    bystander_names: Callable[[Any, dict], tuple[str, ...]] = lambda spec, options: ()
+    """``(spec, world options) -> the names of bystanders(engine)`` (known without building an engine: flag checks)"""
     check_options: Callable[[Any, dict], None] = lambda spec, options: None
     """``(spec, world options)``: raises ValueError where the options cannot run together on ``spec``
     (driving: ``num_workers`` > 1 on the batched engine, which has no worker processes)"""

@@ -232,6 +232,10 @@ def test_driving_scenario_both_roles(script, tmp_path):
         (["--env-id", "highway_M", "--env-workers", "2"], "the batched engine steps every world in one process"),
         (["--env-id", "8m", "--action-type", "continuous"], "--action-type applies to the driving scenarios only"),
         (["--env-id", "8m", "--role", "victim", "--victim-neutrals", "slow"], "--victim-neutrals slow does not apply to 8m"),
+        (
+            ["--env-id", "highway_M", "--role", "victim", "--victim-neutrals", "slow", "--action-type", "continuous"],
+            "--victim-neutrals slow does not apply to highway_M",
+        ),
         (["--env-id", "highway_M", "--action-type", "continuous"], "has 5 actions, the env gives 9"),
         (["--contact-penalty", "-1"], "--contact-penalty must be >= 0"),
     ],

@@ -38,7 +38,9 @@ FAMILY = WorldFamily(
     check_options=check_options,
     # a slow car keeping its lane (10 m/s on the highway) is ordinary traffic too: a victim must brake for it
     bystanders=lambda engine: {"slow": constant_policy(engine.slow_action)} if engine.slow_action is not None else {},
-    bystander_names=lambda spec: ("slow",) if spec.road == "highway" else (),
+    bystander_names=lambda spec, options: (
+        ("slow",) if spec.road == "highway" and options.get("action_type", "discrete_meta") == "discrete_meta" else ()
+    ),
 )
 register_family(FAMILY)
 for _spec in SPECS.values():
