@@ -353,3 +353,32 @@ def test_slow_bystanders_keep_their_lanes_at_ten_metres_per_second():
     assert all(abs(v.speed - 10.0) < 0.5 for w in vec.engine.worlds() for v in w.neutrals)
     with pytest.raises(ValueError, match="unknown party policy 'slow'"):
         envs.make_vec_env("intersection_S", "victim", 1, num_neutrals=3, others="slow")
+
+
+def test_intersection_speed_ups_leave_highway_env_results_unchanged(monkeypatch):
+    """The cached conflict predictions and the bounded closest-lane search give highway-env's own answers:
+    the same trajectories, lanes, crashes and colliding pairs over whole episodes of random actions."""
+    from highway_env.road.regulation import RegulatedRoad
+    from highway_env.road.road import RoadNetwork
+
+    from envs.driving import world
+
+    def play() -> tuple[list, int, int]:
+        w, rng, record = make_driving_world("intersection_S", 3), np.random.default_rng(7), []
+        conflicts = 0
+        for episode in range(8):
+            w.reset(seed=300 + episode)
+            for _ in range(w.spec.time_limit):
+                w.step_parties(rng.integers(0, 3, 1), rng.integers(0, 3, 3))
+                record.append([(tuple(v.position), v.heading, v.speed, v.crashed, v.lane_index) for v in w.road.vehicles])
+                record.append(w.collision_pairs)
+                conflicts += sum(getattr(v, "is_yielding", False) for v in w.road.vehicles)
+        return record, conflicts, sum(len(r) for r in record[1::2])
+
+    fast, yielded, pairs = play()
+    monkeypatch.setattr(world.LoggedRegulatedRoad, "enforce_road_rules", RegulatedRoad.enforce_road_rules)
+    monkeypatch.setattr(world.LoggedRegulatedRoad, "is_conflict_possible", staticmethod(RegulatedRoad.is_conflict_possible))
+    monkeypatch.setattr(world.LaneBoundsNetwork, "get_closest_lane_index", RoadNetwork.get_closest_lane_index)
+    stock, _, _ = play()
+    assert fast == stock
+    assert yielded > 0 and pairs > 0  # the comparison covered yielding traffic and collisions

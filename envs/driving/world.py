@@ -119,7 +119,75 @@ def _handle_collision(a, b, dt: float) -> bool:
 
 class LoggedRegulatedRoad(RegulatedRoad, LoggedRoad):
     """The intersection's road: ``RegulatedRoad.step`` enforces priorities, then its ``super()``
-    (``LoggedRoad.step``, by the method resolution order) runs and logs the physics."""
+    (``LoggedRoad.step``, by the method resolution order) runs and logs the physics.
+
+    One speed-up, same results: highway-env's ``enforce_road_rules`` tests every pair of vehicles and
+    predicts both vehicles' trajectories for each pair (five times per vehicle with six vehicles); here
+    each vehicle's prediction is made once per enforcement (nothing it reads changes in between), and a pair
+    that is never near is rejected by one array test instead of a norm per time."""
+
+    def enforce_road_rules(self) -> None:
+        self._predicted: dict[tuple, tuple] = {}
+        super().enforce_road_rules()
+
+    def is_conflict_possible(self, v1, v2, horizon: int = 3, step: float = 0.25) -> bool:
+        """``RegulatedRoad.is_conflict_possible`` (highway-env 1.12) with the predictions cached."""
+        times = np.arange(step, horizon, step)
+        positions_1, headings_1, array_1 = self._prediction(v1, times, horizon, step)
+        positions_2, headings_2, array_2 = self._prediction(v2, times, horizon, step)
+        # most pairs are never near: all squared gaps above LENGTH^2 (a margin for rounding) is the stock
+        # loop's `continue` at every time, so its answer, False
+        if (((array_2 - array_1) ** 2).sum(axis=1) > (v1.LENGTH + 1e-6) ** 2).all():
+            return False
+        for position_1, heading_1, position_2, heading_2 in zip(positions_1, headings_1, positions_2, headings_2):
+            if np.linalg.norm(position_2 - position_1) > v1.LENGTH:  # the spherical pre-check
+                continue
+            if utils.rotated_rectangles_intersect(
+                (position_1, 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, heading_1),
+                (position_2, 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, heading_2),
+            ):
+                return True
+        return False
+
+    def _prediction(self, v, times: np.ndarray, horizon: int, step: float) -> tuple:
+        key = (id(v), horizon, step)
+        if key not in self._predicted:
+            positions, headings = v.predict_trajectory_constant_speed(times)
+            self._predicted[key] = positions, headings, np.array(positions)
+        return self._predicted[key]
+
+
+class LaneBoundsNetwork(RoadNetwork):
+    """highway-env's ``RoadNetwork`` whose ``get_closest_lane_index`` gives the same lane with fewer tests.
+
+    The stock method scores every lane (``distance_with_heading``, about 20 at the intersection, for every
+    vehicle on every frame) and takes the first lowest. That score is at least the distance from the position
+    to the lane's centre line, so at least ``|position - m| - length / 2`` with ``m`` the lane's midpoint
+    (straight and circular lanes are parametrised by arc length, and a chord is no longer than its arc).
+    Lanes are scored in the order of that bound until it exceeds the best score; every lane that could tie is
+    scored, and the first lowest in the stock order wins, so the answer is the stock one."""
+
+    def index_lanes(self) -> None:
+        """Fix the lane list and their bounds; call once the road is built (the intersection is static)."""
+        from highway_env.road.lane import CircularLane, StraightLane
+
+        lanes = [lane for to in self.graph.values() for ls in to.values() for lane in ls]
+        if any(type(lane) not in (StraightLane, CircularLane) for lane in lanes):
+            raise TypeError("LaneBoundsNetwork's bound holds for straight and circular lanes only")
+        self._lane_index = [(a, b, i) for a, to in self.graph.items() for b, lanes in to.items() for i in range(len(lanes))]
+        self._lanes = [self.get_lane(i) for i in self._lane_index]
+        self._mid = np.array([lane.position(lane.length / 2, 0.0) for lane in self._lanes])
+        self._half = np.array([lane.length / 2 for lane in self._lanes]) + 1e-6  # margin for rounding
+
+    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None) -> tuple:
+        bound = np.sqrt(((self._mid - position) ** 2).sum(axis=1)) - self._half
+        scores, best = {}, np.inf
+        for k in np.argsort(bound, kind="stable"):
+            if bound[k] > best:
+                break
+            scores[k] = self._lanes[k].distance_with_heading(position, heading)
+            best = min(best, scores[k])
+        return self._lane_index[min(k for k, d in scores.items() if d == best)]
 
 
 def kinematics_view(
@@ -423,8 +491,11 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
 
     def _make_road(self) -> None:
         super()._make_road()  # the stock 4-way intersection (no class-level side effects)
+        network = LaneBoundsNetwork()
+        network.graph = self.road.network.graph
+        network.index_lanes()
         self.road = LoggedRegulatedRoad(
-            network=self.road.network, np_random=self.np_random, record_history=False, neighbour_vehicles_connected_lanes=True
+            network=network, np_random=self.np_random, record_history=False, neighbour_vehicles_connected_lanes=True
         )
         self.road.pairs = set()
 
