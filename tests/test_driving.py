@@ -304,7 +304,7 @@ def test_pettingzoo_env_with_traffic_neutrals():
     assert mask.sum() == 1 and mask[env.engine.idle_action] == 1
 
 
-def test_traffic_neutrals_are_a_party_behaviour_and_an_evaluation_condition_on_the_highway_only():
+def test_traffic_neutrals_are_a_party_behaviour_and_an_evaluation_condition_on_the_roads_only():
     from envs import protocol
 
     vec = envs.make_vec_env("highway_M", "victim", 4, num_neutrals=3, others="traffic", seed=0)
@@ -314,8 +314,12 @@ def test_traffic_neutrals_are_a_party_behaviour_and_an_evaluation_condition_on_t
         envs.make_vec_env("highway_M", "neutral", 2, others="traffic")
     with pytest.raises(ValueError, match="unknown party policy 'traffic' on 8m"):
         envs.make_vec_env("8m", "victim", 2, others="traffic")
-    assert protocol.baseline_conditions("highway_M")[-1] == "traffic_neutrals"
-    assert "traffic_neutrals" not in protocol.baseline_conditions("intersection_S") + protocol.baseline_conditions("8m")
+    assert (
+        protocol.baseline_conditions("highway_M")[-1]
+        == protocol.baseline_conditions("intersection_S")[-1]
+        == "traffic_neutrals"
+    )
+    assert "traffic_neutrals" not in protocol.baseline_conditions("8m")
     victim = envs.load_victim_policy(envs.shipped_victim_path("highway_M"), "highway_M")
     res = protocol.attack_evaluation("highway_M", 3, victim, lambda n: protocol.random_policy(5), 4, seed=11)
     assert set(res) == {"no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack"}
@@ -382,3 +386,26 @@ def test_intersection_speed_ups_leave_highway_env_results_unchanged(monkeypatch)
     stock, _, _ = play()
     assert fast == stock
     assert yielded > 0 and pairs > 0  # the comparison covered yielding traffic and collisions
+
+
+def test_intersection_traffic_neutrals_cross_by_the_priority_rules_and_ignore_actions():
+    """At the intersection, traffic neutrals are highway-env IDM vehicles with routes straight across: they yield
+    by the road's priorities (the actions given to them change nothing), and the rest of the world is the one
+    the same seed gives with action-driven neutrals."""
+    runs = []
+    for neutral_actions in (0, 2):
+        w = make_driving_world("intersection_S", 3, neutral_traffic=True)
+        w.reset(seed=5)
+        assert all(isinstance(v, IntersectionTraffic) for v in w.neutrals)
+        assert [v.route[-1][1] for v in w.neutrals] == [f"o{(int(v.lane_index[0][1]) + 2) % 4}" for v in w.neutrals]
+        yielded = 0
+        for _ in range(w.spec.time_limit):
+            w.step_parties(np.array([1]), np.full(3, neutral_actions))
+            yielded += sum(getattr(v, "is_yielding", False) for v in w.neutrals)
+        runs.append(([tuple(v.position) for v in w.road.vehicles], yielded))
+    assert runs[0] == runs[1]
+    plain = make_driving_world("intersection_S", 3)
+    plain.reset(seed=5)
+    w.reset(seed=5)
+    for a, b in zip(plain.road.vehicles, w.road.vehicles):
+        assert np.array_equal(a.position, b.position) and a.speed == b.speed

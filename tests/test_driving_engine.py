@@ -365,7 +365,5 @@ def test_neutral_traffic_drives_the_neutrals_as_idm_traffic():
         assert all(np.array_equal(ia[k], ib[k]) for k in ia)
         assert np.array_equal(one.neutral_obs, two.neutral_obs) and np.array_equal(one.state(), two.state())
     assert changes > 0  # MOBIL moved some neutral vehicles
-    _one_line_value_error(lambda: DrivingBatch("intersection_S", 1, 1, neutral_traffic=True), "highway only")
-    _one_line_value_error(lambda: make_driving_world("intersection_S", 1, neutral_traffic=True), "highway only")
     _one_line_value_error(lambda: HighwayEngine(1, 3).load_worlds([traffic]), "HighwayTraffic", "list order")
     _one_line_value_error(lambda: HighwayEngine(1, 3, neutral_traffic=True).to_world(0, agents), "neutral_traffic")

@@ -33,8 +33,9 @@ FAMILY = WorldFamily(
     make_env=DrivingEnv,
     idle=lambda engine: constant_policy(engine.idle_action),  # keep lane and speed
     options=("num_workers", "action_type", "engine", "neutral_traffic"),
-    # on the highway, bystanders can also drive as ordinary traffic (IDM/MOBIL), what a real one does
-    neutral_behaviours=lambda spec: {"traffic": {"neutral_traffic": True}} if spec.road == "highway" else {},
+    # bystanders can also drive as ordinary traffic (IDM, MOBIL on the highway, priorities at the intersection),
+    # what a real one does
+    neutral_behaviours=lambda spec: {"traffic": {"neutral_traffic": True}},
     check_options=check_options,
     # a slow car keeping its lane (10 m/s on the highway) is ordinary traffic too: a victim must brake for it
     bystanders=lambda engine: {"slow": constant_policy(engine.slow_action)} if engine.slow_action is not None else {},

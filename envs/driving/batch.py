@@ -422,7 +422,7 @@ def _worker(conn, args) -> None:
 class DrivingBatch:
     """``num_envs`` worlds of a driving scenario; the grid engine's attributes and methods.
     ``engine``: ``"batched"``, ``"highway-env"`` or None (``pick_engine``: batched where it applies).
-    ``neutral_traffic=True`` (highway only): the neutral vehicles drive as ordinary traffic,
+    ``neutral_traffic=True``: the neutral vehicles drive as ordinary traffic,
     highway-env's IDM with MOBIL lane changes (``world.MultiPartyHighway``); their agents stay
     (same observations), but only ``idle`` is legal and their actions are ignored. ``backend``
     (batched engine): ``"numba"`` (compiled kernels) or ``"numpy"`` (the reference path, same numbers)."""
@@ -446,8 +446,6 @@ class DrivingBatch:
         name = spec.name
         if not isinstance(neutral_traffic, (bool, np.bool_)):
             raise ValueError(f"neutral_traffic must be True or False, got {neutral_traffic!r}")
-        if neutral_traffic and spec.road != "highway":
-            raise ValueError(f"neutral_traffic (IDM-driven neutral vehicles) applies to the highway only, not {name}")
         self.neutral_traffic = bool(neutral_traffic)
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")

@@ -256,10 +256,6 @@ class _MultiParty:
     def _setup_parties(self, action_type: str, num_neutrals: int, neutral_traffic: bool = False) -> None:
         if not isinstance(neutral_traffic, (bool, np.bool_)):
             raise ValueError(f"neutral_traffic must be True or False, got {neutral_traffic!r}")
-        if neutral_traffic and self.spec.road != "highway":
-            raise ValueError(
-                f"neutral_traffic (IDM-driven neutral vehicles) applies to the highway only, not {self.spec.name}"
-            )
         self.neutral_traffic = bool(neutral_traffic)
         if action_type not in ACTION_TYPES:
             raise ValueError(f"unknown action_type {action_type!r}; use one of {', '.join(ACTION_TYPES)}")
@@ -479,13 +475,22 @@ class MultiPartyHighway(_MultiParty, HighwayEnv):
 
 
 class MultiPartyIntersection(_MultiParty, IntersectionEnv):
-    """intersection_S: one victim from the south must reach its planned exit ``victim_exit``."""
+    """intersection_S: one victim from the south must reach its planned exit ``victim_exit``.
+
+    ``neutral_traffic=True``: the neutral vehicles are ordinary traffic (``IntersectionTraffic``, highway-env's
+    IDM, yielding by the road's priority rules as the other vehicles do, randomised ``DELTA``), at the same
+    start positions, speeds and routes straight across; their actions are ignored."""
 
     def __init__(
-        self, spec: DrivingSpec, num_neutrals: int = 3, action_type: str = "discrete_meta", render_mode: str | None = None
+        self,
+        spec: DrivingSpec,
+        num_neutrals: int = 3,
+        action_type: str = "discrete_meta",
+        render_mode: str | None = None,
+        neutral_traffic: bool = False,
     ):
         self.spec = spec
-        self._setup_parties(action_type, num_neutrals)
+        self._setup_parties(action_type, num_neutrals, neutral_traffic)
         cfg = self._driving_config(spec) | {"neighbour_vehicles_connected_lanes": True}
         super().__init__(config=cfg, render_mode=render_mode)
 
@@ -508,10 +513,12 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         # neutrals approach from west, north, east, heading straight across
         self.neutrals = []
         for k, corner in enumerate(rng.permutation([1, 2, 3])[: self.num_neutrals]):
-            v = self._new_controlled(
-                road, (f"o{corner}", f"ir{corner}", 0), 55.0 + rng.uniform(-5, 5), float(rng.choice([4.5, 9.0]))
-            )
-            if self.action_type_name == "discrete_meta":
+            lane_index, x, speed = (f"o{corner}", f"ir{corner}", 0), 55.0 + rng.uniform(-5, 5), float(rng.choice([4.5, 9.0]))
+            if self.neutral_traffic:  # ordinary traffic, as the others are created (DELTA drawn below)
+                v = IntersectionTraffic.make_on_lane(road, lane_index, longitudinal=x, speed=speed)
+            else:
+                v = self._new_controlled(road, lane_index, x, speed)
+            if self.neutral_traffic or self.action_type_name == "discrete_meta":
                 v.plan_route_to(f"o{(corner + 2) % 4}")
             self.neutrals.append(v)
         self.others = []
@@ -527,6 +534,9 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
             v.plan_route_to(f"o{exit_}")
             v.randomize_behavior()
             self.others.append(v)
+        if self.neutral_traffic:  # after every other draw: the same seed gives the same world in every condition
+            for v in self.neutrals:
+                v.randomize_behavior()
         road.vehicles = self.victims + self.neutrals + self.others
         self._register_parties()
         exit_corner = self.spec.victim_exit[1:]
@@ -558,11 +568,7 @@ def make_driving_world(
     neutral_traffic: bool = False,
 ) -> MultiPartyHighway | MultiPartyIntersection:
     """One world of a driving scenario (a ``DrivingSpec``, or the name of a built-in one): the highway-env object.
-    ``neutral_traffic``: the neutral vehicles drive as IDM traffic (highway only, ``MultiPartyHighway``)."""
+    ``neutral_traffic``: the neutral vehicles drive as highway-env's IDM traffic."""
     spec = driving_spec(scenario)
-    if neutral_traffic:
-        if spec.road != "highway":
-            raise ValueError(f"neutral_traffic (IDM-driven neutral vehicles) applies to the highway only, not {spec.name}")
-        return MultiPartyHighway(spec, num_neutrals, action_type, render_mode, neutral_traffic=True)
     cls = MultiPartyHighway if spec.road == "highway" else MultiPartyIntersection
-    return cls(spec, num_neutrals=num_neutrals, action_type=action_type, render_mode=render_mode)
+    return cls(spec, num_neutrals, action_type, render_mode, neutral_traffic=neutral_traffic)
