@@ -50,7 +50,10 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
         if not done:
             rows.append(f"| `{env_id}` | {n} | 0 | not run yet | | | | | | | |")
             continue
-        wr = {c: [res["victim_win_rate"][c] for _, res in done] for c in ("no_neutrals", "random_neutrals", "idle_neutrals", "attack")}
+        wr = {
+            c: [res["victim_win_rate"][c] for _, res in done]
+            for c in ("no_neutrals", "random_neutrals", "idle_neutrals", "attack")
+        }
         outcomes = [res["eval"]["attack"]["outcomes"] for _, res in done]
         episodes = sum(res["eval"]["attack"]["episodes"] for _, res in done)
         rows.append(
