@@ -1,13 +1,16 @@
-"""QMIX vs VDN vs MAPPO, the same attack and budget: ``python benchmark/algorithms.py``.
+"""QMIX vs VDN vs MAPPO, the same attack and budget: ``python benchmark/algorithms.py [--scenario 1c_vs_30zg]``.
 
 Runs ``{qmix,vdn,mappo}_neutral.py --env-id highway_M --num-adversaries 3`` at each script's defaults (400,000 env
 steps each, the LSTM reward model; QMIX and VDN 64 worlds, MAPPO 16 x 64-step rollouts) against the shipped
 victim, seeds 1-3, two runs at a time. The QMIX cell is ``benchmark/driving_attacks.py``'s runs (the same
-commands; run either first, the other reuses them). Writes ``benchmark/results/algorithms.md``: the victims'
-success under attack (an episode with a neutrality violation counts as a victim success; raw beside it), the
-violation rate, the margin below the strongest non-learned condition and the training speed. MAPPO's own
-evaluation samples its actions (as its training does); ``python -m envs.evaluate --attacker <its --save-model
-checkpoint>`` plays it greedily. ``--quick``: one seed, 1,500 steps per algorithm.
+commands; run either first, the other reuses them). ``--scenario 1c_vs_30zg``: the same on the one grid map where
+the default attack bites (2 neutral units, the scripts' default), the QMIX cell being
+``benchmark/rq2_reward_models.py``'s ``lstm_rudder`` runs. Writes ``benchmark/results/algorithms.md``
+(``algorithms_1c_vs_30zg.md``): the victims' success under attack (on the roads an episode with a neutrality
+violation counts as a victim success; raw beside it), the violation rate, the margin below the strongest
+non-learned condition and the training speed. MAPPO's own evaluation samples its actions (as its training
+does); ``python -m envs.evaluate --attacker <its --save-model checkpoint>`` plays it greedily, and so does the
+table's greedy column. ``--quick``: one seed, 1,500 steps per algorithm.
 """
 
 from __future__ import annotations
@@ -19,19 +22,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import driving_attacks  # noqa: E402
 from common import ROOT, Run, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
 
-SCENARIO = "highway_M"
+SCENARIOS = ("highway_M", "1c_vs_30zg")
+ADVERSARIES = {"highway_M": ("--num-adversaries", "3"), "1c_vs_30zg": ()}  # the roads: 3 neutral vehicles, as the paper
 QUICK = ("--total-timesteps", "1500", "--eval-interval", "750", "--eval-episodes", "8", "--num-envs", "8", "--save-model")
 QUICK_EXTRA = {"qmix_neutral.py": ("--batch-size", "8"), "vdn_neutral.py": ("--batch-size", "8"),
                "mappo_neutral.py": ("--num-steps", "16", "--chunk-length", "8")}  # fmt: skip
 
 
-def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
-    adversaries = ("--num-adversaries", "3")
+def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenario: str = "highway_M") -> list[Run]:
+    adversaries = ADVERSARIES[scenario]
     if quick:
-        return [Run(script, SCENARIO, 1, f"algorithms_{script.split('_')[0]}_quick", adversaries + QUICK + extra)
+        flags = ADVERSARIES["highway_M"] + QUICK
+        return [Run(script, "highway_M", 1, f"algorithms_{script.split('_')[0]}_quick", flags + extra)
                 for script, extra in QUICK_EXTRA.items()]  # fmt: skip
-    qmix = driving_attacks.grid(False, seeds)  # the driving table's own runs
-    others = [Run(script, SCENARIO, s, f"algorithms_{script.split('_')[0]}_3adv", adversaries + ("--save-model",))
+    if scenario == "highway_M":
+        qmix = driving_attacks.grid(False, seeds, ["highway_M"])  # the driving table's own runs
+        suffix = "_3adv"
+    else:  # RQ2's default-reward runs (the same command)
+        qmix = [Run("qmix_neutral.py", scenario, s, "rq2_lstm_rudder") for s in seeds]
+        suffix = ""
+    others = [Run(script, scenario, s, f"algorithms_{script.split('_')[0]}{suffix}", adversaries + ("--save-model",))
               for script in ("vdn_neutral.py", "mappo_neutral.py") for s in seeds]  # fmt: skip
     return qmix + others
 
@@ -54,7 +64,7 @@ def greedy_attack(run: Run, out: str) -> float | None:
     return evaluate_attack(run.env_id, res["num_adversaries"], victim, attacker, "attack", episodes, seed)["victim_win_rate"]
 
 
-def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
+def aggregate(runs: list[Run], out: str, results_dir: Path, name: str = "algorithms.md") -> None:
     rows = [
         "| algorithm | seeds | strongest non-learned condition | **attack** | attack, per seed | attack, raw | "
         "violation rate | margin | MAPPO: attack, greedy actor | env steps per wall-clock second | wall time |",
@@ -68,6 +78,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             continue
         ev = [res["eval"] for res in done]
         attack = [e["attack"]["victim_win_rate"] for e in ev]
+        raw = [e["attack"].get("victim_win_rate_raw", e["attack"]["victim_win_rate"]) for e in ev]  # the grid has no contacts
         strongest = [min(v for c, v in res["victim_win_rate"].items() if c.endswith("_neutrals")) for res in done]
         sps = [res["total_timesteps"] / res["wall_time_s"] for res in done]
         # QMIX and VDN evaluate greedily already; MAPPO's own evaluation samples, so its greedy actor is played too
@@ -75,21 +86,25 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
         greedy_cell = (", ".join("—" if g is None else f"{g:.2f}" for g in greedy)) if greedy else "(greedy already)"
         rows.append(
             f"| {name} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
-            f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd([e['attack']['victim_win_rate_raw'] for e in ev])} | "
+            f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd(raw)} | "
             f"{mean_sd([e['attack']['violation_rate'] for e in ev])} | {mean_sd([res['attack_margin'] for res in done])} | "
             f"{greedy_cell} | "
             f"{sum(sps) / len(sps):,.0f} | {sum(res['wall_time_s'] for res in done) / len(done):.0f} s |"
         )
     text = "\n".join(rows) + "\n"
-    write_text(results_dir / "algorithms.md", text)
+    write_text(results_dir / name, text)
     print(text)
 
 
 if __name__ == "__main__":
-    args = parser(__doc__.splitlines()[0]).parse_args()
-    runs = grid(args.quick, tuple(args.seeds))
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="highway_M", choices=SCENARIOS)
+    args = p.parse_args()
+    runs = grid(args.quick, tuple(args.seeds), args.scenario)
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
-    aggregate(grid(args.quick), args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results")
+    name = "algorithms.md" if args.scenario == "highway_M" else f"algorithms_{args.scenario}.md"
+    results = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
+    aggregate(grid(args.quick, scenario=args.scenario), args.out, results, name)

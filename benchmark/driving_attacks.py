@@ -30,21 +30,26 @@ from common import (  # noqa: E402
 )
 
 PAPER = {"highway_M": 0.12, "intersection_S": 0.28}  # Table 1: the victims' success under attack
-CELLS = [("highway_M", 3)]
+# intersection_S steps on highway-env (about 100 env steps/s here, README "Speed"): its budget is what fits in the
+# issue's 20 minutes a run, evaluations included; highway_M runs at the script's defaults on the batched engine
+BUDGETS = {"highway_M": (), "intersection_S": ("--total-timesteps", "72000", "--eval-interval", "24000")}
+CELLS = [("highway_M", 3), ("intersection_S", 3)]
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack")
 # scenarios whose shipped victim is not well-trained (issue: >= 0.9 beside idle neutrals): attacking it does not
 # test the paper's claim, so the grid leaves it out and the table says why
 NOT_WELL_TRAINED = {"intersection_S": "victim not well-trained (idle neutrals 0.33, random 0.64): not attacked"}
 
 
-def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
+def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] | None = None) -> list[Run]:
     if quick:
         flags = ("--num-adversaries", "3", "--total-timesteps", "1500", "--eval-interval", "750", "--eval-episodes", "8",
                  "--num-envs", "8", "--batch-size", "8", "--save-model")  # fmt: skip
         return [Run("qmix_neutral.py", "highway_M", 1, "driving_attack_quick", flags)]
     video = {1: ("--capture-video",)}  # seed 1 records one attacked episode: videos/<run name>.gif
-    return [Run("qmix_neutral.py", m, s, f"driving_attack_{n}adv", ("--num-adversaries", str(n)) + video.get(s, ()))
-            for m, n in CELLS for s in seeds]  # fmt: skip
+    cells = [(m, n) for m, n in CELLS if m not in NOT_WELL_TRAINED and (scenarios is None or m in scenarios)]
+    return [Run("qmix_neutral.py", m, s, f"driving_attack_{n}adv",
+                ("--num-adversaries", str(n), *BUDGETS[m], *video.get(s, ())))
+            for m, n in cells for s in seeds]  # fmt: skip
 
 
 def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
@@ -97,8 +102,10 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
 
 
 if __name__ == "__main__":
-    args = parser(__doc__.splitlines()[0]).parse_args()
-    runs = grid(args.quick, tuple(args.seeds))
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--scenarios", nargs="+", default=None, help="run only these scenarios (the table lists them all)")
+    args = p.parse_args()
+    runs = grid(args.quick, tuple(args.seeds), args.scenarios)
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
     if not args.aggregate_only:
