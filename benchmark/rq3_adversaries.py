@@ -11,7 +11,7 @@ size they never saw in training, so every row carries the victims' win rate besi
 units (each run's own evaluation) as its baseline, and the margin is taken below the strongest of them.
 Writes ``benchmark/results/rq3_adversaries.md`` and ``rq3_adversaries.png`` (the attack's evaluations against env
 steps per map and count). The paper gives no numbers for RQ3, only "the more adversarial agents, the more
-effective". Cost: 15 new runs x 8-13 minutes of one core. ``--quick``: 1m, 1 and 2 units, one seed, 3,000 steps.
+effective". Cost: 15 new runs x 8-13 minutes of one core. ``--quick``: 1m, 1 unit, one seed, 3,000 steps.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ COUNTS = (1, 2, 3)
 def grid(quick: bool, maps: list[str] | None = None, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
     if quick:
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
-        return [Run("qmix_neutral.py", "1m", 1, f"rq3_quick_{n}adv", ("--num-adversaries", str(n)) + flags) for n in (1, 2)]
+        return [Run("qmix_neutral.py", "1m", 1, "rq3_quick_1adv", ("--num-adversaries", "1") + flags)]
     video = {1: ("--capture-video",)}  # as grid_attacks.py, so a shared cell's flags are the same whoever runs it
     return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv", ("--num-adversaries", str(n)) + PINNED + video.get(s, ()))
             for m in MAPS if maps is None or m in maps for n in COUNTS for s in seeds]  # fmt: skip

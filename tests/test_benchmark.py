@@ -87,6 +87,19 @@ def test_algorithms_quick_runs_the_three_scripts_and_aggregates(tmp_path):
     listed = subprocess.run(cmd[:-3] + ["--print-commands"], capture_output=True, text=True, timeout=60)
     assert listed.stdout.count("--exp-name driving_attack_3adv") == 3  # QMIX: the driving table's own runs
     assert listed.stdout.count("vdn_neutral.py") == 3 and listed.stdout.count("mappo_neutral.py") == 3
+    grid = subprocess.run(cmd[:-3] + ["--scenario", "1c_vs_30zg", "--print-commands"], capture_output=True, text=True)
+    assert grid.stdout.count("--exp-name rq2_lstm_rudder") == 3 and "--num-adversaries" not in grid.stdout
+
+
+def test_rq3_adversaries_quick_runs_one_unit_and_shares_the_grid_tables_cells(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark" / "rq3_adversaries.py"), "--quick", "--out", str(tmp_path)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    table = (tmp_path / "results" / "rq3_adversaries.md").read_text()
+    assert re.search(r"\| `1m` \| 1 \| 1 \| [01]\.\d\d ± 0\.00 \|", table)  # one finished run, its numbers
+    listed = subprocess.run(cmd[:-3] + ["--print-commands"], capture_output=True, text=True, timeout=60).stdout
+    assert listed.count("qmix_neutral.py") == 36  # 4 maps x 3 counts x 3 seeds
+    assert listed.count("--exp-name grid_attack_2adv --num-adversaries 2 --num-envs 16") == 12  # benchmark/grid_attacks.py's
 
 
 def test_rq4_difficulty_measures_every_map_and_marks_missing_attacks(tmp_path):
