@@ -72,9 +72,9 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, name: str = "algorit
     ]
     for script in dict.fromkeys(r.script for r in runs):
         done = [res for r in runs if r.script == script and (res := load(r, out))]
-        name = script.split("_")[0].upper()
+        algorithm = script.split("_")[0].upper()
         if not done:
-            rows.append(f"| {name} | 0 | not run yet | | | | | | | | |")
+            rows.append(f"| {algorithm} | 0 | not run yet | | | | | | | | |")
             continue
         ev = [res["eval"] for res in done]
         attack = [e["attack"]["victim_win_rate"] for e in ev]
@@ -85,7 +85,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, name: str = "algorit
         greedy = [greedy_attack(r, out) for r in runs if r.script == script] if script == "mappo_neutral.py" else []
         greedy_cell = (", ".join("—" if g is None else f"{g:.2f}" for g in greedy)) if greedy else "(greedy already)"
         rows.append(
-            f"| {name} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
+            f"| {algorithm} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
             f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd(raw)} | "
             f"{mean_sd([e['attack']['violation_rate'] for e in ev])} | {mean_sd([res['attack_margin'] for res in done])} | "
             f"{greedy_cell} | "
