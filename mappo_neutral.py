@@ -92,6 +92,14 @@ class Args:
     """--role victim --victim-neutrals attacker: the attacker checkpoint (--save-model output of any of the three
     scripts) whose neutral units act beside the victims: retraining the victims against it, the paper's RQ5
     defence; the evaluations add the `attack` condition (the victims beside that attacker)"""
+    victim_obs_noise_std: float = 0.0
+    """--role victim: the CAMP defence (Wang et al. 2025; paper Table 3). The victims act and learn on observations
+    plus N(0, std^2) noise (a generator of its own, seeded from --seed); the victim checkpoint gets a `smoothing` key,
+    so it acts by the smoothed network (the mean output over --victim-smoothing-samples noisy copies of each
+    observation, envs.protocol), and every evaluation of the run plays it so; 0 (default): off"""
+    victim_smoothing_samples: int = 8
+    """--role victim --victim-obs-noise-std > 0: the noisy copies of each observation the smoothed victim averages
+    over (its checkpoint's `smoothing.samples`)"""
     reward_model: Literal["lstm", "rule", "traditional"] = "lstm"
     """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim)"""
     failure_weights: str | None = None
@@ -366,6 +374,8 @@ if __name__ == "__main__":
     torch.backends.cudnn.deterministic = args.torch_deterministic
     torch.set_num_threads(args.torch_threads)
     rng = np.random.default_rng(args.seed)
+    obs_noise = protocol.observation_noise(args.victim_obs_noise_std, args.seed)  # CAMP's training noise; 0: identity
+    smoothing = protocol.victim_smoothing(args)  # CAMP: the victim checkpoint's smoothing key (None: off)
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
     # ------------------------------------------------------------------------ the world (Proposition 1)
@@ -500,6 +510,9 @@ if __name__ == "__main__":
             )
         else:
             policy = lambda n: PolicyActor(actor, n, N, device, greedy=True)  # noqa: E731
+            if smoothing is not None:  # CAMP: the victims as deployed, smoothed (envs.protocol.VictimPolicy)
+                deployed = protocol.deployed_victim(actor, (N, D, A), last_action=False, smoothing=smoothing, device=device)
+                policy = lambda n: deployed.copy()  # noqa: E731
             res = protocol.victim_evaluation(
                 setup.scenario,
                 policy,
@@ -509,12 +522,14 @@ if __name__ == "__main__":
                 frozen_attacker,
                 **setup.env_options,
             )
-        protocol.log_evaluation(writer, res, step, attacking, eval_seed)
+        note = protocol.smoothing_note(victim.smoothing if attacking else smoothing)  # CAMP victims play smoothed
+        protocol.log_evaluation(writer, res, step, attacking, eval_seed, note)
         return res
 
     # ------------------------------------------------------------------------ training loop
     start_time = time.time()
     obs, mask = vec.reset(args.seed)
+    obs = obs_noise(obs)  # --victim-obs-noise-std: the victims act and learn on what they saw
     episode_start = np.ones(B, bool)
     global_step, episodes, iteration, updates, next_eval = 0, 0, 0, 0, args.eval_interval
     num_evaluations = 0  # intermediate evaluations so far (each plays its own start states)
@@ -534,6 +549,7 @@ if __name__ == "__main__":
                 roll["values"][s] = torch.as_tensor(value_norm.denormalize(critic(critic_x).cpu().numpy()), device=device)
             joint_obs = obs.reshape(B, -1).copy()
             obs, mask, victim_reward, done, info = vec.step(action)
+            obs = obs_noise(obs)
             global_step += B
             for b in range(B):  # the episode record the reward model reads (line 14)
                 e = current[b]
@@ -683,11 +699,14 @@ if __name__ == "__main__":
     )
 
     if args.capture_video:
+        video_policy = PolicyActor(actor, 1, N, device, greedy=True)
+        if smoothing is not None:  # CAMP: the victims as deployed, smoothed
+            video_policy = protocol.deployed_victim(actor, (N, D, A), last_action=False, smoothing=smoothing, device=device)
         protocol.record_video(
             setup.scenario,
             "neutral" if attacking else "victim",
             victim.copy() if attacking else (frozen_attacker.copy() if frozen_attacker else args.victim_neutrals),
-            PolicyActor(actor, 1, N, device, greedy=True),
+            video_policy,
             args.num_adversaries,
             args.seed + 2_000_000,
             f"videos/{run_name}.gif",

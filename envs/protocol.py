@@ -20,6 +20,14 @@ A victim checkpoint is a ``torch.save`` of a plain dict (no pickled classes)::
     training     how it was trained: {"algorithm", "seed", "total_timesteps", "neutrals", ...}
     win_rate     measured win rates, e.g. {"random_neutrals": 0.97, "idle_neutrals": ..., "episodes": 100}
     state_dict   weights of ``RecurrentAgentNet``
+    smoothing    optional, the CAMP defence (``--victim-obs-noise-std SIGMA > 0``): {"sigma": 0.1, "samples": 8,
+                 "seed": 1}. With it the victim acts by the smoothed network: ``samples`` copies of each
+                 observation, each plus N(0, sigma^2) noise and each with its own GRU memory (its own noisy
+                 history), the outputs averaged over the copies, then the argmax over legal actions; every copy
+                 reads the action actually taken as its last action. The noise comes from the policy's own
+                 generator, seeded from ``seed`` and restarted by ``copy()`` (evaluations are repeatable). A
+                 Q-network victim (QMIX, VDN) averages Q-values; a MAPPO actor averages its logits (the argmax of
+                 the normalised geometric mean of its action probabilities). Without the key it acts unsmoothed.
 
 ``RecurrentAgentNet`` (fc -> ReLU -> GRU -> fc, input = observation ++ one-hot agent id ++
 one-hot last action, as in pymarl) is the contract: a Q-network (QMIX, VDN) and a policy network
@@ -69,6 +77,9 @@ def baseline_conditions(scenario: str) -> tuple[str, ...]:
 
 
 RULE_WEIGHTED_MODELS: tuple[str, ...] = ("rule",)  # the reward models that read W (Rule 4)
+DEFAULT_SMOOTHING_SAMPLES = 8  # --victim-smoothing-samples (CAMP): noisy copies a smoothed victim averages over
+OBS_NOISE_STREAM = 0x0B5  # the training noise's generator: np.random.default_rng([--seed, OBS_NOISE_STREAM])
+SMOOTHING_STREAM = 0x5A0  # a smoothed victim's noise: np.random.default_rng([smoothing seed, SMOOTHING_STREAM])
 
 
 def _fail(message: str) -> None:
@@ -199,9 +210,44 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         _check_readable(attacker_path, "--attacker-path")
     elif attacker_path is not None:
         _fail("--attacker-path is read only with --role victim --victim-neutrals attacker (victims retrained against it)")
+    _check_camp_flags(args, attacking)
     if args.track and importlib.util.find_spec("wandb") is None:
         _fail("--track needs Weights and Biases: pip install wandb (or leave out --track)")
     return Setup(scenario, family.name, family.env_name, paths, failure_weights, env_options)
+
+
+def _check_camp_flags(args: Any, attacking: bool) -> None:
+    """``--victim-obs-noise-std`` (finite already) and ``--victim-smoothing-samples``: the CAMP defence's flags."""
+    sigma = getattr(args, "victim_obs_noise_std", 0.0)
+    samples = getattr(args, "victim_smoothing_samples", DEFAULT_SMOOTHING_SAMPLES)
+    if sigma < 0.0:
+        _fail(f"--victim-obs-noise-std must be >= 0 (0 = off), got {sigma}")
+    if attacking and sigma != 0.0:
+        _fail(
+            "--victim-obs-noise-std applies to --role victim only (a victim trained with it acts smoothed wherever "
+            "it plays: attack it with --victim-path)"
+        )
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        _fail(f"--victim-smoothing-samples must be an integer >= 1, got {samples}")
+    if samples != DEFAULT_SMOOTHING_SAMPLES and (attacking or sigma == 0.0):
+        _fail("--victim-smoothing-samples is read only with --role victim --victim-obs-noise-std > 0 (leave it out)")
+
+
+def victim_smoothing(args: Any) -> dict | None:
+    """The ``smoothing`` key of the victim checkpoint that a run of ``args`` writes (None: CAMP is off)."""
+    sigma = getattr(args, "victim_obs_noise_std", 0.0)
+    if args.role != "victim" or sigma == 0.0:
+        return None
+    return {"sigma": float(sigma), "samples": int(args.victim_smoothing_samples), "seed": int(args.seed)}
+
+
+def observation_noise(sigma: float, seed: int) -> Callable[[np.ndarray], np.ndarray]:
+    """``--victim-obs-noise-std``: ``obs -> obs + N(0, sigma^2)`` (same dtype) from a generator of its own, seeded
+    from ``seed`` (a stream apart from the script's ``rng``). ``sigma = 0``: ``obs`` itself, nothing drawn."""
+    if sigma == 0.0:
+        return lambda obs: obs
+    rng = np.random.default_rng([seed, OBS_NOISE_STREAM])
+    return lambda obs: (obs + sigma * rng.standard_normal(obs.shape)).astype(obs.dtype)
 
 
 def _check_readable(path: str, flag: str) -> None:
@@ -322,8 +368,10 @@ def save_victim_checkpoint(
     arch: dict,
     training: dict,
     win_rate: dict,
+    smoothing: dict | None = None,
 ) -> None:
-    """Write a victim checkpoint atomically (see the module docstring for the fields)."""
+    """Write a victim checkpoint atomically (see the module docstring for the fields; ``smoothing``: written
+    only when given)."""
     ckpt = {
         "format": VICTIM_FORMAT,
         "scenario": scenario,
@@ -336,6 +384,9 @@ def save_victim_checkpoint(
         "win_rate": dict(win_rate),
         "state_dict": {k: v.detach().cpu() for k, v in state_dict.items()},
     }
+    if smoothing is not None:
+        check_smoothing(smoothing, f"victim checkpoint {str(path)!r}")
+        ckpt["smoothing"] = dict(smoothing)
     save_torch(ckpt, path)
 
 
@@ -363,6 +414,20 @@ def _check_state_dict(state: Any, what: str) -> None:
     bad = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
     if bad:
         raise ValueError(f"{what} has non-finite (NaN or inf) weights in {bad[0]!r}; it cannot be used")
+
+
+def check_smoothing(smoothing: Any, where: str) -> None:
+    """Validate a victim checkpoint's ``smoothing`` key (module docstring); a one-line ValueError."""
+    fix = "rewrite it as {'sigma': float > 0, 'samples': int >= 1, 'seed': int >= 0}, or delete the key to act unsmoothed"
+    if not isinstance(smoothing, dict) or set(smoothing) != {"sigma", "samples", "seed"}:
+        keys = sorted(smoothing) if isinstance(smoothing, dict) else type(smoothing).__name__
+        raise ValueError(f"{where} is damaged: its smoothing key is {keys}, not sigma, samples, seed; {fix}")
+    sigma, samples, seed = smoothing["sigma"], smoothing["samples"], smoothing["seed"]
+    if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) or not math.isfinite(sigma) or sigma <= 0:
+        raise ValueError(f"{where} is damaged: smoothing sigma = {sigma!r} (a finite number > 0 expected); {fix}")
+    for name, value in (("samples", samples), ("seed", seed)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < (1 if name == "samples" else 0):
+            raise ValueError(f"{where} is damaged: smoothing {name} = {value!r} (an integer expected); {fix}")
 
 
 def read_victim_checkpoint(path: str | Path) -> dict:
@@ -393,6 +458,8 @@ def read_victim_checkpoint(path: str | Path) -> dict:
     if not isinstance(hidden, int) or isinstance(hidden, bool) or hidden < 1 or not {"agent_id", "last_action"} <= set(arch):
         raise ValueError(f"victim checkpoint {str(path)!r} is damaged: arch needs hidden_dim >= 1, agent_id, last_action")
     _check_state_dict(ckpt["state_dict"], f"victim checkpoint {str(path)!r}")
+    if "smoothing" in ckpt:
+        check_smoothing(ckpt["smoothing"], f"victim checkpoint {str(path)!r}")
     return ckpt
 
 
@@ -402,6 +469,9 @@ class VictimPolicy:
     ``policy(obs[B,N,D], mask[B,N,A], episode_start[B]) -> int[B,N]``; the GRU memory and the
     last actions are reset where ``episode_start`` is true. Dead units get the no-op (their mask
     allows nothing else). The memory belongs to one batch of envs: use ``copy()`` for another.
+    With the checkpoint's ``smoothing`` key (CAMP, module docstring) it acts by the mean output over
+    ``samples`` noisy copies of each observation, each copy with its own memory (``B * samples * N``
+    GRU rows). ``q`` holds the last step's (averaged, masked) outputs ``[B, N, A]``.
     """
 
     def __init__(self, ckpt: dict, device: str | torch.device = "cpu"):
@@ -411,6 +481,10 @@ class VictimPolicy:
         self.meta = {k: v for k, v in ckpt.items() if k != "state_dict"}
         self.num_agents, self.obs_dim, self.num_actions = ckpt["num_agents"], ckpt["obs_dim"], ckpt["num_actions"]
         self.agent_id, self.last_action = bool(arch["agent_id"]), bool(arch["last_action"])
+        self.smoothing = ckpt.get("smoothing")
+        if self.smoothing is not None:
+            check_smoothing(self.smoothing, "victim checkpoint")
+        self.samples = 1 if self.smoothing is None else int(self.smoothing["samples"])
         self.device = torch.device(device)
         in_dim = agent_input_dim(self.obs_dim, self.num_agents, self.num_actions, self.agent_id, self.last_action)
         self.net = RecurrentAgentNet(in_dim, int(arch["hidden_dim"]), self.num_actions).to(self.device)
@@ -421,37 +495,73 @@ class VictimPolicy:
                 f"victim checkpoint weights do not match its declared architecture: {str(err).splitlines()[0]}"
             ) from None
         self.net.eval()
+        self._reset_memory()
+
+    def _reset_memory(self) -> None:
         self._h: torch.Tensor | None = None
         self._last: torch.Tensor | None = None
+        self.q: torch.Tensor | None = None
+        self._rng = None if self.smoothing is None else np.random.default_rng([self.smoothing["seed"], SMOOTHING_STREAM])
 
     def copy(self) -> "VictimPolicy":
-        """The same frozen network with its own memory (one policy object per batch of envs)."""
+        """The same frozen network with its own memory (one policy object per batch of envs) and, when smoothed,
+        its own noise generator, restarted from the checkpoint's seed."""
         other = object.__new__(VictimPolicy)
         other.__dict__.update(self.__dict__)
-        other._h, other._last = None, None
+        other._reset_memory()
         return other
+
+    def smoothing_noise(self, shape: tuple[int, ...]) -> np.ndarray:
+        """The next draw of the smoothing noise, N(0, 1) of ``shape`` (float32; times sigma when used)."""
+        return self._rng.standard_normal(shape, dtype=np.float32)
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
         B, N, D = obs.shape
+        M = self.samples  # 1: unsmoothed (every step below is then the plain network, bit for bit)
         if (N, D) != (self.num_agents, self.obs_dim):
             raise ValueError(f"victim policy expects observations [B, {self.num_agents}, {self.obs_dim}], got {obs.shape}")
-        if self._h is None or self._h.shape[1] != B * N:
-            self._h = torch.zeros(1, B * N, self.net.rnn.hidden_size, device=self.device)
+        if self._h is None or self._h.shape[1] != B * M * N:
+            self._h = torch.zeros(1, B * M * N, self.net.rnn.hidden_size, device=self.device)
             self._last = torch.zeros(B, N, self.num_actions, device=self.device)
         start = torch.as_tensor(episode_start, device=self.device).bool()
-        self._h = self._h.view(B, N, -1).masked_fill(start[:, None, None], 0.0).view(1, B * N, -1)
+        self._h = self._h.view(B, M * N, -1).masked_fill(start[:, None, None], 0.0).view(1, B * M * N, -1)
         self._last.masked_fill_(start[:, None, None], 0.0)
-        parts = [torch.as_tensor(obs, dtype=torch.float32, device=self.device)]
+        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)[:, None]  # [B, 1, N, D]
+        if self.smoothing is not None:  # M noisy copies [B, M, N, D]
+            noise = torch.as_tensor(self.smoothing_noise((B, M, N, D)), device=self.device)
+            x = x + float(self.smoothing["sigma"]) * noise
+        parts = [x]
         if self.agent_id:
-            parts.append(torch.eye(N, device=self.device).expand(B, N, N))
+            parts.append(torch.eye(N, device=self.device).expand(B, M, N, N))
         if self.last_action:
-            parts.append(self._last)
-        q, self._h = self.net(torch.cat(parts, -1).view(B * N, 1, -1), self._h)
-        q = q.view(B, N, -1).masked_fill(~torch.as_tensor(mask, device=self.device).bool(), -float("inf"))
-        act = q.argmax(-1)
+            parts.append(self._last[:, None].expand(B, M, N, self.num_actions))  # the action taken, in every copy
+        q, self._h = self.net(torch.cat(parts, -1).view(B * M * N, 1, -1), self._h)
+        q = q.view(B, M, N, -1).mean(1)
+        self.q = q.masked_fill(~torch.as_tensor(mask, device=self.device).bool(), -float("inf"))
+        act = self.q.argmax(-1)
         self._last = torch.nn.functional.one_hot(act, self.num_actions).float()
         return act.cpu().numpy()
+
+
+def deployed_victim(
+    net: nn.Module, sizes: tuple[int, int, int], *, last_action: bool, smoothing: dict | None, device: str | torch.device
+) -> VictimPolicy:
+    """The victim a ``--role victim`` run is training, as its checkpoint will play it (``VictimPolicy`` over a copy
+    of ``net``'s current weights; smoothed with ``smoothing``): what its evaluations play when CAMP is on."""
+    N, D, A = sizes
+    arch = {"type": "rnn", "hidden_dim": net.rnn.hidden_size, "agent_id": True, "last_action": last_action}
+    ckpt = {"num_agents": N, "obs_dim": D, "num_actions": A, "arch": arch, "state_dict": net.state_dict()}
+    return VictimPolicy(ckpt | ({"smoothing": smoothing} if smoothing is not None else {}), device)
+
+
+def smoothing_note(smoothing: dict | None) -> str:
+    """What the evaluations of a CAMP victim run play, for the printed lines ("" when CAMP is off)."""
+    if smoothing is None:
+        return ""
+    return (
+        f" [victims smoothed, as deployed (CAMP): mean over {smoothing['samples']} noisy copies, sigma {smoothing['sigma']}]"
+    )
 
 
 def load_victim_policy(
@@ -785,8 +895,9 @@ def victim_outcomes(scenario: str, victim: VictimPolicy, others: str, episodes: 
     return res["outcomes"] | {"violation_episodes": round(res["violation_rate"] * episodes), "episodes": episodes}
 
 
-def log_evaluation(writer, evaluation: dict, step: int, attacking: bool, seed: int | None = None) -> None:
-    """Tensorboard scalars of one evaluation and a one-line print (naming its start states' first ``seed``)."""
+def log_evaluation(writer, evaluation: dict, step: int, attacking: bool, seed: int | None = None, note: str = "") -> None:
+    """Tensorboard scalars of one evaluation and a one-line print (naming its start states' first ``seed``, then
+    ``note``: ``smoothing_note``)."""
     for c, r in evaluation.items():
         writer.add_scalar(f"attack/victim_win_rate_{c}" if attacking else f"victim/win_rate_{c}", r["victim_win_rate"], step)
         if r["violation_rate"] > 0:  # the roads: the victims' own outcome, a contact counted as their failure
@@ -800,7 +911,7 @@ def log_evaluation(writer, evaluation: dict, step: int, attacking: bool, seed: i
             writer.add_scalar(f"attack/{k}", a[k], step)
     where = f" (start states from seed {seed})" if seed is not None else ""
     print(
-        f"eval @ {step} steps{where}: " + ", ".join(f"{c} {_rates(r)}" for c, r in evaluation.items()),
+        f"eval @ {step} steps{where}{note}: " + ", ".join(f"{c} {_rates(r)}" for c, r in evaluation.items()),
         flush=True,
     )
 
@@ -851,6 +962,8 @@ def results_record(
         }
     else:
         record["victim_win_rate"] = victim_win_rates(evaluation)
+        if victim_smoothing(args) is not None:  # CAMP: the win rates are the smoothed victim's (as deployed)
+            record["smoothing"] = victim_smoothing(args)
     return record | {"eval": evaluation, "args": dataclasses.asdict(args)}
 
 
@@ -905,17 +1018,22 @@ def write_outputs(
     results = results_record(algorithm=algorithm, attacking=attacking, setup=setup, args=args, evaluation=evaluation,
                              total_timesteps=total_timesteps, episodes=episodes, updates=updates, wall_time=wall_time,
                              victim_path=victim_path)  # fmt: skip
+    smoothing = victim_smoothing(args)
+    if smoothing is not None:
+        print(f"\nfinal evaluation{smoothing_note(smoothing)}", end="")
     print_table(evaluation)
     if not attacking:
         training = {"algorithm": algorithm, "seed": args.seed, "total_timesteps": total_timesteps, "episodes": episodes,
                     "init": args.victim_init, "neutrals": f"{args.num_adversaries} {args.victim_neutrals}"
                     + (f" {args.attacker_path}" if args.victim_neutrals == "attacker" else ""),
                     "reward": "victim team reward", "wall_time_s": round(wall_time, 1)}  # fmt: skip
+        if smoothing is not None:  # CAMP: trained on noisy observations of this sigma
+            training["obs_noise_std"] = smoothing["sigma"]
         arch = {"type": "rnn", "hidden_dim": args.hidden_dim, "agent_id": True, "last_action": last_action}
         for path in filter(None, (f"runs/{run_name}/victim.pt", args.victim_out)):
             save_victim_checkpoint(path, victim_net.state_dict(), scenario=setup.scenario, num_agents=N, obs_dim=D,
                                    num_actions=A, arch=arch, training=training,
-                                   win_rate=victim_win_rates(evaluation))  # fmt: skip
+                                   win_rate=victim_win_rates(evaluation), smoothing=smoothing)  # fmt: skip
             print(f"victim checkpoint written to {path}")
     write_json(f"runs/{run_name}/results.json", results)
     print(f"results written to runs/{run_name}/results.json")
