@@ -102,6 +102,18 @@ def test_rq3_adversaries_quick_runs_one_unit_and_shares_the_grid_tables_cells(tm
     assert listed.count("--exp-name grid_attack_2adv --num-adversaries 2 --num-envs 16") == 12  # benchmark/grid_attacks.py's
 
 
+def test_rq5_camp_quick_trains_a_smoothed_victim_and_attacks_it(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark" / "rq5_camp.py"), "--quick", "--out", str(tmp_path)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    assert "done   1m rq5_camp_victim_quick seed 1" in done.stdout and "done   1m rq5_camp_attack_quick seed 1" in done.stdout
+    table = (tmp_path / "results" / "rq5_camp.md").read_text()
+    assert "smoothed over 8 copies" in table
+    assert re.search(r"\| smoothed \(CAMP\), under the attack on them \| 1 \| [01]\.\d\d ± 0\.00 \|", table)
+    attack = next((tmp_path / "runs").glob("1m__rq5_camp_attack_quick__1__*"))
+    assert "rq5_camp_victim_quick" in json.loads((attack / "results.json").read_text())["victim_path"]
+
+
 def test_rq4_difficulty_measures_every_map_and_marks_missing_attacks(tmp_path):
     cmd = [sys.executable, str(ROOT / "benchmark" / "rq4_difficulty.py"), "--out", str(tmp_path)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
