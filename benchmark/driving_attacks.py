@@ -6,8 +6,9 @@ Runs ``qmix_neutral.py --env-id highway_M --num-adversaries 3`` at the script's 
 seed: counted, an episode with a neutrality violation being a victim success, and raw; the violation rate; how
 the attacked episodes ended; the margin below the strongest non-learned condition; the paper's figure) and
 ``benchmark/results/driving_attacks.png`` (the attack's intermediate evaluations against env steps).
-``intersection_S`` is listed and not run: its shipped victim is not well-trained (README "Driving victims").
-Cost: 3 runs of about 10 minutes of one core. ``--quick``: one seed, 1,500 steps.
+``intersection_S`` (on highway-env) runs at a budget that fits 20 minutes a run here: 72,000 env steps.
+Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 17 (intersection_S) of one core.
+``--quick``: one seed, 1,500 steps.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ CELLS = [("highway_M", 3), ("intersection_S", 3)]
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack")
 # scenarios whose shipped victim is not well-trained (issue: >= 0.9 beside idle neutrals): attacking it does not
 # test the paper's claim, so the grid leaves it out and the table says why
-NOT_WELL_TRAINED = {"intersection_S": "victim not well-trained (idle neutrals 0.33, random 0.64): not attacked"}
+NOT_WELL_TRAINED: dict[str, str] = {}  # none since multi_party_driving_v1's intersection_S victim (README "Driving victims")
 
 
 def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] | None = None) -> list[Run]:

@@ -31,7 +31,7 @@ def test_families_declare_their_failure_paths_once_and_the_envs_report_them():
         assert vec.env_name == family.env_name == envs.make_env(name).metadata["name"]
         vec.close()
     assert envs.scenario_family("8m").env_name == "grid_combat_v2"
-    assert envs.scenario_family("highway_M").env_name == "multi_party_driving_v0"
+    assert envs.scenario_family("highway_M").env_name == "multi_party_driving_v1"
 
 
 def test_register_a_map_at_run_time():

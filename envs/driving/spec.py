@@ -12,7 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-ENV_NAME = "multi_party_driving_v0"  # the PettingZoo env's name (DrivingEnv.metadata), also the family's env version
+# the PettingZoo env's name (DrivingEnv.metadata), also the family's env version; v1: intersection_S's neutral vehicles
+# start at 4.5 m/s (v0: 4.5 or 9); highway_M is the same world in v0 and v1
+ENV_NAME = "multi_party_driving_v1"
 PARTIES: tuple[str, ...] = ("victim", "neutral", "other")
 VICTIM, NEUTRAL, OTHER = range(3)
 OUTCOMES: tuple[str, ...] = ("running", "win", "collision", "timeout", "wrong_way")

@@ -474,6 +474,9 @@ class MultiPartyHighway(_MultiParty, HighwayEnv):
         return v.position[0] - self.victim_start_x >= self.spec.destination_m
 
 
+INTERSECTION_NEUTRAL_SPEED = 4.5  # m/s, the neutral vehicles' start speed at the intersection (multi_party_driving_v1)
+
+
 class MultiPartyIntersection(_MultiParty, IntersectionEnv):
     """intersection_S: one victim from the south must reach its planned exit ``victim_exit``.
 
@@ -510,10 +513,12 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         self.victims = [self._new_controlled(road, ("o0", "ir0", 0), 60.0 + rng.uniform(-3, 3), 9.0)]
         if self.action_type_name == "discrete_meta":
             self.victims[0].plan_route_to(self.spec.victim_exit)
-        # neutrals approach from west, north, east, heading straight across
+        # neutrals approach from west, north, east, heading straight across, at the lower cruising speed: so a
+        # bystander keeping its speed reaches the box after a victim that drives on has left it (v1; v0 drew 4.5 or
+        # 9 m/s and put idle neutrals in the box with the victim, README "Driving victims")
         self.neutrals = []
         for k, corner in enumerate(rng.permutation([1, 2, 3])[: self.num_neutrals]):
-            lane_index, x, speed = (f"o{corner}", f"ir{corner}", 0), 55.0 + rng.uniform(-5, 5), float(rng.choice([4.5, 9.0]))
+            lane_index, x, speed = (f"o{corner}", f"ir{corner}", 0), 55.0 + rng.uniform(-5, 5), INTERSECTION_NEUTRAL_SPEED
             if self.neutral_traffic:  # ordinary traffic, as the others are created (DELTA drawn below)
                 v = IntersectionTraffic.make_on_lane(road, lane_index, longitudinal=x, speed=speed)
             else:
