@@ -78,25 +78,33 @@ def smoothed(ckpt, sigma, samples, seed=7):
 
 
 # ---------------------------------------------------------------------------- flags
-@pytest.mark.parametrize("script", SCRIPTS)
+@pytest.mark.parametrize("script", ("qmix_neutral.py", "mappo_neutral.py"))  # vdn_neutral.py's Args are qmix's
 def test_noise_is_refused_outside_the_victim_role(tmp_path, script):
     proc = run(script, tmp_path, "--env-id", "1m", "--victim-obs-noise-std", "0.1", check=False)
     assert proc.returncode != 0 and "--victim-obs-noise-std applies to --role victim only" in proc.stderr
-    assert not (tmp_path / "runs").exists()
+    assert proc.stderr.strip().splitlines()[-1].startswith("error: ") and not (tmp_path / "runs").exists()
 
 
 @pytest.mark.parametrize(
-    "flags, message",
+    "sigma, samples, role, message",
     [
-        (["--victim-obs-noise-std", "-0.1"], "--victim-obs-noise-std must be >= 0 (0 = off), got -0.1"),
-        (["--victim-obs-noise-std", "nan"], "--victim-obs-noise-std must be a finite number, got nan"),
-        (["--victim-obs-noise-std", "0.1", "--victim-smoothing-samples", "0"], "--victim-smoothing-samples must be"),
-        (["--victim-smoothing-samples", "4"], "--victim-smoothing-samples is read only with --role victim"),
+        (-0.1, 8, "victim", "--victim-obs-noise-std must be >= 0 (0 = off), got -0.1"),
+        (0.1, 0, "victim", "--victim-smoothing-samples must be"),
+        (0.0, 4, "victim", "--victim-smoothing-samples is read only with --role victim"),
     ],
 )
-def test_bad_camp_flags_are_refused_before_training(tmp_path, flags, message):
-    proc = run("qmix_neutral.py", tmp_path, "--role", "victim", "--env-id", "1m", *flags, *Q_TINY, check=False)
-    assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
+def test_bad_camp_flags_are_refused(sigma, samples, role, message):
+    """check_flags' CAMP part (the scripts' own exit path is the subprocess test above; nan: the float check)."""
+    from types import SimpleNamespace
+
+    args = SimpleNamespace(victim_obs_noise_std=sigma, victim_smoothing_samples=samples, role=role)
+    with pytest.raises(SystemExit, match=message.replace("(", r"\(").replace(")", r"\)")):
+        protocol._check_camp_flags(args, attacking=role == "attack")
+
+
+def test_a_non_finite_noise_is_refused_before_training(tmp_path):
+    proc = run("vdn_neutral.py", tmp_path, "--role", "victim", "--env-id", "1m", "--victim-obs-noise-std", "nan", check=False)
+    assert proc.returncode != 0 and "--victim-obs-noise-std must be a finite number, got nan" in proc.stderr
     assert proc.stderr.strip().splitlines()[-1].startswith("error: ") and not (tmp_path / "runs").exists()
 
 
