@@ -20,7 +20,6 @@ from envs import protocol
 ROOT = Path(__file__).resolve().parents[1]
 Q_TINY = ["--total-timesteps", "400", "--num-envs", "4", "--eval-episodes", "4", "--eval-interval", "200"]
 Q_TINY += ["--batch-size", "4", "--buffer-size", "32", "--target-network-frequency", "4"]
-SCRIPTS = ("qmix_neutral.py", "vdn_neutral.py", "mappo_neutral.py")
 
 
 def run(script, cwd, *flags, check=True):
