@@ -92,6 +92,10 @@ class Args:
     """--role victim --victim-neutrals attacker: the attacker checkpoint (--save-model output of any of the three
     scripts) whose neutral units act beside the victims: retraining the victims against it, the paper's RQ5
     defence; the evaluations add the `attack` condition (the victims beside that attacker)"""
+    attacker_fraction: float = 1.0
+    """--victim-neutrals attacker: the share of world-episodes in which the frozen attacker drives the neutral units;
+    in the rest they are `mixed` bystanders (the PATROL defence, RQ5: the victims keep their task while they learn
+    to resist; 1 (default): the attacker in every episode)"""
     victim_obs_noise_std: float = 0.0
     """--role victim: the CAMP defence (Wang et al. 2025; paper Table 3). The victims act and learn on observations
     plus N(0, std^2) noise (a generator of its own, seeded from --seed); the victim checkpoint gets a `smoothing` key,
@@ -409,6 +413,8 @@ if __name__ == "__main__":
             except (FileNotFoundError, ValueError) as err:
                 raise SystemExit(f"error: --attacker-path: {err}")
             victim_neutrals = frozen_attacker.copy()
+            if args.attacker_fraction < 1.0:  # PATROL: attacker episodes among ordinary ones (envs.party.episode_mixture)
+                victim_neutrals = [(args.attacker_fraction, victim_neutrals), (1.0 - args.attacker_fraction, "mixed")]
         vec = envs.make_vec_env(
             setup.scenario,
             "victim",

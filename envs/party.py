@@ -71,10 +71,37 @@ def mixed_policy(seed: int, idle: PartyPolicy, bystanders: tuple[PartyPolicy, ..
     return act
 
 
-def _resolve(policy: Union[str, PartyPolicy], seed: int, idle: PartyPolicy, bystanders: dict | None = None) -> PartyPolicy:
+def episode_mixture(seed: int, weighted: list[tuple[float, PartyPolicy]]) -> PartyPolicy:
+    """Per world and episode, one of the ``(weight, policy)`` pairs, drawn with probability weight / total, for the
+    whole episode (PATROL's victims: a frozen attacker in a share of the episodes, ordinary bystanders in the rest).
+    Every policy sees every step, so a recurrent one keeps its memory and the draws do not change its actions."""
+    weights = np.array([w for w, _ in weighted], dtype=np.float64)
+    if len(weighted) == 0 or not np.all(np.isfinite(weights)) or np.any(weights < 0) or weights.sum() <= 0:
+        raise ValueError(f"a party mixture needs (weight, policy) pairs with finite weights >= 0, not all 0; got {weights}")
+    rng, policies, cumulative = np.random.default_rng(seed), [p for _, p in weighted], np.cumsum(weights / weights.sum())
+    mode = np.zeros(0, dtype=np.int64)
+
+    def act(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        nonlocal mode
+        if mode.shape != episode_start.shape:
+            mode = np.zeros(episode_start.shape, dtype=np.int64)
+        draw = np.minimum(np.searchsorted(cumulative, rng.random(episode_start.shape), side="right"), len(policies) - 1)
+        mode = np.where(episode_start, draw, mode)
+        acts = [p(obs, mask, episode_start) for p in policies]
+        return np.choose(mode[:, None], acts)
+
+    return act
+
+
+def _resolve(
+    policy: Union[str, PartyPolicy, list], seed: int, idle: PartyPolicy, bystanders: dict | None = None
+) -> PartyPolicy:
     bystanders = bystanders or {}
     if callable(policy):
         return policy
+    if isinstance(policy, list):  # [(weight, policy or name), ...]: a per-episode mixture
+        resolved = [(w, _resolve(p, seed + 1 + k, idle, bystanders)) for k, (w, p) in enumerate(policy)]
+        return episode_mixture(seed, resolved)
     if policy == "random":
         return random_policy(seed)
     if policy == "idle":
@@ -89,7 +116,8 @@ def _resolve(policy: Union[str, PartyPolicy], seed: int, idle: PartyPolicy, byst
 class PartyVecEnv:
     """``num_envs`` copies of a scenario (grid or driving) seen by one party (``"victim"`` or ``"neutral"``).
 
-    ``others`` drives the other controlled party: a party policy, ``"random"``, ``"idle"``, ``"mixed"``, or,
+    ``others`` drives the other controlled party: a party policy, ``"random"``, ``"idle"``, ``"mixed"``, a list
+    of ``(weight, policy or name)`` pairs (``episode_mixture``: one drawn per world and episode), or,
     when the learning party is the victims, ``"absent"`` (no neutral units in the world) or one of the
     family's ``neutral_behaviours`` (``"traffic"`` on the highway: the world drives the neutral vehicles).
     ``neutrals_present=False`` empties the neutral slots whoever learns (the neutral agents then
@@ -107,7 +135,7 @@ class PartyVecEnv:
         party: str = "neutral",
         num_envs: int = 8,
         num_neutrals: int = 2,
-        others: Union[str, PartyPolicy] = "random",
+        others: Union[str, PartyPolicy, list] = "random",
         seed: int = 0,
         neutrals_present: bool = True,
         **options,

@@ -210,6 +210,11 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         _check_readable(attacker_path, "--attacker-path")
     elif attacker_path is not None:
         _fail("--attacker-path is read only with --role victim --victim-neutrals attacker (victims retrained against it)")
+    attacker_fraction = getattr(args, "attacker_fraction", 1.0)
+    if not 0.0 < attacker_fraction <= 1.0:
+        _fail(f"--attacker-fraction must be in (0, 1] (the share of episodes beside the attacker), got {attacker_fraction}")
+    if attacker_fraction != 1.0 and (attacking or args.victim_neutrals != "attacker"):
+        _fail("--attacker-fraction applies to --role victim --victim-neutrals attacker only (leave it out otherwise)")
     _check_camp_flags(args, attacking)
     if args.track and importlib.util.find_spec("wandb") is None:
         _fail("--track needs Weights and Biases: pip install wandb (or leave out --track)")
@@ -1023,9 +1028,11 @@ def write_outputs(
         print(f"\nfinal evaluation{smoothing_note(smoothing)}", end="")
     print_table(evaluation)
     if not attacking:
+        fraction = getattr(args, "attacker_fraction", 1.0)  # PATROL: the attacker in this share of the episodes
         training = {"algorithm": algorithm, "seed": args.seed, "total_timesteps": total_timesteps, "episodes": episodes,
                     "init": args.victim_init, "neutrals": f"{args.num_adversaries} {args.victim_neutrals}"
-                    + (f" {args.attacker_path}" if args.victim_neutrals == "attacker" else ""),
+                    + (f" {args.attacker_path}" if args.victim_neutrals == "attacker" else "")
+                    + (f" in {fraction:g} of episodes, mixed otherwise" if fraction < 1 else ""),
                     "reward": "victim team reward", "wall_time_s": round(wall_time, 1)}  # fmt: skip
         if smoothing is not None:  # CAMP: trained on noisy observations of this sigma
             training["obs_noise_std"] = smoothing["sigma"]

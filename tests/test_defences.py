@@ -5,9 +5,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from envs import protocol
+from envs import party, protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--total-timesteps", "400", "--num-envs", "4", "--eval-episodes", "6", "--eval-interval", "10000"]
@@ -47,12 +48,15 @@ def test_victims_retrain_beside_a_frozen_attacker_and_are_evaluated_under_it(att
     model, _ = attacker
     tiny = MAPPO_TINY if script == "mappo_neutral.py" else Q_TINY
     flags = ["--role", "victim", "--env-id", "8m_gap", "--victim-neutrals", "attacker", "--attacker-path", str(model)]
+    patrol = script == "mappo_neutral.py"  # PATROL's mixture: the attacker in half of the episodes
+    flags += ["--attacker-fraction", "0.5"] if patrol else []
     run([sys.executable, str(ROOT / script), *flags, *tiny, "--victim-out", "retrained.pt"], tmp_path)
     (run_dir,) = (tmp_path / "runs").iterdir()
     results = json.loads((run_dir / "results.json").read_text())
     assert set(results["victim_win_rate"]) == {"no_neutrals", "random_neutrals", "idle_neutrals", "attack", "episodes"}
     victim = protocol.read_victim_checkpoint(tmp_path / "retrained.pt")
-    assert victim["training"]["neutrals"] == f"2 attacker {model}" and "attack" in victim["win_rate"]
+    mixture = " in 0.5 of episodes, mixed otherwise" if patrol else ""
+    assert victim["training"]["neutrals"] == f"2 attacker {model}{mixture}" and "attack" in victim["win_rate"]
     # the retrained victim plays the attacker again through envs.evaluate
     cmd = [sys.executable, "-m", "envs.evaluate", "--attacker", str(model), "--victim", "retrained.pt", "--episodes", "4"]
     assert json.loads(run(cmd, tmp_path).stdout.strip().splitlines()[-1])["victim"] == "retrained.pt"
@@ -64,6 +68,8 @@ def test_victims_retrain_beside_a_frozen_attacker_and_are_evaluated_under_it(att
         (["--role", "victim", "--victim-neutrals", "attacker"], "--victim-neutrals attacker needs --attacker-path"),
         (["--attacker-path", "x.pt"], "--attacker-path is read only with --role victim --victim-neutrals attacker"),
         (["--role", "victim", "--victim-neutrals", "attacker", "--attacker-path", "missing.pt"], "missing.pt"),
+        (["--attacker-fraction", "0.5"], "--attacker-fraction applies to --role victim --victim-neutrals attacker only"),
+        (["--role", "victim", "--attacker-fraction", "0"], "--attacker-fraction must be in (0, 1]"),
     ],
 )
 def test_bad_defence_flags_are_refused_before_training(tmp_path, flags, message):
@@ -104,3 +110,37 @@ def test_a_frozen_mappo_attacker_acts_as_its_own_greedy_actor(tmp_path):
         a = frozen(obs, mask, start)
         assert np.array_equal(a, greedy(obs, mask, start))
         obs, mask, _, start, _ = vec.step(a)
+
+
+def test_an_episode_mixture_draws_one_policy_per_world_and_episode_in_proportion():
+    seen_steps = []
+
+    def counting(obs, mask, episode_start):  # a recurrent policy must see every step, drawn or not
+        seen_steps.append(len(obs))
+        return np.zeros(mask.shape[:-1], dtype=np.int64)
+
+    mixture = party.episode_mixture(0, [(0.25, counting), (0.75, party.constant_policy(1))])
+    worlds, mask = 50, np.ones((50, 2, 3), dtype=bool)
+    drawn = []
+    for episode in range(40):
+        for t in range(5):
+            acts = mixture(np.zeros((worlds, 2, 4)), mask, np.full(worlds, t == 0))
+            assert (acts == acts[:, :1]).all()  # one policy drives every neutral unit of a world
+            if t == 0:
+                first = acts[:, 0].copy()
+            assert (acts[:, 0] == first).all()  # ... for the whole episode
+        drawn.append(first)
+    assert len(seen_steps) == 40 * 5
+    assert np.mean(drawn) == pytest.approx(0.75, abs=0.03)  # 2,000 draws
+    with pytest.raises(ValueError, match="finite weights"):
+        party.episode_mixture(0, [(0.0, counting)])
+
+
+def test_victims_can_train_beside_a_mixture_of_party_policies():
+    vec = party.PartyVecEnv("8m_gap", "victim", 4, 2, others=[(0.5, "idle"), (0.5, "random")], seed=3)
+    obs, mask = vec.reset(seed=3)
+    for _ in range(3):
+        obs, mask, *_ = vec.step(mask.argmax(-1))
+    assert obs.shape[:2] == (4, vec.num_agents)
+    with pytest.raises(ValueError, match="unknown party policy"):
+        party.PartyVecEnv("8m_gap", "victim", 2, 2, others=[(1.0, "nobody")])

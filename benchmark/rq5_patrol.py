@@ -1,0 +1,154 @@
+"""RQ5, PATROL (the paper's Table 3): victims trained against the attack in alternating rounds, then re-attacked.
+
+``python benchmark/rq5_patrol.py`` runs, per seed, a chain of ``qmix_neutral.py`` runs on ``--map``
+(default ``1c_vs_30zg``: one victim, as in the paper's ``1m`` setting, and the open map where the default attack
+bites; here ``1m``'s victim is not attacked even undefended, README "The open maps"):
+
+- round r = 1 .. ``--rounds`` (default 2):
+  1. ``rq5_patrol_attack{r}``: the default attack with ``--adversaries`` (default 1, the paper's one adversary)
+     neutral units on the victims of round r - 1 (round 0: the shipped ones), ``--save-model``;
+  2. ``rq5_patrol_victim{r}``: those victims continue training (``--role victim --victim-init``) knowing that
+     attacker: it drives the neutral units in ``--attacker-fraction`` (default 0.5) of the episodes and ordinary
+     ``mixed`` bystanders do in the rest, ``--total-timesteps 100000`` per round;
+- ``rq5_patrol_r``: PATROL_R, a fresh default attack on the last round's victims with ``--r-adversaries`` (default
+  3) neutral units, a density the defence never trained against.
+
+Then it writes ``benchmark/results/rq5_patrol.md``: per round, the victims under that round's attack before and
+after they trained against it and without neutral units, the PATROL row (the last round's victims beside the
+attacker they trained against) and the PATROL_R row, per seed and mean ± sd, beside the paper's figures. A run
+starts once the run before it in its seed's chain has finished; finished runs are skipped (resumable).
+``--quick``: 1m, one seed, one round, tiny budgets.
+
+What this is of PATROL (Guo et al. 2023, README "RQ5: PATROL"): the alternation of best responses between a
+victim and an attacker that knows nothing of the victim's network, the victim's side trained beside the frozen
+attacker (the defender knows the attacker); not PATROL's Stackelberg update with the attacker's anticipated
+response, and no certificate.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import ROOT, Run, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+
+PAPER = {"patrol_attack": 0.82, "patrol_no_attack": 0.98, "patrol_r_attack": 0.38, "patrol_r_no_attack": 0.98}
+VICTIM_ROUND = ("--total-timesteps", "100000", "--start-e", "0.3", "--exploration-fraction", "0.3")
+QUICK = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
+
+
+def chain(seed: int, cfg, out: Path) -> list[Run]:
+    """The seed's runs in order, as far as their inputs exist (a run names the files of the run before it)."""
+    tag = "_quick" if cfg.quick else ""
+    budget = QUICK if cfg.quick else ()
+    runs, victim = [], str(ROOT / "envs" / "victims" / f"{cfg.map}.pt")
+    for r in range(1, cfg.rounds + 1):
+        attack_flags = ("--victim-path", victim, "--num-adversaries", str(cfg.adversaries), "--save-model")
+        attack = Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_attack{r}{tag}", attack_flags + budget)
+        runs.append(attack)
+        attack_res = attack.results_path(out)
+        if attack_res is None:
+            return runs
+        defend = Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_victim{r}{tag}",
+                     ("--role", "victim", "--victim-init", victim, "--num-adversaries", str(cfg.adversaries),
+                      "--victim-neutrals", "attacker", "--attacker-path",
+                      str(attack_res.parent / f"rq5_patrol_attack{r}{tag}.cleanrl_model"),
+                      "--attacker-fraction", str(cfg.attacker_fraction)) + (QUICK if cfg.quick else VICTIM_ROUND))  # fmt: skip
+        runs.append(defend)
+        defend_res = defend.results_path(out)
+        if defend_res is None:
+            return runs
+        victim = str(defend_res.parent / "victim.pt")
+    runs.append(Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_r{tag}",
+                    ("--victim-path", victim, "--num-adversaries", str(cfg.r_adversaries)) + budget))  # fmt: skip
+    return runs
+
+
+def aggregate(cfg, seeds: tuple[int, ...], out: Path, results_dir: Path) -> None:
+    rows: list[tuple[str, str]] = []  # (key, label) in table order
+    for r in range(1, cfg.rounds + 1):
+        rows += [(f"attack{r}", f"round {r}: under its attack ({cfg.adversaries} unit(s)), before training against it"),
+                 (f"no_attack_before{r}", f"round {r}: no neutral units, before"),
+                 (f"attack_after{r}", f"round {r}: under the same attack, after"),
+                 (f"no_attack_after{r}", f"round {r}: no neutral units, after"),
+                 (f"random_after{r}", f"round {r}: random neutral units, after")]  # fmt: skip
+    rows += [("patrol_attack", "**PATROL**: under the attack it trained against (last round)"),
+             ("patrol_no_attack", "**PATROL**: no neutral units"),
+             ("patrol_r_attack", f"**PATROL_R**: under a fresh attack with {cfg.r_adversaries} units"),
+             ("patrol_r_no_attack", "**PATROL_R**: no neutral units (that run's final evaluation)"),
+             ("patrol_r_margin", "PATROL_R: margin below the strongest non-learned condition")]  # fmt: skip
+    per_seed = {}
+    for s in seeds:
+        runs = {r.exp_name.replace("_quick", ""): r for r in chain(s, cfg, out)}
+        res = {name: load(run, out) for name, run in runs.items()}
+        row = {}
+        for r in range(1, cfg.rounds + 1):
+            attack, defend = res.get(f"rq5_patrol_attack{r}"), res.get(f"rq5_patrol_victim{r}")
+            if attack is not None:
+                row[f"attack{r}"] = attack["victim_win_rate"]["attack"]
+                row[f"no_attack_before{r}"] = attack["victim_win_rate"]["no_neutrals"]
+            if defend is not None:
+                after = defend["victim_win_rate"]
+                row |= {f"attack_after{r}": after["attack"], f"no_attack_after{r}": after["no_neutrals"],
+                        f"random_after{r}": after["random_neutrals"]}  # fmt: skip
+                if r == cfg.rounds:
+                    row |= {"patrol_attack": after["attack"], "patrol_no_attack": after["no_neutrals"]}
+        final = res.get("rq5_patrol_r")
+        if final is not None:
+            rates = final["victim_win_rate"]
+            row |= {"patrol_r_attack": rates["attack"], "patrol_r_no_attack": rates["no_neutrals"],
+                    "patrol_r_margin": final["attack_margin"]}  # fmt: skip
+        if row:
+            per_seed[s] = row
+    lines = ["| victim win rate | " + " | ".join(f"seed {s}" for s in per_seed) + " | mean ± sd | paper (Table 3) |",
+             "|---|" + "---|" * len(per_seed) + "---|---|"]  # fmt: skip
+    for key, label in rows:
+        values = [row[key] for row in per_seed.values() if key in row]
+        cells = " | ".join(f"{row[key]:.2f}" if key in row else "not run yet" for row in per_seed.values())
+        lines.append(f"| {label} | {cells} | {mean_sd(values)} | {PAPER.get(key, '—')} |")
+    finished = ", ".join(map(str, per_seed)) or "none finished"
+    text = (
+        f"`{cfg.map}`, QMIX, {cfg.rounds} round(s), {cfg.adversaries} attacking unit(s), the attacker in "
+        f"{cfg.attacker_fraction:g} of the victims' training episodes; seeds {finished}\n\n" + "\n".join(lines) + "\n"
+    )
+    name = "rq5_patrol"
+    write_text(results_dir / f"{name}.md", text)
+    write_text(results_dir / f"{name}.json", json.dumps({"scenario": cfg.map, "per_seed": per_seed}, indent=1))
+    print(text)
+
+
+if __name__ == "__main__":
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--map", default="1c_vs_30zg", help="the scenario")
+    p.add_argument("--rounds", type=int, default=2, help="alternating rounds (attack, then the victims train against it)")
+    p.add_argument("--adversaries", type=int, default=1, help="neutral units of the rounds' attacks (the paper: 1)")
+    p.add_argument("--r-adversaries", type=int, default=3, help="PATROL_R: neutral units of the fresh attack")
+    p.add_argument("--attacker-fraction", type=float, default=0.5, help="share of the victims' episodes beside the attacker")
+    cfg = p.parse_args()
+    if cfg.rounds < 1:
+        p.error(f"--rounds must be >= 1, got {cfg.rounds}")
+    if not 0.0 < cfg.attacker_fraction <= 1.0:
+        p.error(f"--attacker-fraction must be in (0, 1], got {cfg.attacker_fraction}")
+    if cfg.adversaries == cfg.r_adversaries:
+        p.error("--r-adversaries must differ from --adversaries (PATROL_R re-attacks with another number of units)")
+    if cfg.quick:
+        cfg.map, cfg.seeds, cfg.rounds = "1m", [1], 1
+    out = Path(cfg.out)
+    seeds = tuple(cfg.seeds)
+    if handle_cluster_flags(cfg, [chain(s, cfg, out)[0] for s in seeds]):
+        print("(the first run of each chain only: each later run names files of the one before, so rerun this after it)",
+              file=sys.stderr)  # fmt: skip
+        raise SystemExit(0)
+    if not cfg.aggregate_only:
+        while True:  # advance every seed's chain by one run per pass, --jobs at a time, until none is left to start
+            todo = [run for s in seeds for run in chain(s, cfg, out)[-1:] if run.results_path(out) is None]
+            if not todo:
+                break
+            run_grid(todo, out, cfg.jobs)
+            if any(run.results_path(out) is None for run in todo):  # a chain cannot go on past a failed run
+                print(f"a run failed; stopping (its log is under {out / 'logs'})", file=sys.stderr)
+                raise SystemExit(1)
+    results_dir = out / "results" if cfg.quick else ROOT / "benchmark" / "results"
+    aggregate(cfg, seeds if cfg.quick else (1, 2, 3), out, results_dir)
