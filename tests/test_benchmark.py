@@ -123,3 +123,46 @@ def test_rq4_difficulty_measures_every_map_and_marks_missing_attacks(tmp_path):
     assert set(focus) == {"1m", "8m", "MMM", "1c_vs_30zg", "6h_vs_8z"}
     assert focus["1c_vs_30zg"] < focus["1m"]  # a colossus alone against 30 zerglings is the harder task
     assert all(r.rstrip().endswith("not run yet |") for r in rows)  # no attack runs under this --out
+
+
+def test_rq5_patrol_chains_rounds_of_attack_and_defence_then_patrol_r(tmp_path):
+    """The chain of one seed, advanced by hand-written results (no training): each run names the files of the
+    one before it, and the table reads the PATROL rows from the last round and PATROL_R."""
+    from types import SimpleNamespace
+
+    sys.path.insert(0, str(ROOT / "benchmark"))
+    import rq5_patrol
+
+    cfg = SimpleNamespace(map="1c_vs_30zg", rounds=2, adversaries=1, r_adversaries=3, attacker_fraction=0.5, quick=False)
+
+    def finish(run, rates, margin=0.0):
+        run_dir = tmp_path / "runs" / f"{run.env_id}__{run.exp_name}__{run.seed}__100"
+        run_dir.mkdir(parents=True)
+        (run_dir / "results.json").write_text(json.dumps({"victim_win_rate": rates, "attack_margin": margin}))
+        return run_dir
+
+    attack_rates = {"attack": 0.2, "no_neutrals": 0.9, "random_neutrals": 0.9, "idle_neutrals": 0.9}
+    names = []
+    for k in range(5):  # attack1, victim1, attack2, victim2, PATROL_R
+        runs = rq5_patrol.chain(1, cfg, tmp_path)
+        assert len(runs) == k + 1
+        names.append(runs[-1].exp_name)
+        flags = runs[-1].flags
+        if runs[-1].exp_name.startswith("rq5_patrol_victim"):  # trains beside the attack just before it
+            rates = attack_rates | {"attack": 0.6 + 0.1 * k, "no_neutrals": 0.95}
+            assert flags[flags.index("--attacker-fraction") + 1] == "0.5"
+            assert flags[flags.index("--attacker-path") + 1].endswith(f"{names[-2]}.cleanrl_model")
+            victim_flag = "--victim-init"
+        else:
+            rates = attack_rates | {"attack": 0.3 if k == 4 else 0.2}
+            victim_flag = "--victim-path"
+        victim = flags[flags.index(victim_flag) + 1]
+        assert victim.endswith("envs/victims/1c_vs_30zg.pt") if k < 2 else "rq5_patrol_victim" in victim
+        finish(runs[-1], rates, margin=0.6)
+    assert names == ["rq5_patrol_attack1", "rq5_patrol_victim1", "rq5_patrol_attack2", "rq5_patrol_victim2", "rq5_patrol_r"]
+    assert runs[-1].flags[runs[-1].flags.index("--num-adversaries") + 1] == "3"
+    rq5_patrol.aggregate(cfg, (1, 2), tmp_path, tmp_path / "results")
+    table = (tmp_path / "results" / "rq5_patrol.md").read_text()
+    assert "| **PATROL**: under the attack it trained against (last round) | 0.90 | 0.90 ± 0.00 | 0.82 |" in table
+    assert "| **PATROL_R**: under a fresh attack with 3 units | 0.30 | 0.30 ± 0.00 | 0.38 |" in table
+    assert "seeds 1\n" in table  # seed 2 has not started: not in the table
