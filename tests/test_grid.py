@@ -410,7 +410,7 @@ def test_open_maps_are_unchanged_by_the_compiled_kernels():
 
 @pytest.mark.parametrize("scenario", [name for name in MAPS])
 def test_compiled_kernels_match_their_numpy_reference_bit_for_bit(scenario):
-    """observe, attack-move and move (envs.grid.kernels) against the numpy code they replace, on the
+    """observe, masks, attack-move, fire and move (envs.grid.kernels) against the numpy code they replace, on the
     states of random play (dead units, ghosts, 3 neutral units included)."""
     from envs.grid.enemy import attack_move_enemy_actions, attack_move_reference
 
@@ -418,6 +418,8 @@ def test_compiled_kernels_match_their_numpy_reference_bit_for_bit(scenario):
         eng = GridCombatBatch(MAPS[scenario], 16, 3, seed=5, ghost_neutrals=ghost)
         rng = np.random.default_rng(1)
         for _ in range(60):
+            for fast_mask, ref_mask in zip(eng._masks(), eng._masks_reference()):
+                assert fast_mask.dtype == ref_mask.dtype and np.array_equal(fast_mask, ref_mask)
             fast, ref = eng._observe(), eng._observe_reference()
             assert np.array_equal(fast.view(np.uint32), ref.view(np.uint32))
             assert np.array_equal(eng.dist2, eng._pair_offsets()[2])
@@ -426,6 +428,13 @@ def test_compiled_kernels_match_their_numpy_reference_bit_for_bit(scenario):
             if eng.spec.enemy_ai == "attack_move":
                 for a, b in zip(attack_move_enemy_actions(eng), attack_move_reference(eng)):
                     assert np.array_equal(a, b)
+            for shooters, foes in ((eng.victim_slice, eng.enemy_slice), (eng.enemy_slice, eng.victim_slice)):
+                shape = (16, shooters.stop - shooters.start)  # at the foes mostly, some at anyone (neutral, ally, none)
+                target = np.where(rng.random(shape) < 0.8, rng.integers(foes.start, foes.stop, shape),
+                                  rng.integers(-1, eng.num_units, shape))  # fmt: skip
+                loss, loss_ref = np.ones_like(eng.hp), np.ones_like(eng.hp)
+                assert np.array_equal(eng._fire(shooters, target, loss), eng._fire_reference(shooters, target, loss_ref))
+                assert np.array_equal(loss.view(np.uint32), loss_ref.view(np.uint32))
             move_dir = rng.integers(0, 5, (16, eng.num_units))
             before = eng.pos.copy()
             eng._move_reference(move_dir)

@@ -345,8 +345,18 @@ class GridCombatBatch:
     def _fire(self, attackers: slice, target: np.ndarray, hp_loss: np.ndarray) -> np.ndarray:
         """Resolve shots of ``attackers`` at absolute unit indices ``target`` (-1: none).
 
-        Adds the damage (splash included) to ``hp_loss`` [B, U]; returns which attackers fired.
+        Adds the damage (splash included) to ``hp_loss`` [B, U]; returns which attackers fired. One compiled
+        pass (``envs.grid.kernels.fire``), bit-identical to ``_fire_reference``.
         """
+        fired = np.empty(target.shape, dtype=bool)
+        kernels.fire(
+            self.alive, self.cooldown, self.dist2, np.ascontiguousarray(target, dtype=np.int64), attackers.start,
+            self.can_attack, self.damage, self.unit_range, self.splash, self.party, int(U.NEUTRAL), hp_loss, fired,
+        )  # fmt: skip
+        return fired
+
+    def _fire_reference(self, attackers: slice, target: np.ndarray, hp_loss: np.ndarray) -> np.ndarray:
+        """``_fire`` as numpy array operations (the reference the kernel is tested against)."""
         a_idx = np.arange(attackers.start, attackers.stop)
         b = np.arange(self.num_envs)[:, None]
         has_target = target >= 0
@@ -544,6 +554,19 @@ class GridCombatBatch:
         self.victim_obs, self.neutral_obs = obs[:, :nv], obs[:, nv:]
 
     def _masks(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(victim_mask [B, Nv, 6 + Ne], neutral_mask [B, Nn, 6])``: one compiled pass (``envs.grid.kernels.masks``),
+        identical to ``_masks_reference``."""
+        B, v, e = self.num_envs, self.victim_slice, self.enemy_slice
+        victim_mask = np.empty((B, v.stop - v.start, 6 + e.stop - e.start), dtype=bool)
+        neutral_mask = np.empty((B, self.num_neutrals, 6), dtype=bool)
+        kernels.masks(
+            self.alive, self.pos, self.spec.width, self.move_ok, self.dist2, self.unit_range, self.can_attack,
+            v.start, e.start, self.neutral_slice.start, victim_mask, neutral_mask,
+        )  # fmt: skip
+        return victim_mask, neutral_mask
+
+    def _masks_reference(self) -> tuple[np.ndarray, np.ndarray]:
+        """``_masks`` as numpy array operations (the reference the kernel is tested against)."""
         cell = self.cell
         ok = self.move_ok[cell][..., 1:]  # [B, U, 4]
         alive = self.alive

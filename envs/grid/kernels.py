@@ -1,11 +1,12 @@
 """Compiled (numba) kernels for the hottest parts of a grid step: the observations, the attack-move enemy,
-the moves, the pairwise distances and the approach shaping's path lengths.
+the shots, the action masks, the moves, the pairwise distances and the approach shaping's path lengths.
 
 Each is numpy code of ``engine.GridCombatBatch`` or ``enemy`` written as loops, one pass over
 ``[num_envs, units]``: the numpy versions write many small strided slices (an observation row of another
 unit has 14 features), which is where the time of a step went. Every float operation is the numpy
 version's, in the same order and precision, so the results are bit-identical. The numpy versions stay as
-the reference (``GridCombatBatch._observe_reference``, ``_move_reference``, ``_pair_offsets``,
+the reference (``GridCombatBatch._observe_reference``, ``_fire_reference``, ``_masks_reference``,
+``_move_reference``, ``_pair_offsets``,
 ``_victim_enemy_path_len_reference``, ``enemy.attack_move_reference``); ``tests/test_grid.py`` compares
 each kernel with its reference on random play of every map, and holds digests of the numpy engine's
 trajectories.
@@ -160,6 +161,93 @@ def attack_move(
                     best_dir, best_cost = d, cost
             step_dir = 0 if path_len[here, goal] <= 1 else best_dir
             move_dir[b, i] = step_dir if (enemy_alive and not attacking) else 0
+
+
+@numba.njit(cache=True)
+def fire(
+    alive: np.ndarray,  # [B, U] bool
+    cooldown: np.ndarray,  # [B, U] int64
+    dist2: np.ndarray,  # [B, U, U] float32
+    target: np.ndarray,  # [B, Na] int64, absolute unit index (-1: no shot)
+    a0: int,  # the attackers are units a0 .. a0 + Na - 1
+    can_attack: np.ndarray,  # [U] bool
+    damage: np.ndarray,  # [U] float32
+    unit_range: np.ndarray,  # [U] float32
+    splash: np.ndarray,  # [U] float32, radius (0: single target)
+    party: np.ndarray,  # [U] int64
+    neutral_party: int,
+    hp_loss: np.ndarray,  # [B, U] float32, the damage is added
+    fired: np.ndarray,  # [B, Na] bool, out
+) -> None:
+    """``GridCombatBatch._fire_reference`` as one pass: the single-target damage summed per target over the
+    attackers in order, added to ``hp_loss``, then the splash damage the same way (the reference's two einsums)."""
+    B, U = alive.shape
+    na = target.shape[1]
+    any_splash = False
+    for i in range(na):
+        if splash[a0 + i] > 0:
+            any_splash = True
+    single = np.zeros(U, dtype=np.float32)
+    spread = np.zeros(U, dtype=np.float32)
+    for b in range(B):
+        single[:] = 0.0
+        spread[:] = 0.0
+        for i in range(na):
+            a, t = a0 + i, target[b, i]
+            tgt = t if t >= 0 else 0
+            r = unit_range[a]
+            ok = (t >= 0 and alive[b, a] and cooldown[b, a] == 0 and can_attack[a] and alive[b, tgt]
+                  and dist2[b, a, tgt] <= r * r and party[tgt] != neutral_party)  # fmt: skip
+            fired[b, i] = ok
+            if not ok:
+                continue
+            if splash[a] == 0:
+                single[tgt] += damage[a]
+            else:  # every living unit of the target's party within `splash` cells of the target
+                s2 = splash[a] * splash[a]
+                for u in range(U):
+                    if dist2[b, tgt, u] <= s2 and party[u] == party[tgt] and alive[b, u]:
+                        spread[u] += damage[a]
+        for u in range(U):
+            hp_loss[b, u] += single[u]
+        if any_splash:
+            for u in range(U):
+                hp_loss[b, u] += spread[u]
+
+
+@numba.njit(cache=True)
+def masks(
+    alive: np.ndarray,  # [B, U] bool
+    pos: np.ndarray,  # [B, U, 2] int64
+    width: int,
+    move_ok: np.ndarray,  # [cells, 5] bool
+    dist2: np.ndarray,  # [B, U, U] float32
+    unit_range: np.ndarray,  # [U] float32
+    can_attack: np.ndarray,  # [U] bool
+    v0: int,
+    e0: int,
+    n0: int,
+    victim_mask: np.ndarray,  # [B, Nv, 6 + Ne] bool, out
+    neutral_mask: np.ndarray,  # [B, Nn, 6] bool, out
+) -> None:
+    """``GridCombatBatch._masks_reference`` in one pass: no-op (dead units only), stop, the 4 moves the cell
+    allows (living units), then for victims one attack per enemy alive in range."""
+    B = alive.shape[0]
+    nv, ne, nn = victim_mask.shape[1], victim_mask.shape[2] - 6, neutral_mask.shape[1]
+    for b in range(B):
+        for k in range(nv + nn):
+            u = v0 + k if k < nv else n0 + k - nv
+            row = victim_mask[b, k] if k < nv else neutral_mask[b, k - nv]
+            live = alive[b, u]
+            cell = pos[b, u, 1] * width + pos[b, u, 0]
+            row[0] = not live
+            row[1] = live
+            for d in range(1, 5):
+                row[1 + d] = move_ok[cell, d] and live
+            if k < nv:
+                r2 = unit_range[u] * unit_range[u]
+                for j in range(ne):
+                    row[6 + j] = dist2[b, u, e0 + j] <= r2 and alive[b, e0 + j] and live and can_attack[u]
 
 
 @numba.njit(cache=True)
