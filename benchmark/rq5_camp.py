@@ -1,19 +1,22 @@
 """RQ5, the CAMP defence (the paper's Table 3): noise-smoothed victims, then the attack: ``python benchmark/rq5_camp.py``.
 
 Two stages of ``qmix_neutral.py`` on ``--map`` (default ``1c_vs_30zg``, the open map where the default attack bites;
-the paper's CAMP rows are ``1m``, where this project's attack does not move the victims, and ``intersection_S``):
+the paper's CAMP rows are ``1m``, where this project's attack does not move the victims, and ``intersection_S``,
+where it does not either; ``--map highway_M`` is the road where it does, with 3 neutral vehicles):
 
 1. ``rq5_camp_victim`` (seed 1): the shipped victims continue training on observations plus N(0, sigma^2) noise
    (``--role victim --victim-init <shipped> --victim-obs-noise-std SIGMA``, the shipped victim's own continuation
-   recipe: mixed neutral units, ``--start-e 0.3``, 300,000 steps, 16 envs). The checkpoint then acts smoothed:
+   recipe: mixed neutral units, ``--start-e 0.3``, 300,000 steps, 16 envs; on the roads the shipped highway
+   victim's: 3 random neutral vehicles, 64 worlds). The checkpoint then acts smoothed:
    the mean Q over 8 noisy copies of each observation (README "Defences", ``envs.protocol.VictimPolicy``);
 2. ``rq5_camp_attack`` (seeds 1-3): the default attack on that smoothed victim (``--victim-path``).
 
 Writes ``benchmark/results/rq5_camp.md``: the smoothed victims' win rate beside no, random and idle neutral units
 and under attack (each attack run's own final evaluation; the victims play smoothed in every condition), the
 margin, and the undefended victims under the same attack (``benchmark/rq2_reward_models.py``'s ``lstm_rudder``
-runs, the same command without ``--victim-path``), beside the paper's figures. Resumable; ``--quick``: 1m, tiny
-budgets, one seed.
+runs, or on the roads ``benchmark/driving_attacks.py``'s: the same command without ``--victim-path``), beside the
+paper's figures (``rq5_camp.md``; another map than the default writes ``rq5_camp_{map}.md``). Resumable;
+``--quick``: 1m, tiny budgets, one seed.
 """
 
 from __future__ import annotations
@@ -27,30 +30,38 @@ from common import ROOT, Run, handle_cluster_flags, load, mean_sd, parser, run_g
 PAPER = "CAMP_S (`1m`): 0.06 under attack / 1.0 no attack; CAMP_H (`intersection_S`): 0.44 / 0.82"  # Table 3
 VICTIM = ("--num-envs", "16", "--victim-neutrals", "mixed", "--start-e", "0.3", "--total-timesteps", "300000",
           "--exploration-fraction", "0.3", "--eval-interval", "100000")  # fmt: skip
+VICTIM_ROADS = ("--num-adversaries", "3", "--victim-neutrals", "random", "--start-e", "0.3", "--total-timesteps", "300000",
+                "--exploration-fraction", "0.3", "--eval-interval", "100000")  # fmt: skip
 QUICK = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack")
+
+
+def on_road(env_id: str) -> bool:
+    return env_id in ("highway_M", "intersection_S")
 
 
 def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], sigma: float, quick: bool, out: Path) -> list[Run]:
     """Stage 1: the smoothed victim; stage 2: the attacks on it (once stage 1 has finished)."""
     tag = "_quick" if quick else ""
     shipped = str(ROOT / "envs" / "victims" / f"{env_id}.pt")
+    recipe = QUICK if quick else (VICTIM_ROADS if on_road(env_id) else VICTIM)
     victim = Run("qmix_neutral.py", env_id, 1, f"rq5_camp_victim{tag}",
-                 ("--role", "victim", "--victim-init", shipped, "--victim-obs-noise-std", str(sigma))
-                 + (QUICK if quick else VICTIM))  # fmt: skip
+                 ("--role", "victim", "--victim-init", shipped, "--victim-obs-noise-std", str(sigma)) + recipe)  # fmt: skip
     if stage == 1:
         return [victim]
     done = victim.results_path(out)
     if done is None:
         return []
     flags = ("--victim-path", str(done.parent / "victim.pt")) + (QUICK if quick else ())
+    flags += ("--num-adversaries", "3") if on_road(env_id) else ()
     return [Run("qmix_neutral.py", env_id, s, f"rq5_camp_attack{tag}", flags) for s in seeds]
 
 
 def aggregate(env_id: str, seeds: tuple[int, ...], sigma: float, quick: bool, out: Path, results_dir: Path) -> None:
     victim = load(stage_runs(1, env_id, seeds, sigma, quick, out)[0], out)
     attacks = [(r.seed, res) for r in stage_runs(2, env_id, seeds, sigma, quick, out) if (res := load(r, out))]
-    undefended = [res for s in seeds if (res := load(Run("qmix_neutral.py", env_id, s, "rq2_lstm_rudder"), out))]
+    same_attack = "driving_attack_3adv" if on_road(env_id) else "rq2_lstm_rudder"  # the undefended victims' runs
+    undefended = [res for s in seeds if (res := load(Run("qmix_neutral.py", env_id, s, same_attack), out))]
     lines = ["| victims | seeds | no neutrals | random neutrals | idle neutrals | **attack** | attack, per seed | margin |",
              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, runs in (("smoothed (CAMP), under the attack on them", [res for _, res in attacks]),
@@ -68,13 +79,14 @@ def aggregate(env_id: str, seeds: tuple[int, ...], sigma: float, quick: bool, ou
     if victim is not None:
         rates = ", ".join(f"{c} {victim['victim_win_rate'][c]:.2f}" for c in CONDITIONS[:3])
         trained = f"{rates} (its own final evaluation, smoothed; {victim['wall_time_s']:.0f} s)"
+    neutrals = "3 neutral vehicles" if on_road(env_id) else "2 neutral units"
     text = (
-        f"`{env_id}`, 2 neutral units, QMIX; the victims trained on noise of sigma {sigma} and smoothed over "
+        f"`{env_id}`, {neutrals}, QMIX; the victims trained on noise of sigma {sigma} and smoothed over "
         f"{(victim or {}).get('smoothing', {}).get('samples', '—')} copies: {trained}\n\n"
         + "\n".join(lines)
         + f"\n\nPaper (Table 3): {PAPER}.\n"
     )
-    write_text(results_dir / "rq5_camp.md", text)
+    write_text(results_dir / ("rq5_camp.md" if env_id in ("1c_vs_30zg", "1m") else f"rq5_camp_{env_id}.md"), text)
     print(text)
 
 
