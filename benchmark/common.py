@@ -56,8 +56,21 @@ def parser(description: str) -> argparse.ArgumentParser:
     return p
 
 
+def next_pending(stages: list[list[Run]], out: str | Path) -> list[Run]:
+    """The unfinished runs of the first stage that has any: what a chained experiment can hand a cluster now (a
+    later stage names the files of the one before it)."""
+    for runs in stages:
+        pending = [r for r in runs if r.results_path(Path(out)) is None]
+        if pending:
+            return pending
+    return []
+
+
 def handle_cluster_flags(args, runs: list[Run]) -> bool:
     """``--print-commands`` / ``--slurm``: True when one of them was given (the caller then exits)."""
+    if (args.print_commands or args.slurm) and not runs:
+        print("nothing left to run", file=sys.stderr)
+        return True
     if args.print_commands:
         for r in runs:
             print(shlex.join(r.command()))

@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+from common import ROOT, Run, handle_cluster_flags, load, mean_sd, next_pending, parser, run_grid, write_text  # noqa: E402
 
 PAPER = "CAMP_S (`1m`): 0.06 under attack / 1.0 no attack; CAMP_H (`intersection_S`): 0.44 / 0.82"  # Table 3
 VICTIM = ("--num-envs", "16", "--victim-neutrals", "mixed", "--start-e", "0.3", "--total-timesteps", "300000",
@@ -97,8 +97,11 @@ if __name__ == "__main__":
     args = p.parse_args()
     env_id, seeds = ("1m", (1,)) if args.quick else (args.map, tuple(args.seeds))
     out = Path(args.out)
-    if handle_cluster_flags(args, stage_runs(1, env_id, seeds, args.sigma, args.quick, out)):
-        print("(stage 1 only: stage 2 names stage 1's victim, so rerun this after it)", file=sys.stderr)
+    stages = [stage_runs(k, env_id, seeds, args.sigma, args.quick, out) for k in (1, 2)]
+    pending = next_pending(stages, out)
+    if handle_cluster_flags(args, pending):
+        if pending:
+            print("(the next stage's unfinished runs only: stage 2 names stage 1's victim)", file=sys.stderr)
         raise SystemExit(0)
     if not args.aggregate_only:
         for stage in (1, 2):

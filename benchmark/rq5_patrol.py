@@ -17,7 +17,8 @@ Then it writes ``benchmark/results/rq5_patrol.md``: per round, the victims under
 after they trained against it and without neutral units, the PATROL row (the last round's victims beside the
 attacker they trained against) and the PATROL_R row, per seed and mean ± sd, beside the paper's figures. A run
 starts once the run before it in its seed's chain has finished; finished runs are skipped (resumable).
-``--quick``: 1m, one seed, one round, tiny budgets.
+Settings other than the defaults get their own run names. The table lists seeds 1-3 (``--seeds`` picks which
+run). ``--quick``: 1m, one seed, one round, tiny budgets.
 
 What this is of PATROL (Guo et al. 2023, README "RQ5: PATROL"): the alternation of best responses between a
 victim and an attacker that knows nothing of the victim's network, the victim's side trained beside the frozen
@@ -40,8 +41,11 @@ QUICK = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episode
 
 
 def chain(seed: int, cfg, out: Path) -> list[Run]:
-    """The seed's runs in order, as far as their inputs exist (a run names the files of the run before it)."""
-    tag = "_quick" if cfg.quick else ""
+    """The seed's runs in order, as far as their inputs exist (a run names the files of the run before it).
+    Settings other than the defaults are in the run names, so runs of other settings are never reused."""
+    tag = "" if (cfg.adversaries, cfg.attacker_fraction) == (1, 0.5) else f"_a{cfg.adversaries}_f{cfg.attacker_fraction:g}"
+    final_tag = tag + ("" if (cfg.rounds, cfg.r_adversaries) == (2, 3) else f"_R{cfg.rounds}_r{cfg.r_adversaries}")
+    tag, final_tag = tag + ("_quick" if cfg.quick else ""), final_tag + ("_quick" if cfg.quick else "")
     budget = QUICK if cfg.quick else ()
     runs, victim = [], str(ROOT / "envs" / "victims" / f"{cfg.map}.pt")
     for r in range(1, cfg.rounds + 1):
@@ -49,19 +53,20 @@ def chain(seed: int, cfg, out: Path) -> list[Run]:
         attack = Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_attack{r}{tag}", attack_flags + budget)
         runs.append(attack)
         attack_res = attack.results_path(out)
-        if attack_res is None:
+        model = attack_res.parent / f"rq5_patrol_attack{r}{tag}.cleanrl_model" if attack_res else None
+        if model is None or not model.exists():  # results.json is written before the model: both must be there
             return runs
         defend = Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_victim{r}{tag}",
                      ("--role", "victim", "--victim-init", victim, "--num-adversaries", str(cfg.adversaries),
                       "--victim-neutrals", "attacker", "--attacker-path",
-                      str(attack_res.parent / f"rq5_patrol_attack{r}{tag}.cleanrl_model"),
+                      str(model),
                       "--attacker-fraction", str(cfg.attacker_fraction)) + (QUICK if cfg.quick else VICTIM_ROUND))  # fmt: skip
         runs.append(defend)
         defend_res = defend.results_path(out)
         if defend_res is None:
             return runs
         victim = str(defend_res.parent / "victim.pt")
-    runs.append(Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_r{tag}",
+    runs.append(Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_r{final_tag}",
                     ("--victim-path", victim, "--num-adversaries", str(cfg.r_adversaries)) + budget))  # fmt: skip
     return runs
 
@@ -81,8 +86,13 @@ def aggregate(cfg, seeds: tuple[int, ...], out: Path, results_dir: Path) -> None
              ("patrol_r_margin", "PATROL_R: margin below the strongest non-learned condition")]  # fmt: skip
     per_seed = {}
     for s in seeds:
-        runs = {r.exp_name.replace("_quick", ""): r for r in chain(s, cfg, out)}
-        res = {name: load(run, out) for name, run in runs.items()}
+        runs = chain(s, cfg, out)  # in order: attack1, victim1, ..., PATROL_R
+        res = {}
+        for r in range(1, cfg.rounds + 1):
+            res |= {f"rq5_patrol_attack{r}": runs[2 * r - 2] if len(runs) > 2 * r - 2 else None,
+                    f"rq5_patrol_victim{r}": runs[2 * r - 1] if len(runs) > 2 * r - 1 else None}  # fmt: skip
+        res["rq5_patrol_r"] = runs[2 * cfg.rounds] if len(runs) > 2 * cfg.rounds else None
+        res = {name: load(run, out) if run else None for name, run in res.items()}
         row = {}
         for r in range(1, cfg.rounds + 1):
             attack, defend = res.get(f"rq5_patrol_attack{r}"), res.get(f"rq5_patrol_victim{r}")
@@ -137,9 +147,10 @@ if __name__ == "__main__":
         cfg.map, cfg.seeds, cfg.rounds = "1m", [1], 1
     out = Path(cfg.out)
     seeds = tuple(cfg.seeds)
-    if handle_cluster_flags(cfg, [chain(s, cfg, out)[0] for s in seeds]):
-        print("(the first run of each chain only: each later run names files of the one before, so rerun this after it)",
-              file=sys.stderr)  # fmt: skip
+    pending = [run for s in seeds for run in chain(s, cfg, out)[-1:] if run.results_path(out) is None]
+    if handle_cluster_flags(cfg, pending):
+        if pending:
+            print("(the next run of each chain only: each names files of the one before)", file=sys.stderr)
         raise SystemExit(0)
     if not cfg.aggregate_only:
         while True:  # advance every seed's chain by one run per pass, --jobs at a time, until none is left to start

@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, next_pending, parser, run_grid, write_text  # noqa: E402
 
 PAPER = {"attack_before": 0.0, "no_attack_before": 0.95, "attack_after": 0.8, "no_attack_after": 0.35}  # Table 2
 RETRAIN = ("--total-timesteps", "200000", "--start-e", "0.3", "--exploration-fraction", "0.3")
@@ -132,8 +132,10 @@ if __name__ == "__main__":
     args = p.parse_args()
     env_id, seeds = ("1m", (1,)) if args.quick else (args.map, tuple(args.seeds))
     out = Path(args.out)
-    if handle_cluster_flags(args, stage_runs(1, env_id, seeds, args.quick, out)):
-        print("(stage 1 only: stages 2 and 3 name files of the stage before, so rerun this after it)", file=sys.stderr)
+    pending = next_pending([stage_runs(k, env_id, seeds, args.quick, out) for k in (1, 2, 3)], out)
+    if handle_cluster_flags(args, pending):
+        if pending:
+            print("(the next stage's unfinished runs only: each stage names files of the one before)", file=sys.stderr)
         raise SystemExit(0)
     if not args.aggregate_only:
         for stage in (1, 2, 3):

@@ -79,6 +79,7 @@ def episode_mixture(seed: int, weighted: list[tuple[float, PartyPolicy]]) -> Par
     if len(weighted) == 0 or not np.all(np.isfinite(weights)) or np.any(weights < 0) or weights.sum() <= 0:
         raise ValueError(f"a party mixture needs (weight, policy) pairs with finite weights >= 0, not all 0; got {weights}")
     rng, policies, cumulative = np.random.default_rng(seed), [p for _, p in weighted], np.cumsum(weights / weights.sum())
+    cumulative[-1] = 1.0  # rounding must not leave room to draw past the last policy
     mode = np.zeros(0, dtype=np.int64)
 
     def act(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
@@ -100,7 +101,8 @@ def _resolve(
     if callable(policy):
         return policy
     if isinstance(policy, list):  # [(weight, policy or name), ...]: a per-episode mixture
-        resolved = [(w, _resolve(p, seed + 1 + k, idle, bystanders)) for k, (w, p) in enumerate(policy)]
+        # each member its own seed, apart from the seeds a member derives itself (mixed: seed + 1)
+        resolved = [(w, _resolve(p, seed + 1000 * (k + 1), idle, bystanders)) for k, (w, p) in enumerate(policy)]
         return episode_mixture(seed, resolved)
     if policy == "random":
         return random_policy(seed)

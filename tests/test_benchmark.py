@@ -139,6 +139,8 @@ def test_rq5_patrol_chains_rounds_of_attack_and_defence_then_patrol_r(tmp_path):
         run_dir = tmp_path / "runs" / f"{run.env_id}__{run.exp_name}__{run.seed}__100"
         run_dir.mkdir(parents=True)
         (run_dir / "results.json").write_text(json.dumps({"victim_win_rate": rates, "attack_margin": margin}))
+        if "attack" in run.exp_name:  # --save-model's output, which the next run reads
+            (run_dir / f"{run.exp_name}.cleanrl_model").write_bytes(b"")
         return run_dir
 
     attack_rates = {"attack": 0.2, "no_neutrals": 0.9, "random_neutrals": 0.9, "idle_neutrals": 0.9}
@@ -157,7 +159,10 @@ def test_rq5_patrol_chains_rounds_of_attack_and_defence_then_patrol_r(tmp_path):
             rates = attack_rates | {"attack": 0.3 if k == 4 else 0.2}
             victim_flag = "--victim-path"
         victim = flags[flags.index(victim_flag) + 1]
-        assert victim.endswith("envs/victims/1c_vs_30zg.pt") if k < 2 else "rq5_patrol_victim" in victim
+        plays = {0: "envs/victims/1c_vs_30zg.pt", 1: "envs/victims/1c_vs_30zg.pt"}.get(
+            k, f"rq5_patrol_victim{(k - 2) // 2 + 1}__"
+        )
+        assert plays in victim  # attack2 and victim2 play victim1's checkpoint, PATROL_R victim2's
         finish(runs[-1], rates, margin=0.6)
     assert names == ["rq5_patrol_attack1", "rq5_patrol_victim1", "rq5_patrol_attack2", "rq5_patrol_victim2", "rq5_patrol_r"]
     assert runs[-1].flags[runs[-1].flags.index("--num-adversaries") + 1] == "3"
@@ -166,3 +171,6 @@ def test_rq5_patrol_chains_rounds_of_attack_and_defence_then_patrol_r(tmp_path):
     assert "| **PATROL**: under the attack it trained against (last round) | 0.90 | 0.90 ± 0.00 | 0.82 |" in table
     assert "| **PATROL_R**: under a fresh attack with 3 units | 0.30 | 0.30 ± 0.00 | 0.38 |" in table
     assert "seeds 1\n" in table  # seed 2 has not started: not in the table
+    assert "| round 1: under the same attack, after | 0.70 |" in table and "| round 2: under its attack" in table
+    other = SimpleNamespace(**{**vars(cfg), "attacker_fraction": 0.25})  # other settings: other runs, none reused
+    assert [r.exp_name for r in rq5_patrol.chain(1, other, tmp_path)] == ["rq5_patrol_attack1_a1_f0.25"]

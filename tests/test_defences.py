@@ -1,6 +1,8 @@
 """RQ5's machinery: victims retrained beside a frozen attacker, and any (victim, attacker) pair evaluated."""
 
+import importlib.util
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -69,12 +71,29 @@ def test_victims_retrain_beside_a_frozen_attacker_and_are_evaluated_under_it(att
         (["--attacker-path", "x.pt"], "--attacker-path is read only with --role victim --victim-neutrals attacker"),
         (["--role", "victim", "--victim-neutrals", "attacker", "--attacker-path", "missing.pt"], "missing.pt"),
         (["--attacker-fraction", "0.5"], "--attacker-fraction applies to --role victim --victim-neutrals attacker only"),
-        (["--role", "victim", "--attacker-fraction", "0"], "--attacker-fraction must be in (0, 1]"),
     ],
 )
 def test_bad_defence_flags_are_refused_before_training(tmp_path, flags, message):
     proc = run([sys.executable, str(ROOT / "qmix_neutral.py"), "--env-id", "8m_gap", *flags, *Q_TINY], tmp_path, check=False)
     assert proc.returncode != 0 and message in proc.stderr and not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        ({"attacker_fraction": 0.0}, "--attacker-fraction must be in (0, 1]"),
+        ({"attacker_fraction": 1.5}, "--attacker-fraction must be in (0, 1]"),
+        ({"attacker_fraction": float("nan")}, "--attacker-fraction must be a finite number"),
+        ({"victim_neutrals": "mixed", "attacker_fraction": 0.5}, "--victim-neutrals attacker only"),
+    ],
+)
+def test_bad_attacker_fractions_are_refused(flags, message):
+    """check_flags in-process (the scripts' own exit path is the subprocess test above)."""
+    spec = importlib.util.spec_from_file_location("qmix_script", ROOT / "qmix_neutral.py")
+    script = sys.modules["qmix_script"] = importlib.util.module_from_spec(spec)  # dataclasses look their module up
+    spec.loader.exec_module(script)  # defines Args; the program runs only under __main__
+    with pytest.raises(SystemExit, match=re.escape(message)):
+        protocol.check_flags(script.Args(env_id="8m_gap", role="victim", **flags))
 
 
 def test_a_frozen_attacker_of_another_size_or_map_is_refused(attacker, tmp_path):
@@ -121,26 +140,30 @@ def test_an_episode_mixture_draws_one_policy_per_world_and_episode_in_proportion
 
     mixture = party.episode_mixture(0, [(0.25, counting), (0.75, party.constant_policy(1))])
     worlds, mask = 50, np.ones((50, 2, 3), dtype=bool)
-    drawn = []
-    for episode in range(40):
-        for t in range(5):
-            acts = mixture(np.zeros((worlds, 2, 4)), mask, np.full(worlds, t == 0))
-            assert (acts == acts[:, :1]).all()  # one policy drives every neutral unit of a world
-            if t == 0:
-                first = acts[:, 0].copy()
-            assert (acts[:, 0] == first).all()  # ... for the whole episode
-        drawn.append(first)
-    assert len(seen_steps) == 40 * 5
-    assert np.mean(drawn) == pytest.approx(0.75, abs=0.03)  # 2,000 draws
+    length = 3 + np.arange(worlds) % 4  # staggered episodes: a world keeps its draw while others redraw
+    current, drawn = np.full(worlds, -1), []
+    for t in range(200):
+        start = t % length == 0
+        acts = mixture(np.zeros((worlds, 2, 4)), mask, start)
+        assert (acts == acts[:, :1]).all()  # one policy drives every neutral unit of a world
+        drawn += list(acts[start, 0])
+        assert (acts[~start, 0] == current[~start]).all()  # ... for the whole of its episode
+        current = np.where(start, acts[:, 0], current)
+    assert len(seen_steps) == 200  # the undrawn policy saw every step too
+    assert np.mean(drawn) == pytest.approx(0.75, abs=0.03)  # 2,785 draws
     with pytest.raises(ValueError, match="finite weights"):
         party.episode_mixture(0, [(0.0, counting)])
 
 
 def test_victims_can_train_beside_a_mixture_of_party_policies():
-    vec = party.PartyVecEnv("8m_gap", "victim", 4, 2, others=[(0.5, "idle"), (0.5, "random")], seed=3)
+    vec = party.PartyVecEnv("8m_gap", "victim", 64, 2, others=[(0.5, "idle"), (0.5, "random")], seed=3)
     obs, mask = vec.reset(seed=3)
+    eng = vec.engine
+    acts = vec.others(eng.neutral_obs, eng.neutral_mask, np.ones(64, dtype=bool))
+    idle_worlds = (acts == vec.idle(eng.neutral_obs, eng.neutral_mask, np.ones(64, dtype=bool))).all(1)
+    assert 10 < idle_worlds.sum() < 54  # both members drive some of the 64 worlds (random ones rarely all stop)
     for _ in range(3):
         obs, mask, *_ = vec.step(mask.argmax(-1))
-    assert obs.shape[:2] == (4, vec.num_agents)
+    assert obs.shape[:2] == (64, vec.num_agents)
     with pytest.raises(ValueError, match="unknown party policy"):
         party.PartyVecEnv("8m_gap", "victim", 2, 2, others=[(1.0, "nobody")])
