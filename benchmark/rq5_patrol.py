@@ -9,7 +9,8 @@ bites; here ``1m``'s victim is not attacked even undefended, README "The open ma
      neutral units on the victims of round r - 1 (round 0: the shipped ones), ``--save-model``;
   2. ``rq5_patrol_victim{r}``: those victims continue training (``--role victim --victim-init``) knowing that
      attacker: it drives the neutral units in ``--attacker-fraction`` (default 0.5) of the episodes and ordinary
-     ``mixed`` bystanders do in the rest, ``--total-timesteps 100000`` per round;
+     ``mixed`` bystanders do in the rest, ``--total-timesteps 300000`` per round (at 100,000 the victims were still
+     recovering from the round's exploration: worse with and without the attack, README "RQ5: PATROL");
 - ``rq5_patrol_r``: PATROL_R, a fresh default attack on the last round's victims with ``--r-adversaries`` (default
   3) neutral units, a density the defence never trained against.
 
@@ -36,7 +37,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import ROOT, Run, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
 
 PAPER = {"patrol_attack": 0.82, "patrol_no_attack": 0.98, "patrol_r_attack": 0.38, "patrol_r_no_attack": 0.98}
-VICTIM_ROUND = ("--total-timesteps", "100000", "--start-e", "0.3", "--exploration-fraction", "0.3")
+VICTIM_ROUND = (
+    "--total-timesteps",
+    "300000",
+    "--start-e",
+    "0.3",
+    "--exploration-fraction",
+    "0.3",
+    "--eval-interval",
+    "100000",
+)
 QUICK = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
 
 
