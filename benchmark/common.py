@@ -101,6 +101,9 @@ def run_grid(runs: list[Run], out: str | Path, jobs: int = 2) -> None:
     while todo or running:
         while todo and len(running) < jobs:
             r = todo.pop(0)
+            if r.results_path(out) is not None:  # finished meanwhile by another runner over the same folder
+                print(f"skip   {r.env_id} {r.exp_name} seed {r.seed} (finished elsewhere meanwhile)", flush=True)
+                continue
             log = open(logs / f"{r.env_id}__{r.exp_name}__{r.seed}.log", "w")
             proc = subprocess.Popen(r.command(), cwd=out, stdout=log, stderr=subprocess.STDOUT, env=env)
             running.append((r, proc, time.time()))
