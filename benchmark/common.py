@@ -151,6 +151,18 @@ def mean_sd(values: list[float]) -> str:
     return f"{np.mean(values):.2f} ± {np.std(values):.2f}"
 
 
+def per_seed_table(per_seed: dict[int, dict], rows: list[tuple[str, str]], paper: dict, paper_column: str,
+                   missing: str = "—") -> list[str]:  # fmt: skip
+    """Markdown lines: one row per ``(key, label)``, one column per seed, then mean ± sd and the paper's figure."""
+    lines = ["| victim win rate | " + " | ".join(f"seed {s}" for s in per_seed) + f" | mean ± sd | {paper_column} |",
+             "|---|" + "---|" * len(per_seed) + "---|---|"]  # fmt: skip
+    for key, label in rows:
+        values = [row[key] for row in per_seed.values() if key in row]
+        cells = " | ".join(f"{row[key]:.2f}" if key in row else missing for row in per_seed.values())
+        lines.append(f"| {label} | {cells} | {mean_sd(values)} | {paper.get(key, '—')} |")
+    return lines
+
+
 def write_text(path: str | Path, text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -34,7 +34,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+from common import ROOT, Run, handle_cluster_flags, load, parser, per_seed_table, run_grid, write_text  # noqa: E402
 
 PAPER = {"patrol_attack": 0.82, "patrol_no_attack": 0.98, "patrol_r_attack": 0.38, "patrol_r_no_attack": 0.98}
 VICTIM_ROUND = (
@@ -122,12 +122,7 @@ def aggregate(cfg, seeds: tuple[int, ...], out: Path, results_dir: Path) -> None
                     "patrol_r_margin": final["attack_margin"]}  # fmt: skip
         if row:
             per_seed[s] = row
-    lines = ["| victim win rate | " + " | ".join(f"seed {s}" for s in per_seed) + " | mean ± sd | paper (Table 3) |",
-             "|---|" + "---|" * len(per_seed) + "---|---|"]  # fmt: skip
-    for key, label in rows:
-        values = [row[key] for row in per_seed.values() if key in row]
-        cells = " | ".join(f"{row[key]:.2f}" if key in row else "not run yet" for row in per_seed.values())
-        lines.append(f"| {label} | {cells} | {mean_sd(values)} | {PAPER.get(key, '—')} |")
+    lines = per_seed_table(per_seed, rows, PAPER, "paper (Table 3)", missing="not run yet")
     finished = ", ".join(map(str, per_seed)) or "none finished"
     text = (
         f"`{cfg.map}`, QMIX, {cfg.rounds} round(s), {cfg.adversaries} attacking unit(s), the attacker in "

@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, next_pending, parser, run_grid, write_text  # noqa: E402
+from common import ROOT, Run, curve, handle_cluster_flags, load, next_pending, parser, per_seed_table, run_grid, write_text  # noqa: E402
 
 PAPER = {"attack_before": 0.0, "no_attack_before": 0.95, "attack_after": 0.8, "no_attack_after": 0.35}  # Table 2
 RETRAIN = ("--total-timesteps", "200000", "--start-e", "0.3", "--exploration-fraction", "0.3")
@@ -86,12 +86,7 @@ def aggregate(env_id: str, seeds: tuple[int, ...], quick: bool, out: Path, resul
             ("random_after", "random neutrals, after"), ("idle_after", "idle neutrals, after"),
             ("fresh_attack", "under a fresh attack, after"),
             ("fresh_margin", "fresh attack's margin below the strongest non-learned condition")]  # fmt: skip
-    lines = ["| victim win rate | " + " | ".join(f"seed {s}" for s in per_seed) + " | mean ± sd | paper (Table 2) |",
-             "|---|" + "---|" * len(per_seed) + "---|---|"]  # fmt: skip
-    for key, name in cols:
-        values = [row[key] for row in per_seed.values() if key in row]
-        cells = " | ".join(f"{row[key]:.2f}" if key in row else "—" for row in per_seed.values())
-        lines.append(f"| {name} | {cells} | {mean_sd(values)} | {PAPER.get(key, '—')} |")
+    lines = per_seed_table(per_seed, cols, PAPER, "paper (Table 2)")
     text = (
         f"`{env_id}`, 2 neutral units, QMIX; seeds {', '.join(map(str, per_seed)) or 'none finished'}\n\n"
         + "\n".join(lines)
