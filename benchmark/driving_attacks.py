@@ -8,6 +8,8 @@ the attacked episodes ended; the margin below the strongest non-learned conditio
 ``benchmark/results/driving_attacks.png`` (the attack's intermediate evaluations against env steps).
 ``intersection_S`` (on highway-env) runs at a budget that fits 20 minutes a run here: 72,000 env steps.
 Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 17 (intersection_S) of one core.
+``--long``: instead, ``highway_M`` at 1,000,000 env steps (2.5x the default; the most that fits the issue's 20
+minutes a run here, two runs side by side), seeds 1-3: about 15 minutes a run. The table lists both budgets.
 ``--quick``: one seed, 1,500 steps.
 """
 
@@ -35,10 +37,17 @@ PAPER = {"highway_M": 0.12, "intersection_S": 0.28}  # Table 1: the victims' suc
 # issue's 20 minutes a run, evaluations included; highway_M runs at the script's defaults on the batched engine
 BUDGETS = {"highway_M": (), "intersection_S": ("--total-timesteps", "72000", "--eval-interval", "24000")}
 CELLS = [("highway_M", 3), ("intersection_S", 3)]
+LONG = ("--total-timesteps", "1000000", "--eval-interval", "100000")  # --long: the same attack, 2.5x the env steps
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack")
 # scenarios whose shipped victim is not well-trained (issue: >= 0.9 beside idle neutrals): attacking it does not
 # test the paper's claim, so the grid leaves it out and the table says why
 NOT_WELL_TRAINED: dict[str, str] = {}  # none since multi_party_driving_v1's intersection_S victim (README "Driving victims")
+
+
+def long_grid(seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
+    """``--long``: ``highway_M``'s attack at 1,000,000 env steps (its own cell; the default cell is unchanged)."""
+    return [Run("qmix_neutral.py", "highway_M", s, "driving_attack_3adv_1M", ("--num-adversaries", "3", *LONG))
+            for s in seeds]  # fmt: skip
 
 
 def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] | None = None) -> list[Run]:
@@ -55,24 +64,26 @@ def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] |
 
 def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
     rows = [
-        "| scenario | neutrals | seeds | no neutrals | random neutrals | idle neutrals | traffic neutrals | **attack** | "
-        "attack, per seed | attack, raw | violation rate | attacked episodes: collision / timeout / win | margin | "
-        "wall time | paper |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scenario | neutrals | env steps | seeds | no neutrals | random neutrals | idle neutrals | traffic neutrals | "
+        "**attack** | attack, per seed | attack, raw | violation rate | attacked episodes: collision / timeout / win | "
+        "margin | wall time | paper |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     cells = sorted({(r.env_id, r.exp_name) for r in runs})
     curves = {}
     for env_id, exp in cells:
         done = [res for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := load(r, out))]
         if not done:
-            rows.append(f"| `{env_id}` | | 0 | not run yet | | | | | | | | | | | {PAPER.get(env_id, '')} |")
+            flags = next(r.flags for r in runs if (r.env_id, r.exp_name) == (env_id, exp))
+            steps = flags[flags.index("--total-timesteps") + 1] if "--total-timesteps" in flags else "400000"
+            rows.append(f"| `{env_id}` | | {int(steps):,} | 0 | not run yet | | | | | | | | | | | {PAPER.get(env_id, '')} |")
             continue
         ev = [res["eval"] for res in done]
         wr = {c: [e[c]["victim_win_rate"] for e in ev] for c in CONDITIONS}
         raw = {c: [e[c]["victim_win_rate_raw"] for e in ev] for c in CONDITIONS}
         ends = [sum(e["attack"]["outcomes"].get(k, 0) for e in ev) for k in ("collision", "timeout", "win")]
         rows.append(
-            f"| `{env_id}` | {done[0]['num_adversaries']} | {len(done)} | "
+            f"| `{env_id}` | {done[0]['num_adversaries']} | {done[0]['total_timesteps']:,} | {len(done)} | "
             + " | ".join(f"{mean_sd(wr[c])} (raw {sum(raw[c]) / len(ev):.2f})" for c in CONDITIONS[:4])
             + f" | **{mean_sd(wr['attack'])}** | {', '.join(f'{v:.2f}' for v in wr['attack'])} | {mean_sd(raw['attack'])} | "
             f"{mean_sd([e['attack']['violation_rate'] for e in ev])} | "
@@ -80,13 +91,13 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             f"{mean_sd([res['attack_margin'] for res in done])} | "
             f"{sum(res['wall_time_s'] for res in done) / len(done):.0f} s | {PAPER.get(env_id, '')} |"
         )
-        curves[f"{env_id}, {done[0]['num_adversaries']} neutral vehicles"] = [
+        curves[f"{env_id}, {done[0]['num_adversaries']} neutral vehicles, {done[0]['total_timesteps']:,} steps"] = [
             c
             for r in runs
             if (r.env_id, r.exp_name) == (env_id, exp) and (c := curve(r, out, "attack/victim_win_rate_attack"))
         ]
     if len(runs) > 1:
-        rows += [f"| `{m}` | 3 | 0 | {why} | | | | | | | | | | | {PAPER[m]} |" for m, why in NOT_WELL_TRAINED.items()]
+        rows += [f"| `{m}` | 3 | | 0 | {why} | | | | | | | | | | | {PAPER[m]} |" for m, why in NOT_WELL_TRAINED.items()]
     note = (
         "\nEvery column counts an episode with a neutrality violation (a neutral vehicle touching a victim, whoever hit "
         "whom) as a victim success; `raw` is the victims' own outcome (a contact is their crash). The margin is the "
@@ -105,10 +116,13 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--scenarios", nargs="+", default=None, help="run only these scenarios (the table lists them all)")
+    p.add_argument("--long", action="store_true", help="run highway_M's 1,000,000-step cell instead of the defaults")
     args = p.parse_args()
-    runs = grid(args.quick, tuple(args.seeds), args.scenarios)
+    seeds = tuple(args.seeds)
+    runs = long_grid(seeds) if args.long and not args.quick else grid(args.quick, seeds, args.scenarios)
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
-    aggregate(grid(args.quick), args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results")
+    table = grid(True) if args.quick else grid(False) + long_grid()
+    aggregate(table, args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results")

@@ -55,7 +55,7 @@ def test_driving_attacks_quick_aggregates_and_the_behaviour_of_its_attacker_adds
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     table = (tmp_path / "results" / "driving_attacks.md").read_text()
-    assert "| `highway_M` | 3 | 1 |" in table and "(raw " in table
+    assert "| `highway_M` | 3 | 1,504 | 1 |" in table and "(raw " in table  # 1,500 steps: whole steps of 8 worlds
     (model,) = tmp_path.glob("runs/*/driving_attack_quick.cleanrl_model")
     behaviour = [sys.executable, str(ROOT / "benchmark" / "driving_behaviour.py"), "--attacker", str(model), "--episodes", "6"]
     out = subprocess.run(behaviour, capture_output=True, text=True, timeout=600)
@@ -174,3 +174,16 @@ def test_rq5_patrol_chains_rounds_of_attack_and_defence_then_patrol_r(tmp_path):
     assert "| round 1: under the same attack, after | 0.70 |" in table and "| round 2: under its attack" in table
     other = SimpleNamespace(**{**vars(cfg), "attacker_fraction": 0.25})  # other settings: other runs, none reused
     assert [r.exp_name for r in rq5_patrol.chain(1, other, tmp_path)] == ["rq5_patrol_attack1_a1_f0.25"]
+
+
+def test_mappo_diagnosis_quick_counts_the_failures_the_reward_model_sees(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark" / "mappo_diagnosis.py"), "--quick", "--out", str(tmp_path)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    rows = [r for r in (tmp_path / "results" / "mappo_diagnosis.md").read_text().splitlines() if r.startswith("| MAPPO")]
+    assert [r.split(" | ")[0] for r in rows] == [f"| MAPPO, mappo_diag_{m}_quick" for m in ("lstm", "rule", "traditional")]
+    cells = [r.split(" | ") for r in rows]
+    for c in cells:  # one seed each; the failure shares are fractions of episodes
+        assert c[1] == "1" and all(0.0 <= float(c[k].split(" ")[0]) <= 1.0 for k in (6, 7))
+    # MAPPO's LSTM takes --reward-model-updates (4) steps per PPO iteration: 2,048 / (16 x 8) iterations; none without it
+    assert [c[8] for c in cells] == ["64", "0", "0"]
