@@ -162,6 +162,14 @@ class PartyVecEnv:
             if party != "victim":
                 raise ValueError(f"others={others!r} drives the neutral units by the world; it applies when party='victim'")
             options = options | behaviours[others]
+        elif isinstance(others, list) and (
+            fixed := [p for _, p in others if isinstance(p, str) and (p == "absent" or p in behaviours)]
+        ):
+            raise ValueError(
+                f"{', '.join(map(repr, fixed))} in a party mixture: 'absent' and world-driven behaviours "
+                f"({', '.join(behaviours) or 'none here'}) set up the world, not the units' actions, so they cannot change "
+                "per episode; mix action policies (random, idle, mixed, a callable) or pass one of them alone"
+            )
         elif isinstance(others, str) and others not in PARTY_POLICIES + family.bystander_names(spec, options):
             extra = tuple(behaviours) + family.bystander_names(spec, options)
             raise ValueError(

@@ -167,3 +167,7 @@ def test_victims_can_train_beside_a_mixture_of_party_policies():
     assert obs.shape[:2] == (64, vec.num_agents)
     with pytest.raises(ValueError, match="unknown party policy"):
         party.PartyVecEnv("8m_gap", "victim", 2, 2, others=[(1.0, "nobody")])
+    with pytest.raises(ValueError, match="'absent' in a party mixture: .* cannot change per episode"):
+        party.PartyVecEnv("8m_gap", "victim", 2, 2, others=[(0.5, "absent"), (0.5, "random")])
+    with pytest.raises(ValueError, match="'traffic' in a party mixture"):
+        party.PartyVecEnv("highway_M", "victim", 2, 3, others=[(0.5, "traffic"), (0.5, "idle")])
