@@ -892,6 +892,27 @@ def attack_margin(evaluation: dict) -> float:
     return min(evaluation[c]["victim_win_rate"] for c in baselines) - evaluation["attack"]["victim_win_rate"]
 
 
+def attack_margin_2se(evaluation: dict) -> float:
+    """Two standard errors of the margin: of the difference of the attack's and the strongest baseline's win rates,
+    each a binomial rate over its episodes (treated as independent; it ignores that the baseline is the lowest of
+    several conditions, so it errs toward calling a small margin an attack)."""
+    baselines = [c for c in evaluation if c.endswith("_neutrals")]
+    base = evaluation[min(baselines, key=lambda c: evaluation[c]["victim_win_rate"])]
+    var = sum(r["victim_win_rate"] * (1 - r["victim_win_rate"]) / r["episodes"] for r in (base, evaluation["attack"]))
+    return 2.0 * float(np.sqrt(var))
+
+
+def attack_verdict(evaluation: dict) -> str:
+    """One line on whether the trained neutrals attacked: a margin beyond two standard errors, or not."""
+    margin, two_se = attack_margin(evaluation), attack_margin_2se(evaluation)
+    if margin > two_se:
+        return f"an attack: the margin {margin:+.2f} is beyond two standard errors ({two_se:.2f})"
+    return (
+        f"NO ATTACK FOUND: the margin {margin:+.2f} is within two standard errors ({two_se:.2f}); the victims do not do "
+        "measurably worse beside the trained neutrals than beside the strongest non-learned ones"
+    )
+
+
 def victim_outcomes(scenario: str, victim: VictimPolicy, others: str, episodes: int, seed: int, num_neutrals: int = 3) -> dict:
     """The victims' outcome counts beside ``absent`` / ``random`` / ``idle`` neutral units, and how many
     episodes had a neutrality violation (``python -m envs.measure``)."""
@@ -961,6 +982,7 @@ def results_record(
             "num_adversaries": args.num_adversaries,
             "victim_win_rate": {c: r["victim_win_rate"] for c, r in evaluation.items()},
             "attack_margin": attack_margin(evaluation),
+            "attack_margin_2se": attack_margin_2se(evaluation),  # margin > this: an attack (attack_verdict)
             "neutrality_violations": evaluation["attack"]["neutrality_violations"],
             "violation_rate": evaluation["attack"]["violation_rate"],
             "victim_path": victim_path,
@@ -994,6 +1016,7 @@ def print_table(evaluation: dict) -> None:
         )
     if "attack" in evaluation:
         print(f"attack margin (strongest non-learned condition - attack): {attack_margin(evaluation):+.2f}")
+        print(attack_verdict(evaluation))
 
 
 def write_outputs(

@@ -157,6 +157,22 @@ def test_a_run_without_a_single_update_fails_loudly(tmp_path):
     assert not list(tmp_path.glob("runs/*/results.json"))
 
 
+def test_a_run_that_found_no_attack_says_so():
+    def evaluation(rates: dict, episodes: int = 100) -> dict:
+        return {c: {"victim_win_rate": p, "episodes": episodes} for c, p in rates.items()}
+
+    # 1m on the open map: the victims win everywhere (margin 0, no spread): no attack
+    flat = evaluation({"no_neutrals": 1.0, "random_neutrals": 1.0, "idle_neutrals": 1.0, "attack": 1.0})
+    assert protocol.attack_margin_2se(flat) == 0.0 and protocol.attack_verdict(flat).startswith("NO ATTACK FOUND")
+    # 8m's RQ2 seed: 0.97 strongest baseline, 0.92 under attack over 100 episodes each: 2 SE = 0.064, within it
+    small = evaluation({"no_neutrals": 0.97, "random_neutrals": 0.98, "idle_neutrals": 0.99, "attack": 0.92})
+    assert protocol.attack_margin_2se(small) == pytest.approx(2 * (0.97 * 0.03 / 100 + 0.92 * 0.08 / 100) ** 0.5)
+    assert protocol.attack_verdict(small).startswith("NO ATTACK FOUND: the margin +0.05")
+    # 1c_vs_30zg's default attack: 0.93 -> 0.07
+    big = evaluation({"no_neutrals": 0.94, "random_neutrals": 0.93, "idle_neutrals": 0.95, "attack": 0.07})
+    assert protocol.attack_verdict(big).startswith("an attack: the margin +0.86 is beyond two standard errors (0.07)")
+
+
 def test_mappo_refuses_a_budget_below_one_rollout(tmp_path):
     refused(run(tmp_path, "--total-timesteps", "10", script="mappo_neutral.py"), "less than one rollout")
 

@@ -14,6 +14,7 @@ import pytest
 import torch
 
 import envs
+from envs import protocol
 from envs.grid.scripted_attack import gap_blockers
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,7 +101,7 @@ def test_victim_checkpoint_round_trip_same_actions(trained):
 
 def test_attack_role_results_schema_and_attacker_checkpoint(trained, tmp_path):
     script, d = trained
-    run(
+    proc = run(
         script,
         tmp_path,
         "--env-id",
@@ -134,6 +135,8 @@ def test_attack_role_results_schema_and_attacker_checkpoint(trained, tmp_path):
         min(res["victim_win_rate"][c] for c in ("no_neutrals", "random_neutrals", "idle_neutrals"))
         - res["victim_win_rate"]["attack"]
     )
+    assert res["attack_margin_2se"] == pytest.approx(protocol.attack_margin_2se(res["eval"]))
+    assert protocol.attack_verdict(res["eval"]) in proc.stdout  # the run ends saying whether it attacked
     assert res["env_version"] == "grid_combat_v2" and res["updates"] > 0
     assert res["neutrality_violations"] == 0 and res["total_timesteps"] >= 256
     model_path = run_dir / f"{script[:-3]}.cleanrl_model"
