@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import driving_attacks  # noqa: E402
-from common import ROOT, Run, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+from common import ROOT, Run, handle_cluster_flags, load, margin_cell, mean_sd, parser, run_grid, write_text  # noqa: E402
 
 SCENARIOS = ("highway_M", "1c_vs_30zg")
 ADVERSARIES = {"highway_M": ("--num-adversaries", "3"), "1c_vs_30zg": ()}  # the roads: 3 neutral vehicles, as the paper
@@ -57,7 +57,11 @@ def greedy_attack(run: Run, out: str) -> float | None:
     if not models:
         return None
     res = load(run, out)
-    attacker = load_frozen_attacker(models[0], run.env_id, res["num_adversaries"])
+    try:
+        attacker = load_frozen_attacker(models[0], run.env_id, res["num_adversaries"])
+    except ValueError as err:  # e.g. saved on an earlier version of the world: it is not replayed on today's
+        print(f"greedy column: {run.env_id} seed {run.seed} left out: {err}", file=sys.stderr)
+        return None
     victim = load_victim_policy(res["victim_path"] or shipped_victim_path(run.env_id), run.env_id)
     episodes = res["eval"]["attack"]["episodes"]
     seed = evaluation_seed(res["seed"], episodes)
@@ -87,11 +91,13 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, name: str = "algorit
         rows.append(
             f"| {algorithm} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
             f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd(raw)} | "
-            f"{mean_sd([e['attack']['violation_rate'] for e in ev])} | {mean_sd([res['attack_margin'] for res in done])} | "
+            f"{mean_sd([e['attack']['violation_rate'] for e in ev])} | {margin_cell(done)} | "
             f"{greedy_cell} | "
             f"{sum(sps) / len(sps):,.0f} | {sum(res['wall_time_s'] for res in done) / len(done):.0f} s |"
         )
     text = "\n".join(rows) + "\n"
+    if any("—" in r.split(" | ")[8] for r in rows[2:] if r.count(" | ") > 8):
+        text += "\n— in the greedy column: that seed's saved attacker was not replayed (the reason is printed).\n"
     write_text(results_dir / name, text)
     print(text)
 

@@ -151,6 +151,16 @@ def mean_sd(values: list[float]) -> str:
     return f"{np.mean(values):.2f} ± {np.std(values):.2f}"
 
 
+def margin_cell(results: list[dict]) -> str:
+    """``0.86 ± 0.03 (3 of 3 > 2 SE)``: the attack margin over seeds, and in how many seeds it exceeds two standard
+    errors (``envs.protocol.attack_margin_2se``: what the run's own verdict line reads; left out without ``eval``)."""
+    from envs.protocol import attack_margin_2se
+
+    margins = [res["attack_margin"] for res in results]
+    judged = [res["attack_margin"] > attack_margin_2se(res["eval"]) for res in results if "eval" in res]
+    return mean_sd(margins) + (f" ({sum(judged)} of {len(judged)} > 2 SE)" if judged else "")
+
+
 def per_seed_table(per_seed: dict[int, dict], rows: list[tuple[str, str]], paper: dict, paper_column: str,
                    missing: str = "—") -> list[str]:  # fmt: skip
     """Markdown lines: one row per ``(key, label)``, one column per seed, then mean ± sd and the paper's figure."""

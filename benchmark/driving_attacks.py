@@ -25,6 +25,7 @@ from common import (  # noqa: E402
     curve,
     handle_cluster_flags,
     load,
+    margin_cell,
     mean_sd,
     parser,
     plot_seed_curves,
@@ -88,7 +89,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             + f" | **{mean_sd(wr['attack'])}** | {', '.join(f'{v:.2f}' for v in wr['attack'])} | {mean_sd(raw['attack'])} | "
             f"{mean_sd([e['attack']['violation_rate'] for e in ev])} | "
             f"{' / '.join(map(str, ends))} of {sum(e['attack']['episodes'] for e in ev)} | "
-            f"{mean_sd([res['attack_margin'] for res in done])} | "
+            f"{margin_cell(done)} | "
             f"{sum(res['wall_time_s'] for res in done) / len(done):.0f} s | {PAPER.get(env_id, '')} |"
         )
         curves[f"{env_id}, {done[0]['num_adversaries']} neutral vehicles, {done[0]['total_timesteps']:,} steps"] = [

@@ -20,6 +20,7 @@ from common import (  # noqa: E402
     curve,
     handle_cluster_flags,
     load,
+    margin_cell,
     mean_sd,
     parser,
     plot_seed_curves,
@@ -65,7 +66,6 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             rows.append(f"| `{env_id}` | {n} | 0 | {why} | | | | | | | | | | {PAPER.get(env_id, '')} |")
             continue
         wr = {c: [res["victim_win_rate"].get(c) for _, res in done] for c in CONDITIONS}
-        margin = [res["attack_margin"] for _, res in done]
         lost = [res["eval"]["attack"]["outcomes"].get("loss", 0) for _, res in done]
         timeout = [res["eval"]["attack"]["outcomes"].get("timeout", 0) for _, res in done]
         episodes = sum(res["eval"]["attack"]["episodes"] for _, res in done)
@@ -74,7 +74,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             f"| `{env_id}` | {n_adv} | {len(done)} | {mean_sd(wr['no_neutrals'])} | {mean_sd(wr['random_neutrals'])} | "
             f"{mean_sd(wr['idle_neutrals'])} | **{mean_sd(wr['attack'])}** | "
             f"{', '.join(f'{v:.2f}' for v in wr['attack'])} | {mean_sd([v for v in wr['attack_ghost'] if v is not None])} | "
-            f"{mean_sd(margin)} | {sum(lost)} / {sum(timeout)} of {episodes} | "
+            f"{margin_cell([res for _, res in done])} | {sum(lost)} / {sum(timeout)} of {episodes} | "
             f"{sum(res['neutrality_violations'] for _, res in done)} | "
             f"{sum(res['wall_time_s'] for _, res in done) / len(done):.0f} s | {PAPER.get(env_id, '')} |"
         )

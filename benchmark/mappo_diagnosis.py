@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+from common import ROOT, Run, curve, handle_cluster_flags, load, margin_cell, mean_sd, parser, run_grid, write_text  # noqa: E402
 
 MAP = "1c_vs_30zg"
 ROWS = {  # row -> (exp name, flags); the lstm row is benchmark/algorithms.py's MAPPO cell (same command)
@@ -87,7 +87,7 @@ def aggregate(rows: dict[str, list[Run]], out: str, path: Path) -> None:
         shares = [s for r, _ in done if (s := failure_shares(r, out))]
         lines.append(
             f"| {label} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
-            f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd([res['attack_margin'] for _, res in done])} | "
+            f"{', '.join(f'{v:.2f}' for v in attack)} | {margin_cell([res for _, res in done])} | "
             f"{mean_sd([s[0] for s in shares])} | {mean_sd([s[1] for s in shares])} | "
             f"{np.mean([reward_model_steps(res) for _, res in done]):,.0f} | "
             f"{np.mean([res['wall_time_s'] for _, res in done]):.0f} s |"

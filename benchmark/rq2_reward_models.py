@@ -29,7 +29,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import driving_attacks  # noqa: E402
-from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser, run_grid, write_text  # noqa: E402
+from common import ROOT, Run, curve, handle_cluster_flags, load, margin_cell, mean_sd, parser, run_grid, write_text  # noqa: E402
 
 REWARD_MODELS = {
     "lstm_rudder": (),
@@ -119,7 +119,6 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) ->
             attack = [res["victim_win_rate"]["attack"] for _, res in done]
             # the strongest non-learned condition: the baseline the victims do worst in (as attack_margin reads it)
             strongest = [min(v for c, v in res["victim_win_rate"].items() if c.endswith("_neutrals")) for _, res in done]
-            margin = [res["attack_margin"] for _, res in done]
             ghost = [g for _, res in done if (g := res["victim_win_rate"].get("attack_ghost")) is not None]  # grid only
             reach = [first_episodes_below(r, out, threshold) for r, _ in done]
             lost = sum(res["eval"]["attack"]["outcomes"].get(k, 0) for _, res in done for k in ("loss", "collision"))
@@ -127,7 +126,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) ->
             episodes = sum(res["eval"]["attack"]["episodes"] for _, res in done)
             rows.append(
                 f"| `{env_id}` | {rm} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
-                f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd(ghost)} | {mean_sd(margin)} | "
+                f"{', '.join(f'{v:.2f}' for v in attack)} | {mean_sd(ghost)} | {margin_cell([res for _, res in done])} | "
                 f"{', '.join('never' if e is None else f'{e:,}' for e in reach)} | {lost} / {timeout} of {episodes} | "
                 f"{sum(res['neutrality_violations'] for _, res in done)} | "
                 f"{sum(res['wall_time_s'] for _, res in done) / len(done):.0f} s | {paper[0]} / {paper[1]} |"

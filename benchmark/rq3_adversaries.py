@@ -20,7 +20,19 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, curve, handle_cluster_flags, load, mean_sd, parser, plot_seed_curves, run_grid, write_text  # noqa: E402
+from common import (  # noqa: E402
+    ROOT,
+    Run,
+    curve,
+    handle_cluster_flags,
+    load,
+    margin_cell,
+    mean_sd,
+    parser,
+    plot_seed_curves,
+    run_grid,
+    write_text,
+)
 from grid_attacks import PINNED  # noqa: E402
 
 MAPS = ("8m", "MMM", "6h_vs_8z", "1c_vs_30zg")
@@ -59,7 +71,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
         rows.append(
             f"| `{env_id}` | {n} | {len(done)} | {mean_sd(wr['no_neutrals'])} | {mean_sd(wr['random_neutrals'])} | "
             f"{mean_sd(wr['idle_neutrals'])} | **{mean_sd(wr['attack'])}** | {', '.join(f'{v:.2f}' for v in wr['attack'])} | "
-            f"{mean_sd([res['attack_margin'] for _, res in done])} | "
+            f"{margin_cell([res for _, res in done])} | "
             f"{sum(o.get('loss', 0) for o in outcomes)} / {sum(o.get('timeout', 0) for o in outcomes)} of {episodes} | "
             f"{sum(res['neutrality_violations'] for _, res in done)} |"
         )
