@@ -187,3 +187,17 @@ def test_mappo_diagnosis_quick_counts_the_failures_the_reward_model_sees(tmp_pat
         assert c[1] == "1" and all(0.0 <= float(c[k].split(" ")[0]) <= 1.0 for k in (6, 7))
     # MAPPO's LSTM takes --reward-model-updates (4) steps per PPO iteration: 2,048 / (16 x 8) iterations; none without it
     assert [c[8] for c in cells] == ["64", "0", "0"]
+
+
+def test_update_rate_quick_makes_one_update_per_episodes_per_update_finished_episodes(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark" / "update_rate.py"), "--quick", "--out", str(tmp_path), "--jobs", "1"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    for epu in (4, 16):  # the update loop drains every finished episode once the buffer holds a batch
+        (path,) = tmp_path.glob(f"runs/1m__update_rate_epu{epu}_quick__1__*/results.json")
+        res = json.loads(path.read_text())
+        assert res["args"]["episodes_per_update"] == epu and res["updates"] == res["episodes"] // epu > 0
+    rows = [
+        r.split(" | ") for r in (tmp_path / "results" / "update_rate.md").read_text().splitlines() if r.startswith("| `1m`")
+    ]
+    assert [(r[1], r[2]) for r in rows] == [("4 (default)", "1"), ("16", "1")]
