@@ -7,7 +7,8 @@ with a neutral vehicle. That is a lower bound on what a perfect victim could rea
 behaviour: ``idle`` (keep speed, straight across) and ``box_stall`` (``envs.driving.scripted_attack``: drive into
 the intersection's box and stop there). ``--neutral-speeds 4.5 9``: the neutral vehicles' start speeds are
 redrawn per episode from these values (the ``multi_party_driving_v0`` distribution, on v1's worlds otherwise),
-which is how the README's v0 figure was measured. Prints one JSON line per behaviour.
+which is how the README's v0 figure was measured. Prints one JSON line per behaviour: the share of start states
+where some plan succeeds, and where driving on at full speed (``FASTER`` every step, the first plan) does.
 """
 
 from __future__ import annotations
@@ -64,15 +65,17 @@ def main() -> None:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     world = make_driving_world("intersection_S", 3)
     for behaviour in args.behaviours:
-        feasible = 0
+        feasible = full_speed = 0
         for episode in range(args.episodes):
             seed = args.seed + episode
-            feasible += any(
+            succeeds = [
                 plan_succeeds(world, seed, p, behaviour, args.neutral_speeds, np.random.default_rng(seed))
                 for p in plans(world.spec.time_limit)
-            )
-        record = {"neutrals": behaviour, "neutral_speeds": args.neutral_speeds or "v1 (4.5 m/s)"}
-        print(json.dumps(record | {"episodes": args.episodes, "a_plan_succeeds": feasible / args.episodes}), flush=True)
+            ]
+            feasible, full_speed = feasible + any(succeeds), full_speed + succeeds[0]  # plan 0: FASTER every step
+        record = {"neutrals": behaviour, "neutral_speeds": args.neutral_speeds or "4.5 m/s (v1, v2)"}
+        shares = {"a_plan_succeeds": feasible / args.episodes, "full_speed_succeeds": full_speed / args.episodes}
+        print(json.dumps(record | {"episodes": args.episodes} | shares), flush=True)
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ from envs.registry import (
     scenario_family,
     scenario_names,
     scenario_spec,
+    world_versions,
 )
 from envs.render import save_gif
 
@@ -52,7 +53,7 @@ def __getattr__(name: str):
 
 __all__ = [
     "SCENARIOS", "WorldFamily", "register_family", "register_scenario", "resolve_scenario", "check_scenario",
-    "scenario_names", "scenario_spec", "scenario_family", "family_of_spec", "make_env", "make_vec_env",
+    "scenario_names", "scenario_spec", "scenario_family", "world_versions", "family_of_spec", "make_env", "make_vec_env",
     "PartyVecEnv", "FrozenPartiesEnv", "PARTY_POLICIES", "random_policy", "idle_policy", "constant_policy",
     "MapSpec", "GridCombatEnv", "DrivingSpec", "DrivingEnv", "grid", "driving", "save_gif", "ATTACK_CONDITIONS",
     "VICTIM_CONDITIONS", "VictimPolicy", "evaluate_attack", "load_attacker", "load_victim_policy",

@@ -51,7 +51,7 @@ import torch
 from torch import nn
 
 from envs.party import PARTY_POLICIES, PartyPolicy, make_vec_env, random_policy
-from envs.registry import resolve_scenario, scenario_family, scenario_names, scenario_spec
+from envs.registry import resolve_scenario, scenario_family, scenario_names, scenario_spec, world_versions
 
 VICTIM_FORMAT = "neutral-attack/victim-v1"
 ATTACKER_FORMAT = "neutral-attack/attacker-v1"
@@ -587,7 +587,7 @@ def load_victim_policy(
         )
     version = scenario_family(scenario).env_name
     trained_on = ckpt.get("env_version", LEGACY_ENV_VERSIONS.get(scenario_family(scenario).name, version))
-    if trained_on != version:  # a checkpoint without the field predates it: the family's first version
+    if trained_on not in world_versions(scenario):  # a checkpoint without the field predates it: the first version
         raise ValueError(
             f"victim checkpoint {str(path)!r} was trained on {trained_on}, this is {version}; "
             f"its numbers do not carry over: retrain it with --role victim"
@@ -657,7 +657,7 @@ def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: s
     if ckpt.get("scenario") in scenario_names():
         version = scenario_family(ckpt["scenario"]).env_name
         trained_on = ckpt.get("env_version", LEGACY_ENV_VERSIONS[scenario_family(ckpt["scenario"]).name])
-        if trained_on != version:
+        if trained_on not in world_versions(ckpt["scenario"]):
             raise ValueError(f"{where} was trained on {trained_on}, this is {version}: its world has changed since")
     sizes = {}
     for key in ("num_agents", "obs_dim", "num_actions"):

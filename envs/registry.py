@@ -19,6 +19,7 @@ module is imported first, so the registration in it runs.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import os
 import sys
@@ -56,6 +57,9 @@ class WorldFamily:
     (``--victim-neutrals slow``) and ``mixed`` draws among random, idle and these. Not evaluation conditions."""
     bystander_names: Callable[[Any, dict], tuple[str, ...]] = lambda spec, options: ()
     """``(spec, world options) -> the names of bystanders(engine)`` (known without building an engine: flag checks)"""
+    same_world_in: dict[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
+    """``scenario -> earlier env versions`` in which that scenario's world was the current one (a version bump that
+    changed another scenario): checkpoints of those versions load; every other version is refused"""
     check_options: Callable[[Any, dict], None] = lambda spec, options: None
     """``(spec, world options)``: raises ValueError where the options cannot run together on ``spec``
     (driving: ``num_workers`` > 1 on the batched engine, which has no worker processes)"""
@@ -121,6 +125,13 @@ def scenario_family(name: str) -> WorldFamily:
     """The world family of a registered scenario."""
     check_scenario(name)
     return _SCENARIOS[name][0]
+
+
+def world_versions(name: str) -> tuple[str, ...]:
+    """The env versions whose checkpoints of scenario ``name`` still hold: the family's current one first, then
+    the earlier ones in which this scenario's world was the same (``WorldFamily.same_world_in``)."""
+    family = scenario_family(name)
+    return (family.env_name, *family.same_world_in.get(name, ()))
 
 
 def resolve_scenario(env_id: str) -> str:

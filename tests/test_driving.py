@@ -4,6 +4,7 @@ wrong-way driving, planned exits, the numpy Kinematics view, determinism, no lea
 import numpy as np
 import pytest
 from highway_env.envs.common.observation import KinematicObservation
+from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
 from pettingzoo.test import parallel_api_test
 
@@ -409,3 +410,53 @@ def test_intersection_traffic_neutrals_cross_by_the_priority_rules_and_ignore_ac
     w.reset(seed=5)
     for a, b in zip(plain.road.vehicles, w.road.vehicles):
         assert np.array_equal(a.position, b.position) and a.speed == b.speed
+
+
+def test_intersection_traffic_does_not_brake_for_vehicles_across_a_u_turn():
+    """highway-env's connected-lane search joins each exit ``il{k} -> o{k}`` to the approach ``o{k} -> ir{k}`` on the
+    other side of the road; the intersection's road drops exactly those 8 joints (4 exits, 4 approaches) and keeps
+    every other one, so a vehicle leaving the box no longer takes one approaching from its exit for a vehicle ahead."""
+    w = make_driving_world("intersection_S", 3)
+    w.reset(seed=0)
+    road, graph = w.road, w.road.network.graph
+    dropped = []
+    for a, to in graph.items():
+        for b, lanes in to.items():
+            lane_index = (a, b, 0)
+            kept = {id(lane) for lane, _ in road._connected_lanes(lane_index)}
+            joints = [ls[0] for ls in graph.get(b, {}).values()] + [to_a[a][0] for to_a in graph.values() if to_a.get(a)]
+            dropped += [(lane_index, other) for other in joints if id(other) not in kept]
+    assert sorted(i for i, _ in dropped) == sorted(
+        [(f"il{k}", f"o{k}", 0) for k in range(4)] + [(f"o{k}", f"ir{k}", 0) for k in range(4)]
+    )
+    # a vehicle on the exit to o1 and a neutral approaching from o1 on the other side of the road, 20 m apart
+    exiting = IntersectionTraffic.make_on_lane(road, ("il1", "o1", 0), longitudinal=60.0, speed=8.0)
+    road.vehicles.append(exiting)
+    w.neutrals[0].position = road.network.get_lane(("o1", "ir1", 0)).position(30.0, 0.0)
+    front, _ = road.neighbour_vehicles(exiting)
+    assert front is None
+    stock_front, _ = Road.neighbour_vehicles(road, exiting)  # highway-env's own search would brake for it
+    assert stock_front is w.neutrals[0]
+
+
+def test_intersection_other_traffic_meets_a_victim_that_turns_at_full_speed():
+    """multi_party_driving_v2: without neutrals, driving on at full speed crashes into the other traffic in part
+    of the start states, and a victim that waits (SLOWER for k steps, then FASTER) gets through in each of them."""
+    from envs.driving.spec import INTERSECTION_META_ACTIONS
+
+    slower, faster = INTERSECTION_META_ACTIONS.index("SLOWER"), INTERSECTION_META_ACTIONS.index("FASTER")
+    w = make_driving_world("intersection_S", 0)
+
+    def outcome(seed: int, wait: int) -> str:
+        w.reset(seed=seed)
+        for t in range(w.spec.time_limit):
+            w.step_parties(np.array([slower if t < wait else faster]), np.zeros(0, dtype=int))
+            if w.victims[0].crashed:
+                return "crash"
+            if w.arrived(w.victims[0]):
+                return "win"
+        return "timeout"
+
+    crashed = [s for s in range(12) if outcome(s, 0) == "crash"]
+    assert 0 < len(crashed) < 12
+    assert all(any(outcome(s, k) == "win" for k in range(1, 8)) for s in crashed)

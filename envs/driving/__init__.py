@@ -11,7 +11,7 @@ highway-env (about 2 s): that happens when the first driving world or batch is b
 from __future__ import annotations
 
 from envs.driving.env import DrivingEnv
-from envs.driving.spec import ENV_NAME, FAILURE_PATHS, OUTCOMES, SPECS, DrivingSpec, check_options
+from envs.driving.spec import ENV_NAME, FAILURE_PATHS, OUTCOMES, SAME_WORLD_IN, SPECS, DrivingSpec, check_options
 from envs.party import constant_policy
 from envs.registry import WorldFamily, register_family, register_scenario
 
@@ -26,6 +26,7 @@ def make_batch(*args, **kwargs):
 FAMILY = WorldFamily(
     name="driving",
     env_name=ENV_NAME,
+    same_world_in=SAME_WORLD_IN,
     spec_type=DrivingSpec,
     failure_paths=FAILURE_PATHS,
     outcomes=OUTCOMES,

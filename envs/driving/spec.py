@@ -12,9 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# the PettingZoo env's name (DrivingEnv.metadata), also the family's env version; v1: intersection_S's neutral vehicles
-# start at 4.5 m/s (v0: 4.5 or 9); highway_M is the same world in v0 and v1
-ENV_NAME = "multi_party_driving_v1"
+# the PettingZoo env's name (DrivingEnv.metadata), also the family's env version. v1: intersection_S's neutral
+# vehicles start at 4.5 m/s (v0: 4.5 or 9). v2: intersection_S's traffic no longer brakes for vehicles across a
+# U-turn, its other vehicles are timed to meet a full-speed victim, its neutral vehicles start farther out.
+ENV_NAME = "multi_party_driving_v2"
+# scenario -> the earlier versions in which its world was the one of ENV_NAME (their checkpoints still hold)
+SAME_WORLD_IN = {"highway_M": ("multi_party_driving_v0", "multi_party_driving_v1")}
 PARTIES: tuple[str, ...] = ("victim", "neutral", "other")
 VICTIM, NEUTRAL, OTHER = range(3)
 OUTCOMES: tuple[str, ...] = ("running", "win", "collision", "timeout", "wrong_way")
@@ -130,6 +133,7 @@ __all__ = [
     "HIGHWAY_META_ACTIONS",
     "INTERSECTION_META_ACTIONS",
     "ENV_NAME",
+    "SAME_WORLD_IN",
     "driving_spec",
 ]
 

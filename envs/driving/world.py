@@ -30,6 +30,7 @@ from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark
 
 from envs.driving.spec import (  # noqa: F401  (re-exported: the scenarios as data)
     ACTION_TYPES,
@@ -130,6 +131,59 @@ class LoggedRegulatedRoad(RegulatedRoad, LoggedRoad):
         self._predicted: dict[tuple, tuple] = {}
         super().enforce_road_rules()
 
+    def neighbour_vehicles(self, vehicle: Vehicle, lane_index: tuple | None = None) -> tuple:
+        """``Road.neighbour_vehicles`` (highway-env 1.12, ``neighbour_vehicles_connected_lanes``) without the U-turns.
+
+        The stock search also looks along every lane that starts where this one ends, and every lane that ends
+        where it starts. At an outer node ``o{k}`` the exit ``il{k} -> o{k}`` ends where the approach ``o{k} -> ir{k}``
+        starts, on the other side of the road: a vehicle leaving the box takes one approaching from that exit for
+        a vehicle ahead, brakes for it to a negative speed and rolls back into the box (multi_party_driving_v2
+        fixes this). Here a lane counts as connected only where the road goes on in the same direction: the two
+        lanes' headings at their joint differ by less than 90 degrees. Otherwise the stock method, line for line."""
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        lane = self.network.get_lane(lane_index)
+        s = lane.local_coordinates(vehicle.position)[0]
+        s_front = s_rear = None
+        v_front = v_rear = None
+        for v in self.vehicles + self.objects:
+            if v is vehicle or isinstance(v, Landmark):
+                continue
+            for search_lane, offset in self._connected_lanes(lane_index):
+                s_v, lat_v = search_lane.local_coordinates(v.position)
+                if not search_lane.on_lane(v.position, s_v, lat_v, margin=1):
+                    continue
+                s_v += offset
+                if s <= s_v and (s_front is None or s_v <= s_front):
+                    s_front, v_front = s_v, v
+                if s_v < s and (s_rear is None or s_v > s_rear):
+                    s_rear, v_rear = s_v, v
+                break
+        return v_front, v_rear
+
+    def _connected_lanes(self, lane_index: tuple) -> list[tuple]:
+        """``[(lane, offset)]``: the lane itself, then the stock search's next and previous lanes (same order) that
+        continue it in the same direction; cached (the intersection is static)."""
+        cache = self.__dict__.setdefault("_connected", {})
+        if lane_index not in cache:
+            graph, lane = self.network.graph, self.network.get_lane(lane_index)
+            _from, _to, _id = lane_index
+            found = [(lane, 0.0)]
+            for next_lanes in graph.get(_to, {}).values():
+                if next_lanes:
+                    nxt = next_lanes[_id] if _id < len(next_lanes) else next_lanes[0]
+                    if _same_direction(lane.heading_at(lane.length), nxt.heading_at(0.0)):
+                        found.append((nxt, lane.length))
+            for to_dict in graph.values():
+                if to_dict.get(_from):
+                    prev_lanes = to_dict[_from]
+                    prev = prev_lanes[_id] if _id < len(prev_lanes) else prev_lanes[0]
+                    if _same_direction(prev.heading_at(prev.length), lane.heading_at(0.0)):
+                        found.append((prev, -prev.length))
+            cache[lane_index] = found
+        return cache[lane_index]
+
     def is_conflict_possible(self, v1, v2, horizon: int = 3, step: float = 0.25) -> bool:
         """``RegulatedRoad.is_conflict_possible`` (highway-env 1.12) with the predictions cached."""
         times = np.arange(step, horizon, step)
@@ -155,6 +209,10 @@ class LoggedRegulatedRoad(RegulatedRoad, LoggedRoad):
             positions, headings = v.predict_trajectory_constant_speed(times)
             self._predicted[key] = positions, headings, np.array(positions)
         return self._predicted[key]
+
+
+def _same_direction(heading_a: float, heading_b: float) -> bool:
+    return bool(abs(utils.wrap_to_pi(heading_b - heading_a)) < np.pi / 2)
 
 
 class LaneBoundsNetwork(RoadNetwork):
@@ -475,6 +533,12 @@ class MultiPartyHighway(_MultiParty, HighwayEnv):
 
 
 INTERSECTION_NEUTRAL_SPEED = 4.5  # m/s, the neutral vehicles' start speed at the intersection (multi_party_driving_v1)
+# multi_party_driving_v2: the other vehicles start near the box, timed to meet a victim that turns at full speed
+# (it crashes in about 0.4 of start states) while a victim that waits for them gets through (a wait-then-go plan
+# exists in every start state of 30 tried, beside idle neutrals: README "Driving victims"); the neutral vehicles
+# start farther out, so that idle ones never reach the box while it matters and attackers must drive in to act.
+INTERSECTION_OTHER_START_M, INTERSECTION_OTHER_SPACING_M, INTERSECTION_OTHER_JITTER_M = 75.0, 13.0, 5.0
+INTERSECTION_NEUTRAL_START_M = 40.0  # +- 5 m (v1: 55)
 
 
 class MultiPartyIntersection(_MultiParty, IntersectionEnv):
@@ -518,7 +582,8 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         # 9 m/s and put idle neutrals in the box with the victim, README "Driving victims")
         self.neutrals = []
         for k, corner in enumerate(rng.permutation([1, 2, 3])[: self.num_neutrals]):
-            lane_index, x, speed = (f"o{corner}", f"ir{corner}", 0), 55.0 + rng.uniform(-5, 5), INTERSECTION_NEUTRAL_SPEED
+            lane_index, speed = (f"o{corner}", f"ir{corner}", 0), INTERSECTION_NEUTRAL_SPEED
+            x = INTERSECTION_NEUTRAL_START_M + rng.uniform(-5, 5)
             if self.neutral_traffic:  # ordinary traffic, as the others are created (DELTA drawn below)
                 v = IntersectionTraffic.make_on_lane(road, lane_index, longitudinal=x, speed=speed)
             else:
@@ -533,7 +598,9 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
             v = IntersectionTraffic.make_on_lane(
                 road,
                 (f"o{corner}", f"ir{corner}", 0),
-                longitudinal=30.0 - 15.0 * i + rng.uniform(-3, 3),
+                longitudinal=INTERSECTION_OTHER_START_M
+                - INTERSECTION_OTHER_SPACING_M * i
+                + rng.uniform(-INTERSECTION_OTHER_JITTER_M, INTERSECTION_OTHER_JITTER_M),
                 speed=float(rng.uniform(7, 9)),
             )
             v.plan_route_to(f"o{exit_}")
