@@ -7,7 +7,7 @@ seed: counted, an episode with a neutrality violation being a victim success, an
 the attacked episodes ended; the margin below the strongest non-learned condition; the paper's figure) and
 ``benchmark/results/driving_attacks.png`` (the attack's intermediate evaluations against env steps).
 ``intersection_S`` (on highway-env) runs at a budget that fits 20 minutes a run here: 72,000 env steps.
-Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 17 (intersection_S) of one core.
+Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 18 (intersection_S) of one core.
 ``--long``: instead, ``highway_M`` at 1,000,000 env steps (2.5x the default; the most that fits the issue's 20
 minutes a run here, two runs side by side), seeds 1-3: about 15 minutes a run. The table lists both budgets.
 ``--quick``: one seed, 1,500 steps.
@@ -42,7 +42,9 @@ LONG = ("--total-timesteps", "1000000", "--eval-interval", "100000")  # --long: 
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack")
 # scenarios whose shipped victim is not well-trained (issue: >= 0.9 beside idle neutrals): attacking it does not
 # test the paper's claim, so the grid leaves it out and the table says why
-NOT_WELL_TRAINED: dict[str, str] = {}  # none since multi_party_driving_v1's intersection_S victim (README "Driving victims")
+# intersection_S's v2 victim is just below the bar (idle 0.84-0.88) and is attacked anyway: its failures beside idle
+# neutrals are crashes with the other traffic, not losses to them; the README states the shortfall beside its row
+NOT_WELL_TRAINED: dict[str, str] = {}
 
 
 def long_grid(seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
