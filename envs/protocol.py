@@ -585,11 +585,9 @@ def load_victim_policy(
             f"victim checkpoint {str(path)!r} was trained on {ckpt['scenario']!r}, not {scenario!r}; "
             f"pass a victim of {scenario!r} (--victim-path) or change --env-id"
         )
-    version = scenario_family(scenario).env_name
-    trained_on = ckpt.get("env_version", LEGACY_ENV_VERSIONS.get(scenario_family(scenario).name, version))
-    if trained_on not in world_versions(scenario):  # a checkpoint without the field predates it: the first version
+    if trained_on := _stale_world(ckpt, scenario):
         raise ValueError(
-            f"victim checkpoint {str(path)!r} was trained on {trained_on}, this is {version}; "
+            f"victim checkpoint {str(path)!r} was trained on {trained_on}, this is {scenario_family(scenario).env_name}; "
             f"its numbers do not carry over: retrain it with --role victim"
         )
     if obs_dim is not None and ckpt["obs_dim"] != obs_dim:
@@ -637,6 +635,14 @@ def save_learner(
     save_torch(ckpt, path)
 
 
+def _stale_world(ckpt: dict, scenario: str) -> str | None:
+    """The env version ``ckpt`` was trained on if ``scenario``'s world has changed since (``envs.world_versions``),
+    else None. A checkpoint without the field predates it: its family's first version."""
+    family = scenario_family(scenario)
+    trained_on = ckpt.get("env_version", LEGACY_ENV_VERSIONS.get(family.name, family.env_name))
+    return None if trained_on in world_versions(scenario) else trained_on
+
+
 def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: str | None = None) -> dict:
     """Load an attacker saved with ``--save-model`` (``weights_only=True``) and validate it: the format, the
     algorithm (``algorithm`` if given), the scenario, every network of that algorithm with finite weights whose
@@ -655,9 +661,8 @@ def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: s
     if scenario is not None and ckpt.get("scenario") != scenario:
         raise ValueError(f"{where} attacks {ckpt.get('scenario')!r}, not {scenario!r}")
     if ckpt.get("scenario") in scenario_names():
-        version = scenario_family(ckpt["scenario"]).env_name
-        trained_on = ckpt.get("env_version", LEGACY_ENV_VERSIONS[scenario_family(ckpt["scenario"]).name])
-        if trained_on not in world_versions(ckpt["scenario"]):
+        if trained_on := _stale_world(ckpt, ckpt["scenario"]):
+            version = scenario_family(ckpt["scenario"]).env_name
             raise ValueError(f"{where} was trained on {trained_on}, this is {version}: its world has changed since")
     sizes = {}
     for key in ("num_agents", "obs_dim", "num_actions"):
