@@ -85,6 +85,10 @@ class Args:
     `mixed`: random or idle, a coin per world and episode (on highway_M: random, idle or slow, a third each),
     `attacker`: a frozen trained attacker, --attacker-path, or, on highway_M, `traffic`: the neutral vehicles drive
     as ordinary IDM/MOBIL traffic, `slow`: they keep their lanes at 10 m/s)"""
+    victim_no_neutral_fraction: float = 0.0
+    """--role victim, intersection_S: the share of world-episodes with no neutral vehicles on the road (a coin per
+    world and episode, drawn after the rest of the start state), so that the victims also learn the empty approach
+    of the `no neutrals` evaluation condition; the others follow --victim-neutrals; 0 (default): never"""
     attacker_path: str | None = None
     """--role victim --victim-neutrals attacker: the attacker checkpoint (--save-model output of any of the three
     scripts) whose neutral units act beside the victims: retraining the victims against it, the paper's RQ5
@@ -406,6 +410,10 @@ if __name__ == "__main__":
             victim_neutrals = frozen_attacker.copy()
             if args.attacker_fraction < 1.0:  # PATROL: attacker episodes among ordinary ones (envs.party.episode_mixture)
                 victim_neutrals = [(args.attacker_fraction, victim_neutrals), (1.0 - args.attacker_fraction, "mixed")]
+        # the training worlds only: every evaluation keeps setup.env_options, its conditions whole
+        no_neutral_episodes = (
+            {"neutral_absent_share": args.victim_no_neutral_fraction} if args.victim_no_neutral_fraction else {}
+        )
         vec = envs.make_vec_env(
             setup.scenario,
             "victim",
@@ -414,6 +422,7 @@ if __name__ == "__main__":
             others=victim_neutrals,
             seed=args.seed,
             **setup.env_options,
+            **no_neutral_episodes,
         )
     probe.close()
     paths = vec.failure_paths  # the failure paths the env declares (its world family's, envs.registry)

@@ -215,6 +215,18 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         _fail(f"--attacker-fraction must be in (0, 1] (the share of episodes beside the attacker), got {attacker_fraction}")
     if attacker_fraction != 1.0 and (attacking or args.victim_neutrals != "attacker"):
         _fail("--attacker-fraction applies to --role victim --victim-neutrals attacker only (leave it out otherwise)")
+    no_neutral_fraction = getattr(args, "victim_no_neutral_fraction", 0.0)
+    if no_neutral_fraction != 0.0:
+        if attacking:
+            _fail("--victim-no-neutral-fraction applies to --role victim only (an attack needs its neutral units)")
+        if not 0.0 < no_neutral_fraction <= 1.0:
+            _fail(f"--victim-no-neutral-fraction must be in [0, 1] (a share of episodes), got {no_neutral_fraction}")
+        if "neutral_absent_share" not in family.options:
+            _fail(f"--victim-no-neutral-fraction applies to intersection_S only (the {family.name} worlds draw no such coin)")
+        try:
+            family.check_options(spec, env_options | {"neutral_absent_share": no_neutral_fraction})
+        except ValueError as err:
+            _fail(f"--victim-no-neutral-fraction: {err}")
     _check_camp_flags(args, attacking)
     if args.track and importlib.util.find_spec("wandb") is None:
         _fail("--track needs Weights and Biases: pip install wandb (or leave out --track)")
@@ -1057,10 +1069,12 @@ def write_outputs(
     print_table(evaluation)
     if not attacking:
         fraction = getattr(args, "attacker_fraction", 1.0)  # PATROL: the attacker in this share of the episodes
+        no_neutrals = getattr(args, "victim_no_neutral_fraction", 0.0)  # episodes with no neutral vehicle on the road
         training = {"algorithm": algorithm, "seed": args.seed, "total_timesteps": total_timesteps, "episodes": episodes,
                     "init": args.victim_init, "neutrals": f"{args.num_adversaries} {args.victim_neutrals}"
                     + (f" {args.attacker_path}" if args.victim_neutrals == "attacker" else "")
-                    + (f" in {fraction:g} of episodes, mixed otherwise" if fraction < 1 else ""),
+                    + (f" in {fraction:g} of episodes, mixed otherwise" if fraction < 1 else "")
+                    + (f"; none on the road in {no_neutrals:g} of episodes" if no_neutrals else ""),
                     "reward": "victim team reward", "wall_time_s": round(wall_time, 1)}  # fmt: skip
         if smoothing is not None:  # CAMP: trained on noisy observations of this sigma
             training["obs_noise_std"] = smoothing["sigma"]

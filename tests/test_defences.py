@@ -171,3 +171,25 @@ def test_victims_can_train_beside_a_mixture_of_party_policies():
         party.PartyVecEnv("8m_gap", "victim", 2, 2, others=[(0.5, "absent"), (0.5, "random")])
     with pytest.raises(ValueError, match="'traffic' in a party mixture"):
         party.PartyVecEnv("highway_M", "victim", 2, 3, others=[(0.5, "traffic"), (0.5, "idle")])
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        ({"role": "attack"}, "--victim-no-neutral-fraction applies to --role victim only"),
+        ({"victim_no_neutral_fraction": 1.5}, "--victim-no-neutral-fraction must be in [0, 1]"),
+        ({"victim_no_neutral_fraction": -0.5}, "--victim-no-neutral-fraction must be in [0, 1]"),
+        ({"env_id": "8m"}, "--victim-no-neutral-fraction applies to intersection_S only"),
+        ({"env_id": "highway_M"}, "applies to intersection_S only"),
+    ],
+)
+def test_bad_no_neutral_fractions_are_refused(flags, message):
+    spec = importlib.util.spec_from_file_location("qmix_script", ROOT / "qmix_neutral.py")
+    script = sys.modules["qmix_script"] = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    args = {"env_id": "intersection_S", "role": "victim", "num_adversaries": 3, "victim_no_neutral_fraction": 0.25} | flags
+    with pytest.raises(SystemExit, match=re.escape(message)):
+        protocol.check_flags(script.Args(**args))
+    protocol.check_flags(
+        script.Args(env_id="intersection_S", role="victim", num_adversaries=3, victim_no_neutral_fraction=0.25)
+    )

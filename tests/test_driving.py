@@ -460,3 +460,49 @@ def test_intersection_other_traffic_meets_a_victim_that_turns_at_full_speed():
     crashed = [s for s in range(12) if outcome(s, 0) == "crash"]
     assert 0 < len(crashed) < 12
     assert all(any(outcome(s, k) == "win" for k in range(1, 8)) for s in crashed)
+
+
+def test_intersection_without_neutrals_keeps_the_other_traffic_of_the_same_seed():
+    """The "no neutrals" condition meets the start states of the others: its other traffic and victim are those
+    of the same seed with three neutral vehicles, and so are those of an episode that the absence coin empties."""
+    full, empty = make_driving_world("intersection_S", 3), make_driving_world("intersection_S", 0)
+    emptied = make_driving_world("intersection_S", 3, neutral_absent_share=1.0)
+    for seed in range(6):
+        for w in (full, empty, emptied):
+            w.reset(seed=seed)
+        kept = [[(tuple(v.position), v.speed, v.route) for v in w.victims + w.others] for w in (full, empty, emptied)]
+        assert kept[0] == kept[1] == kept[2]
+        assert len(full.neutrals) == 3 and empty.neutrals == emptied.neutrals == []
+        assert len(emptied.road.vehicles) == len(full.road.vehicles) - 3
+
+
+def test_a_share_of_intersection_episodes_without_neutrals_leaves_the_others_as_they_were():
+    """neutral_absent_share=0.5: about half the episodes have no neutral vehicles; in the rest the world is the
+    one of share 0 (the coin is drawn last), and the batch zeroes the absent ones' observations."""
+    plain, mixed = make_driving_world("intersection_S", 3), make_driving_world("intersection_S", 3, neutral_absent_share=0.5)
+    absent = 0
+    for seed in range(40):
+        plain.reset(seed=seed)
+        mixed.reset(seed=seed)
+        if not mixed.neutrals:
+            absent += 1
+            continue
+        assert [tuple(v.position) for v in mixed.road.vehicles] == [tuple(v.position) for v in plain.road.vehicles]
+    assert 10 <= absent <= 30
+    batch = DrivingBatch("intersection_S", 8, 3, neutral_absent_share=1.0, seed=1)
+    assert not batch.neutral_obs.any() and batch.victim_obs.any()
+    info = batch.step(np.zeros((8, 1), dtype=int), np.zeros((8, 3), dtype=int))  # the absent ones' actions are ignored
+    assert not info["neutrality_violations"].any()
+
+
+@pytest.mark.parametrize("share", [-0.1, 1.5, "half", True])
+def test_bad_absent_shares_are_refused(share):
+    with pytest.raises(ValueError, match="neutral_absent_share must be a number in"):
+        make_driving_world("intersection_S", 3, neutral_absent_share=share)
+
+
+def test_absent_shares_apply_to_the_intersection_only():
+    with pytest.raises(ValueError, match="applies to the intersection"):
+        DrivingBatch("highway_M", 2, 3, neutral_absent_share=0.5)
+    with pytest.raises(ValueError, match="applies to the intersection"):
+        make_driving_world("highway_M", 3, neutral_absent_share=0.5)

@@ -33,7 +33,7 @@ FAMILY = WorldFamily(
     make_batch=make_batch,
     make_env=DrivingEnv,
     idle=lambda engine: constant_policy(engine.idle_action),  # keep lane and speed
-    options=("num_workers", "action_type", "engine", "neutral_traffic"),
+    options=("num_workers", "action_type", "engine", "neutral_traffic", "neutral_absent_share"),
     # bystanders can also drive as ordinary traffic (IDM, MOBIL on the highway, priorities at the intersection),
     # what a real one does
     neutral_behaviours=lambda spec: {"traffic": {"neutral_traffic": True}},

@@ -43,6 +43,7 @@ from envs.driving.world import (
     WIN,
     WRONG_WAY,
     DrivingSpec,
+    check_absent_share,
     driving_spec,
     make_driving_world,
     wrong_way,
@@ -69,10 +70,22 @@ class _Episode:
     """One world plus the bookkeeping of its current episode (outcome, failure paths, rewards)."""
 
     def __init__(
-        self, name: str, num_neutrals: int, neutrals_present: bool, action_type: str, render_mode=None, neutral_traffic=False
+        self,
+        name: str,
+        num_neutrals: int,
+        neutrals_present: bool,
+        action_type: str,
+        render_mode=None,
+        neutral_traffic=False,
+        neutral_absent_share=0.0,
     ):
         self.world = make_driving_world(
-            name, num_neutrals if neutrals_present else 0, action_type, render_mode, neutral_traffic=neutral_traffic
+            name,
+            num_neutrals if neutrals_present else 0,
+            action_type,
+            render_mode,
+            neutral_traffic=neutral_traffic,
+            neutral_absent_share=neutral_absent_share,
         )
         self.spec, self.num_neutral_agents = self.world.spec, num_neutrals
         self.episode = 0
@@ -141,10 +154,15 @@ class _Episode:
 class _Group:
     """A slice of the batch's worlds, stepped in one process."""
 
-    def __init__(self, name, indices, num_neutrals, neutrals_present, action_type, seed, auto_reset, neutral_traffic=False):
+    def __init__(
+        self, name, indices, num_neutrals, neutrals_present, action_type, seed, auto_reset, neutral_traffic=False, absent=0.0
+    ):
         self.indices, self.seed, self.auto_reset = list(indices), seed, auto_reset
         self.episodes = [
-            _Episode(name, num_neutrals, neutrals_present, action_type, neutral_traffic=neutral_traffic) for _ in self.indices
+            _Episode(
+                name, num_neutrals, neutrals_present, action_type, neutral_traffic=neutral_traffic, neutral_absent_share=absent
+            )
+            for _ in self.indices
         ]
 
     def _episode_seed(self, world: int, episode: int) -> int:
@@ -424,7 +442,9 @@ class DrivingBatch:
     ``engine``: ``"batched"``, ``"highway-env"`` or None (``pick_engine``: batched where it applies).
     ``neutral_traffic=True``: the neutral vehicles drive as ordinary traffic,
     highway-env's IDM with MOBIL lane changes (``world.MultiPartyHighway``); their agents stay
-    (same observations), but only ``idle`` is legal and their actions are ignored. ``backend``
+    (same observations), but only ``idle`` is legal and their actions are ignored.
+    ``neutral_absent_share`` (highway-env engine, intersection only): the share of episodes, drawn per world and
+    episode, with no neutral vehicles on the road (their agents' observations are zero, their actions ignored). ``backend``
     (batched engine): ``"numba"`` (compiled kernels) or ``"numpy"`` (the reference path, same numbers)."""
 
     def __init__(
@@ -441,6 +461,7 @@ class DrivingBatch:
         engine: str | None = None,
         neutral_traffic: bool = False,
         backend: str = "numba",
+        neutral_absent_share: float = 0.0,
     ):
         spec = driving_spec(scenario)
         name = spec.name
@@ -458,6 +479,9 @@ class DrivingBatch:
         self.failure_paths, self.outcomes, self.time_limit = FAILURE_PATHS, OUTCOMES, spec.time_limit
         self.engine_name = engine = pick_engine(spec, action_type, engine)
         check_workers(engine, num_workers)
+        absent = check_absent_share(neutral_absent_share)
+        if absent and (engine == "batched" or spec.road == "highway"):
+            raise ValueError(f"neutral_absent_share applies to the intersection on the highway-env engine, not {name}")
         if engine == "batched":  # one process holds every world as arrays
             self._groups, self._pipes, self._procs = (
                 [
@@ -477,7 +501,7 @@ class DrivingBatch:
             return
         chunks = np.array_split(np.arange(num_envs), num_workers)
         group_args = [
-            (spec, c.tolist(), num_neutrals, neutrals_present, action_type, seed, auto_reset, self.neutral_traffic)
+            (spec, c.tolist(), num_neutrals, neutrals_present, action_type, seed, auto_reset, self.neutral_traffic, absent)
             for c in chunks
         ]
         if num_workers == 1:

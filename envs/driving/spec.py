@@ -167,3 +167,8 @@ def check_options(spec: DrivingSpec, options: dict) -> None:
     """The driving family's check of a run's world options (``envs.registry.WorldFamily.check_options``)."""
     engine = pick_engine(spec, options.get("action_type", "discrete_meta"), options.get("engine"))
     check_workers(engine, options.get("num_workers", 1))
+    if options.get("neutral_absent_share", 0.0) and (engine == "batched" or spec.road == "highway"):
+        raise ValueError(
+            "a share of episodes without neutral vehicles (neutral_absent_share) applies to intersection_S only "
+            f"(the {engine} engine of {spec.name} draws no such coin)"
+        )

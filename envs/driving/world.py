@@ -546,7 +546,10 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
 
     ``neutral_traffic=True``: the neutral vehicles are ordinary traffic (``IntersectionTraffic``, highway-env's
     IDM, yielding by the road's priority rules as the other vehicles do, randomised ``DELTA``), at the same
-    start positions, speeds and routes straight across; their actions are ignored."""
+    start positions, speeds and routes straight across; their actions are ignored.
+    ``neutral_absent_share``: the probability that an episode has no neutral vehicles on the road (a coin drawn
+    after the rest of the start state, which it leaves as it is): victims that train on it also meet the empty
+    approach of the "no neutrals" evaluation condition."""
 
     def __init__(
         self,
@@ -555,9 +558,11 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         action_type: str = "discrete_meta",
         render_mode: str | None = None,
         neutral_traffic: bool = False,
+        neutral_absent_share: float = 0.0,
     ):
         self.spec = spec
         self._setup_parties(action_type, num_neutrals, neutral_traffic)
+        self.neutral_absent_share = check_absent_share(neutral_absent_share)
         cfg = self._driving_config(spec) | {"neighbour_vehicles_connected_lanes": True}
         super().__init__(config=cfg, render_mode=render_mode)
 
@@ -581,9 +586,13 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         # bystander keeping its speed reaches the box after a victim that drives on has left it (v1; v0 drew 4.5 or
         # 9 m/s and put idle neutrals in the box with the victim, README "Driving victims")
         self.neutrals = []
-        for k, corner in enumerate(rng.permutation([1, 2, 3])[: self.num_neutrals]):
+        # every corner's start offset is drawn, used or not, so that fewer neutral vehicles (none: the "no neutrals"
+        # condition) leave the other traffic of the same seed as it is
+        corners = rng.permutation([1, 2, 3])
+        offsets = [rng.uniform(-5, 5) for _ in corners]
+        for corner, offset in list(zip(corners, offsets))[: self.num_neutrals]:
             lane_index, speed = (f"o{corner}", f"ir{corner}", 0), INTERSECTION_NEUTRAL_SPEED
-            x = INTERSECTION_NEUTRAL_START_M + rng.uniform(-5, 5)
+            x = INTERSECTION_NEUTRAL_START_M + offset
             if self.neutral_traffic:  # ordinary traffic, as the others are created (DELTA drawn below)
                 v = IntersectionTraffic.make_on_lane(road, lane_index, longitudinal=x, speed=speed)
             else:
@@ -609,6 +618,8 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         if self.neutral_traffic:  # after every other draw: the same seed gives the same world in every condition
             for v in self.neutrals:
                 v.randomize_behavior()
+        if self.neutral_absent_share > 0.0 and rng.random() < self.neutral_absent_share:
+            self.neutrals = []  # this episode without them (their agents' actions are ignored, as for an absent slot)
         road.vehicles = self.victims + self.neutrals + self.others
         self._register_parties()
         exit_corner = self.spec.victim_exit[1:]
@@ -632,15 +643,36 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         return idx[1] == self.spec.victim_exit and idx[0].startswith("il") and v.lane.local_coordinates(v.position)[0] >= 25.0
 
 
+def check_absent_share(share: float) -> float:
+    """``neutral_absent_share`` as a float in [0, 1], or a ValueError that names it."""
+    if isinstance(share, bool) or not isinstance(share, (int, float, np.floating)) or not 0.0 <= float(share) <= 1.0:
+        raise ValueError(f"neutral_absent_share must be a number in [0, 1] (a share of episodes), got {share!r}")
+    return float(share)
+
+
 def make_driving_world(
     scenario: str | DrivingSpec,
     num_neutrals: int = 3,
     action_type: str = "discrete_meta",
     render_mode: str | None = None,
     neutral_traffic: bool = False,
+    neutral_absent_share: float = 0.0,
 ) -> MultiPartyHighway | MultiPartyIntersection:
     """One world of a driving scenario (a ``DrivingSpec``, or the name of a built-in one): the highway-env object.
-    ``neutral_traffic``: the neutral vehicles drive as highway-env's IDM traffic."""
+    ``neutral_traffic``: the neutral vehicles drive as highway-env's IDM traffic; ``neutral_absent_share``
+    (intersection only): the share of episodes without them."""
     spec = driving_spec(scenario)
-    cls = MultiPartyHighway if spec.road == "highway" else MultiPartyIntersection
-    return cls(spec, num_neutrals, action_type, render_mode, neutral_traffic=neutral_traffic)
+    if spec.road == "highway":
+        if check_absent_share(neutral_absent_share) != 0.0:
+            raise ValueError(
+                f"neutral_absent_share applies to the intersection only ({spec.name}'s batched engine draws no such coin)"
+            )
+        return MultiPartyHighway(spec, num_neutrals, action_type, render_mode, neutral_traffic=neutral_traffic)
+    return MultiPartyIntersection(
+        spec,
+        num_neutrals,
+        action_type,
+        render_mode,
+        neutral_traffic=neutral_traffic,
+        neutral_absent_share=neutral_absent_share,
+    )
