@@ -8,8 +8,9 @@ the attacked episodes ended; the margin below the strongest non-learned conditio
 ``benchmark/results/driving_attacks.png`` (the attack's intermediate evaluations against env steps).
 ``intersection_S`` (on highway-env) runs at a budget that fits 20 minutes a run here: 72,000 env steps.
 Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 18 (intersection_S) of one core.
-``--long``: instead, ``highway_M`` at 1,000,000 env steps (2.5x the default; the most that fits the issue's 20
-minutes a run here, two runs side by side), seeds 1-3: about 15 minutes a run. The table lists both budgets.
+``--long``: instead, each scenario at the most that fits the issue's 20 minutes a run here, two runs side by side,
+seeds 1-3: ``highway_M`` at 1,000,000 env steps (2.5x the default; about 15 minutes a run) and ``intersection_S`` at
+144,000 (2x; about 20 minutes a run). The table lists both budgets; ``--scenarios`` picks among them too.
 ``--quick``: one seed, 1,500 steps.
 """
 
@@ -38,7 +39,9 @@ PAPER = {"highway_M": 0.12, "intersection_S": 0.28}  # Table 1: the victims' suc
 # issue's 20 minutes a run, evaluations included; highway_M runs at the script's defaults on the batched engine
 BUDGETS = {"highway_M": (), "intersection_S": ("--total-timesteps", "72000", "--eval-interval", "24000")}
 CELLS = [("highway_M", 3), ("intersection_S", 3)]
-LONG = ("--total-timesteps", "1000000", "--eval-interval", "100000")  # --long: the same attack, 2.5x the env steps
+# --long: the same attack at the most env steps that fits 20 minutes a run (two runs side by side): (cell name, flags)
+LONG = {"highway_M": ("1M", ("--total-timesteps", "1000000", "--eval-interval", "100000")),
+        "intersection_S": ("144k", ("--total-timesteps", "144000", "--eval-interval", "48000"))}  # fmt: skip
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack")
 # scenarios whose shipped victim is not well-trained (issue: >= 0.9 beside idle neutrals): attacking it does not
 # test the paper's claim, so the grid leaves it out and the table says why
@@ -47,10 +50,13 @@ CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutra
 NOT_WELL_TRAINED: dict[str, str] = {}
 
 
-def long_grid(seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
-    """``--long``: ``highway_M``'s attack at 1,000,000 env steps (its own cell; the default cell is unchanged)."""
-    return [Run("qmix_neutral.py", "highway_M", s, "driving_attack_3adv_1M", ("--num-adversaries", "3", *LONG))
-            for s in seeds]  # fmt: skip
+def long_grid(seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] | None = None) -> list[Run]:
+    """``--long``: each scenario's attack at its ``LONG`` budget (cells of their own; the default cells are unchanged);
+    seed 1 records one attacked episode, as in the default grid."""
+    video = {1: ("--capture-video",)}
+    return [Run("qmix_neutral.py", m, s, f"driving_attack_3adv_{name}",
+                ("--num-adversaries", "3", *flags, *(video.get(s, ()) if m == "intersection_S" else ())))
+            for m, (name, flags) in LONG.items() if scenarios is None or m in scenarios for s in seeds]  # fmt: skip
 
 
 def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] | None = None) -> list[Run]:
@@ -119,10 +125,10 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--scenarios", nargs="+", default=None, help="run only these scenarios (the table lists them all)")
-    p.add_argument("--long", action="store_true", help="run highway_M's 1,000,000-step cell instead of the defaults")
+    p.add_argument("--long", action="store_true", help="run the longest budgets that fit 20 minutes a run (LONG) instead")
     args = p.parse_args()
     seeds = tuple(args.seeds)
-    runs = long_grid(seeds) if args.long and not args.quick else grid(args.quick, seeds, args.scenarios)
+    runs = long_grid(seeds, args.scenarios) if args.long and not args.quick else grid(args.quick, seeds, args.scenarios)
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
     if not args.aggregate_only:
