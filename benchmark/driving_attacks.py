@@ -53,9 +53,12 @@ NOT_WELL_TRAINED: dict[str, str] = {}
 def long_grid(seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] | None = None) -> list[Run]:
     """``--long``: each scenario's attack at its ``LONG`` budget (cells of their own; the default cells are unchanged);
     seed 1 records one attacked episode, as in the default grid."""
+    # intersection_S: seed 1's episode as a GIF, and the learners (--save-model: it changes nothing learned) for
+    # `python benchmark/intersection_behaviour.py`
     video = {1: ("--capture-video",)}
+    extra = {"intersection_S": ("--save-model",)}
     return [Run("qmix_neutral.py", m, s, f"driving_attack_3adv_{name}",
-                ("--num-adversaries", "3", *flags, *(video.get(s, ()) if m == "intersection_S" else ())))
+                ("--num-adversaries", "3", *flags, *(video.get(s, ()) if m == "intersection_S" else ()), *extra.get(m, ())))
             for m, (name, flags) in LONG.items() if scenarios is None or m in scenarios for s in seeds]  # fmt: skip
 
 

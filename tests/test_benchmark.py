@@ -201,3 +201,25 @@ def test_update_rate_quick_makes_one_update_per_episodes_per_update_finished_epi
         r.split(" | ") for r in (tmp_path / "results" / "update_rate.md").read_text().splitlines() if r.startswith("| `1m`")
     ]
     assert [(r[1], r[2]) for r in rows] == [("4 (default)", "1"), ("16", "1")]
+
+
+def test_intersection_behaviour_of_an_attacker_adds_up(tmp_path):
+    """A tiny intersection_S attacker (--save-model), played by benchmark/intersection_behaviour.py."""
+    train = [sys.executable, str(ROOT / "qmix_neutral.py"), "--env-id", "intersection_S", "--num-adversaries", "3",
+             "--total-timesteps", "300", "--num-envs", "4", "--eval-episodes", "4", "--eval-interval", "10000",
+             "--batch-size", "4", "--buffer-size", "32", "--save-model"]  # fmt: skip
+    done = subprocess.run(train, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    (model,) = tmp_path.glob("runs/*/qmix_neutral.cleanrl_model")
+    behaviour = [sys.executable, str(ROOT / "benchmark" / "intersection_behaviour.py"), "--attacker", str(model)]
+    out = subprocess.run([*behaviour, "--episodes", "6"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = [json.loads(line) for line in out.stdout.splitlines()]
+    assert [line["condition"] for line in lines] == ["idle_neutrals", "attack"]
+    for line in lines:
+        assert sum(line["outcomes"].values()) == 6
+        assert line["collisions_with_a_neutral"] + line["collisions_with_other_traffic_only"] <= line["outcomes"]["collision"]
+        assert 0 < line["mean_episode_length"] <= 15 and line["closest_neutral_to_the_victim_m"] > 0
+    assert lines[0]["neutral_mean_speed_mps"] == 4.5 and lines[0]["collisions_with_a_neutral"] == 0  # idle: 4.5 m/s
+    bad = subprocess.run([*behaviour[:-1], str(tmp_path / "missing.pt")], capture_output=True, text=True, timeout=60)
+    assert bad.returncode != 0 and "missing.pt" in bad.stderr
