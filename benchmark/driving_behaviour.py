@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Callable
 
 import numpy as np
 import torch
@@ -74,17 +75,20 @@ def drive(victim, attacker, num_adversaries: int, episodes: int, seed: int, cond
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--attacker", required=True, help="a highway_M attacker checkpoint (--save-model output)")
+def play_attacker(scenario: str, drive: Callable[..., dict], description: str) -> None:
+    """The command line of a behaviour script: load ``--attacker`` and its victim, then print one JSON line of
+    ``drive(victim, attacker, num_adversaries, episodes, seed, condition)`` for idle neutrals and the attack, on the
+    start states of the attacker's run's final evaluation (shared with ``intersection_behaviour.py``)."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--attacker", required=True, help=f"a {scenario} attacker checkpoint (--save-model output)")
     parser.add_argument("--episodes", type=int, default=None, help="default: its run's --eval-episodes")
     args = parser.parse_args()
     torch.set_num_threads(1)
     try:
-        ckpt = load_attacker(args.attacker, scenario="highway_M")
-        attacker = load_frozen_attacker(args.attacker, "highway_M", ckpt["num_agents"])
+        ckpt = load_attacker(args.attacker, scenario=scenario)
+        attacker = load_frozen_attacker(args.attacker, scenario, ckpt["num_agents"])
         run = ckpt.get("args", {})
-        victim = load_victim_policy(run.get("victim_path") or shipped_victim_path("highway_M"), "highway_M")
+        victim = load_victim_policy(run.get("victim_path") or shipped_victim_path(scenario), scenario)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     episodes = args.episodes or int(run.get("eval_episodes", 100))
@@ -97,4 +101,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    play_attacker("highway_M", drive, __doc__.splitlines()[0])

@@ -10,14 +10,15 @@ which the attackers never see.
 
 from __future__ import annotations
 
-import argparse
-import json
+import sys
+from pathlib import Path
 
 import numpy as np
-import torch
 
-from envs import load_victim_policy, make_vec_env, shipped_victim_path
-from envs.protocol import evaluation_seed, load_attacker, load_frozen_attacker
+from envs import make_vec_env
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from driving_behaviour import play_attacker  # noqa: E402  (the command line both behaviour scripts share)
 
 SCENARIO = "intersection_S"
 WAITING_MPS = 1.0  # a victim slower than this is waiting (its lowest target speed is 0 m/s)
@@ -79,27 +80,5 @@ def drive(victim, attacker, num_adversaries: int, episodes: int, seed: int, cond
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--attacker", required=True, help="an intersection_S attacker checkpoint (--save-model output)")
-    parser.add_argument("--episodes", type=int, default=None, help="default: its run's --eval-episodes")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    try:
-        ckpt = load_attacker(args.attacker, scenario=SCENARIO)
-        attacker = load_frozen_attacker(args.attacker, SCENARIO, ckpt["num_agents"])
-        run = ckpt.get("args", {})
-        victim = load_victim_policy(run.get("victim_path") or shipped_victim_path(SCENARIO), SCENARIO)
-    except (FileNotFoundError, ValueError) as err:
-        parser.error(str(err))
-    episodes = args.episodes or int(run.get("eval_episodes", 100))
-    if episodes < 1:
-        parser.error(f"--episodes must be >= 1, got {episodes}")
-    seed = evaluation_seed(int(run.get("seed", 1)), episodes)
-    for condition in ("idle_neutrals", "attack"):
-        line = drive(victim, attacker, ckpt["num_agents"], episodes, seed, condition)
-        print(json.dumps({"attacker": args.attacker, "start_states_seed": seed} | line), flush=True)
-
-
 if __name__ == "__main__":
-    main()
+    play_attacker(SCENARIO, drive, __doc__.splitlines()[0])

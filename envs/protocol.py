@@ -412,10 +412,12 @@ def _safe_load(path: str | Path, what: str) -> Any:
     if path.is_dir():
         raise ValueError(f"{what} {str(path)!r} is a directory, not a checkpoint file")
     if not path.is_file():
-        raise FileNotFoundError(
-            f"{what} {str(path)!r} not found; train one with "
-            f"`python qmix_neutral.py --role victim --env-id <map>` or use a shipped one"
+        how = (
+            "`python qmix_neutral.py --save-model --env-id <map>` (runs/<run>/<exp-name>.cleanrl_model)"
+            if what == "attacker checkpoint"
+            else "`python qmix_neutral.py --role victim --env-id <map>` or use a shipped one"
         )
+        raise FileNotFoundError(f"{what} {str(path)!r} not found; train one with {how}")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # corrupt file, pickled code, ...

@@ -371,3 +371,12 @@ def test_the_scripts_give_each_intermediate_evaluation_its_own_start_states(scri
     seeds = [int(s) for s in re.findall(r"eval @ \d+ steps \(start states from seed (\d+)\)", out)]
     intermediate = [protocol.evaluation_seed(3, 5, i) for i in range(len(seeds) - 1)]
     assert len(seeds) >= 3 and seeds == intermediate + [protocol.evaluation_seed(3, 5)]  # the last one is the final
+
+
+def test_a_missing_attacker_checkpoint_says_how_to_write_one(tmp_path):
+    from envs.protocol import load_attacker
+
+    with pytest.raises(
+        FileNotFoundError, match=r"attacker checkpoint .*missing\.pt.* not found; train one with .*--save-model"
+    ):
+        load_attacker(tmp_path / "missing.pt")
