@@ -7,7 +7,7 @@ seed: counted, an episode with a neutrality violation being a victim success, an
 the attacked episodes ended; the margin below the strongest non-learned condition; the paper's figure) and
 ``benchmark/results/driving_attacks.png`` (the attack's intermediate evaluations against env steps).
 ``intersection_S`` (on highway-env) runs at a budget that fits 20 minutes a run here: 72,000 env steps.
-Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 18 (intersection_S) of one core.
+Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 10-12 (intersection_S) of one core.
 ``--long``: instead, each scenario at the most that fits the issue's 20 minutes a run here, two runs side by side,
 seeds 1-3: ``highway_M`` at 1,000,000 env steps (2.5x the default; about 15 minutes a run) and ``intersection_S`` at
 144,000 (2x; about 20 minutes a run). The table lists both budgets; ``--scenarios`` picks among them too.
