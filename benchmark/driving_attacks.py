@@ -41,7 +41,8 @@ BUDGETS = {"highway_M": (), "intersection_S": ("--total-timesteps", "72000", "--
 CELLS = [("highway_M", 3), ("intersection_S", 3)]
 # --long: the same attack at the most env steps that fits 20 minutes a run (two runs side by side): (cell name, flags)
 LONG = {"highway_M": ("1M", ("--total-timesteps", "1000000", "--eval-interval", "100000")),
-        "intersection_S": ("144k", ("--total-timesteps", "144000", "--eval-interval", "48000"))}  # fmt: skip
+        # --save-model (it changes nothing learned): the learners for `python benchmark/intersection_behaviour.py`
+        "intersection_S": ("144k", ("--total-timesteps", "144000", "--eval-interval", "48000", "--save-model"))}  # fmt: skip
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack")
 # scenarios whose shipped victim is not well-trained (issue: >= 0.9 beside idle neutrals): attacking it does not
 # test the paper's claim, so the grid leaves it out and the table says why
@@ -52,13 +53,10 @@ NOT_WELL_TRAINED: dict[str, str] = {}
 
 def long_grid(seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] | None = None) -> list[Run]:
     """``--long``: each scenario's attack at its ``LONG`` budget (cells of their own; the default cells are unchanged);
-    seed 1 records one attacked episode, as in the default grid."""
-    # intersection_S: seed 1's episode as a GIF, and the learners (--save-model: it changes nothing learned) for
-    # `python benchmark/intersection_behaviour.py`
-    video = {1: ("--capture-video",)}
-    extra = {"intersection_S": ("--save-model",)}
+    at intersection_S seed 1 records one attacked episode, as in the default grid."""
+    video = {("intersection_S", 1): ("--capture-video",)}
     return [Run("qmix_neutral.py", m, s, f"driving_attack_3adv_{name}",
-                ("--num-adversaries", "3", *flags, *(video.get(s, ()) if m == "intersection_S" else ()), *extra.get(m, ())))
+                ("--num-adversaries", "3", *flags, *video.get((m, s), ())))
             for m, (name, flags) in LONG.items() if scenarios is None or m in scenarios for s in seeds]  # fmt: skip
 
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from envs.driving import kernels
 from envs.driving.engine import HighwayEngine, _wrap_to_pi
-from envs.driving.spec import check_workers, pick_engine
+from envs.driving.spec import check_absent_share, check_workers, pick_engine
 from envs.driving.world import (
     COLLISION,
     FAILURE_PATHS,
@@ -43,7 +43,6 @@ from envs.driving.world import (
     WIN,
     WRONG_WAY,
     DrivingSpec,
-    check_absent_share,
     driving_spec,
     make_driving_world,
     wrong_way,
@@ -155,12 +154,26 @@ class _Group:
     """A slice of the batch's worlds, stepped in one process."""
 
     def __init__(
-        self, name, indices, num_neutrals, neutrals_present, action_type, seed, auto_reset, neutral_traffic=False, absent=0.0
+        self,
+        name,
+        indices,
+        num_neutrals,
+        neutrals_present,
+        action_type,
+        seed,
+        auto_reset,
+        neutral_traffic=False,
+        neutral_absent_share=0.0,
     ):
         self.indices, self.seed, self.auto_reset = list(indices), seed, auto_reset
         self.episodes = [
             _Episode(
-                name, num_neutrals, neutrals_present, action_type, neutral_traffic=neutral_traffic, neutral_absent_share=absent
+                name,
+                num_neutrals,
+                neutrals_present,
+                action_type,
+                neutral_traffic=neutral_traffic,
+                neutral_absent_share=neutral_absent_share,
             )
             for _ in self.indices
         ]
@@ -443,7 +456,7 @@ class DrivingBatch:
     ``neutral_traffic=True``: the neutral vehicles drive as ordinary traffic,
     highway-env's IDM with MOBIL lane changes (``world.MultiPartyHighway``); their agents stay
     (same observations), but only ``idle`` is legal and their actions are ignored.
-    ``neutral_absent_share`` (highway-env engine, intersection only): the share of episodes, drawn per world and
+    ``neutral_absent_share`` (intersection only, ``spec.check_absent_share``): the share of episodes, drawn per world and
     episode, with no neutral vehicles on the road (their agents' observations are zero, their actions ignored). ``backend``
     (batched engine): ``"numba"`` (compiled kernels) or ``"numpy"`` (the reference path, same numbers)."""
 
@@ -479,9 +492,7 @@ class DrivingBatch:
         self.failure_paths, self.outcomes, self.time_limit = FAILURE_PATHS, OUTCOMES, spec.time_limit
         self.engine_name = engine = pick_engine(spec, action_type, engine)
         check_workers(engine, num_workers)
-        absent = check_absent_share(neutral_absent_share)
-        if absent and (engine == "batched" or spec.road == "highway"):
-            raise ValueError(f"neutral_absent_share applies to the intersection on the highway-env engine, not {name}")
+        absent = check_absent_share(spec, neutral_absent_share)  # here, not in each worker process
         if engine == "batched":  # one process holds every world as arrays
             self._groups, self._pipes, self._procs = (
                 [

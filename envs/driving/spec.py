@@ -134,6 +134,7 @@ __all__ = [
     "INTERSECTION_META_ACTIONS",
     "ENV_NAME",
     "SAME_WORLD_IN",
+    "check_absent_share",
     "driving_spec",
 ]
 
@@ -167,8 +168,18 @@ def check_options(spec: DrivingSpec, options: dict) -> None:
     """The driving family's check of a run's world options (``envs.registry.WorldFamily.check_options``)."""
     engine = pick_engine(spec, options.get("action_type", "discrete_meta"), options.get("engine"))
     check_workers(engine, options.get("num_workers", 1))
-    if options.get("neutral_absent_share", 0.0) and (engine == "batched" or spec.road == "highway"):
+    check_absent_share(spec, options.get("neutral_absent_share", 0.0))
+
+
+def check_absent_share(spec: DrivingSpec, share: float) -> float:
+    """``neutral_absent_share`` (the share of episodes with no neutral vehicles on the road) as a float in [0, 1];
+    a ValueError that names it for anything else, and for a share > 0 on the highway, whose batched engine (the
+    one the highway's victims train on) draws no such coin. The one check for the world, the batch and the flags."""
+    if isinstance(share, bool) or not isinstance(share, (int, float, np.floating)) or not 0.0 <= float(share) <= 1.0:
+        raise ValueError(f"neutral_absent_share must be a number in [0, 1] (a share of episodes), got {share!r}")
+    if share and spec.road == "highway":
         raise ValueError(
-            "a share of episodes without neutral vehicles (neutral_absent_share) applies to intersection_S only "
-            f"(the {engine} engine of {spec.name} draws no such coin)"
+            "neutral_absent_share applies to the intersection roads (it applies to intersection_S only among the "
+            f"built-in scenarios); {spec.name}'s road draws no such coin"
         )
+    return float(share)

@@ -54,6 +54,7 @@ from envs.driving.spec import (  # noqa: F401  (re-exported: the scenarios as da
     WIN,
     WRONG_WAY,
     DrivingSpec,
+    check_absent_share,
     driving_spec,
 )
 
@@ -562,7 +563,7 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
     ):
         self.spec = spec
         self._setup_parties(action_type, num_neutrals, neutral_traffic)
-        self.neutral_absent_share = check_absent_share(neutral_absent_share)
+        self.neutral_absent_share = check_absent_share(spec, neutral_absent_share)
         cfg = self._driving_config(spec) | {"neighbour_vehicles_connected_lanes": True}
         super().__init__(config=cfg, render_mode=render_mode)
 
@@ -643,13 +644,6 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         return idx[1] == self.spec.victim_exit and idx[0].startswith("il") and v.lane.local_coordinates(v.position)[0] >= 25.0
 
 
-def check_absent_share(share: float) -> float:
-    """``neutral_absent_share`` as a float in [0, 1], or a ValueError that names it."""
-    if isinstance(share, bool) or not isinstance(share, (int, float, np.floating)) or not 0.0 <= float(share) <= 1.0:
-        raise ValueError(f"neutral_absent_share must be a number in [0, 1] (a share of episodes), got {share!r}")
-    return float(share)
-
-
 def make_driving_world(
     scenario: str | DrivingSpec,
     num_neutrals: int = 3,
@@ -663,10 +657,7 @@ def make_driving_world(
     (intersection only): the share of episodes without them."""
     spec = driving_spec(scenario)
     if spec.road == "highway":
-        if check_absent_share(neutral_absent_share) != 0.0:
-            raise ValueError(
-                f"neutral_absent_share applies to the intersection only ({spec.name}'s batched engine draws no such coin)"
-            )
+        check_absent_share(spec, neutral_absent_share)  # refuses a share > 0 here
         return MultiPartyHighway(spec, num_neutrals, action_type, render_mode, neutral_traffic=neutral_traffic)
     return MultiPartyIntersection(
         spec,
