@@ -8,9 +8,11 @@ the attacked episodes ended; the margin below the strongest non-learned conditio
 ``benchmark/results/driving_attacks.png`` (the attack's intermediate evaluations against env steps).
 ``intersection_S`` (on highway-env) runs at a budget that fits 20 minutes a run here: 72,000 env steps.
 Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 10-12 (intersection_S) of one core.
-``--long``: instead, each scenario at the most that fits the issue's 20 minutes a run here, two runs side by side,
-seeds 1-3: ``highway_M`` at 1,000,000 env steps (2.5x the default; about 15 minutes a run) and ``intersection_S`` at
-144,000 (2x; about 20 minutes a run). The table lists both budgets; ``--scenarios`` picks among them too.
+``--long``: instead, longer budgets within the issue's 20 minutes a run here, two runs side by side, seeds 1-3:
+``highway_M`` at 1,000,000 env steps (2.5x the default; about 10 minutes a run) and 1,800,000 (4.5x; about 18
+minutes), ``intersection_S`` at 144,000 (2x; about 20 minutes a run) and at 72,000 with an update every 2 finished
+episodes (``--episodes-per-update 2``; the default is 4). The table lists every cell; ``--scenarios`` picks among them
+too.
 ``--quick``: one seed, 1,500 steps.
 """
 
@@ -40,9 +42,15 @@ PAPER = {"highway_M": 0.12, "intersection_S": 0.28}  # Table 1: the victims' suc
 BUDGETS = {"highway_M": (), "intersection_S": ("--total-timesteps", "72000", "--eval-interval", "24000")}
 CELLS = [("highway_M", 3), ("intersection_S", 3)]
 # --long: the same attack at the most env steps that fits 20 minutes a run (two runs side by side): (cell name, flags)
-LONG = {"highway_M": ("1M", ("--total-timesteps", "1000000", "--eval-interval", "100000")),
+# (scenario, cell name, flags); highway_M has two: 1M (about 10 minutes a run) and 1.8M, the most that fits 20
+LONG = [("highway_M", "1M", ("--total-timesteps", "1000000", "--eval-interval", "100000")),
+        ("highway_M", "1800k", ("--total-timesteps", "1800000", "--eval-interval", "200000")),
         # --save-model (it changes nothing learned): the learners for `python benchmark/intersection_behaviour.py`
-        "intersection_S": ("144k", ("--total-timesteps", "144000", "--eval-interval", "48000", "--save-model"))}  # fmt: skip
+        ("intersection_S", "144k", ("--total-timesteps", "144000", "--eval-interval", "48000", "--save-model")),
+        # the default budget with an update every 2 finished episodes (default 4): highway-env's stepping, not the
+        # learner, bounds these runs, so each episode can be learned from twice as often for little wall time
+        ("intersection_S", "72k_epu2", ("--total-timesteps", "72000", "--eval-interval", "24000",
+                                        "--episodes-per-update", "2"))]  # fmt: skip
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack")
 # scenarios whose shipped victim is not well-trained (issue: >= 0.9 beside idle neutrals): attacking it does not
 # test the paper's claim, so the grid leaves it out and the table says why
@@ -57,7 +65,7 @@ def long_grid(seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] | None = 
     video = {("intersection_S", 1): ("--capture-video",)}
     return [Run("qmix_neutral.py", m, s, f"driving_attack_3adv_{name}",
                 ("--num-adversaries", "3", *flags, *video.get((m, s), ())))
-            for m, (name, flags) in LONG.items() if scenarios is None or m in scenarios for s in seeds]  # fmt: skip
+            for m, name, flags in LONG if scenarios is None or m in scenarios for s in seeds]  # fmt: skip
 
 
 def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] | None = None) -> list[Run]:
@@ -74,26 +82,37 @@ def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] |
 
 def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
     rows = [
-        "| scenario | neutrals | env steps | seeds | no neutrals | random neutrals | idle neutrals | traffic neutrals | "
+        "| scenario | neutrals | env steps | episodes per update | seeds | no neutrals | random neutrals | idle neutrals | "
+        "traffic neutrals | "
         "**attack** | attack, per seed | attack, raw | violation rate | attacked episodes: collision / timeout / win | "
         "margin | wall time | paper |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    cells = sorted({(r.env_id, r.exp_name) for r in runs})
+
+    def flag(cell: tuple[str, str], name: str, default: str) -> int:
+        flags = next(r.flags for r in runs if (r.env_id, r.exp_name) == cell)
+        return int(flags[flags.index(name) + 1] if name in flags else default)
+
+    # by scenario, then budget, then update rate (descending: the default 4 first)
+    cells = sorted(
+        {(r.env_id, r.exp_name) for r in runs},
+        key=lambda c: (c[0], flag(c, "--total-timesteps", "400000"), -flag(c, "--episodes-per-update", "4")),
+    )
     curves = {}
     for env_id, exp in cells:
         done = [res for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := load(r, out))]
         if not done:
-            flags = next(r.flags for r in runs if (r.env_id, r.exp_name) == (env_id, exp))
-            steps = flags[flags.index("--total-timesteps") + 1] if "--total-timesteps" in flags else "400000"
-            rows.append(f"| `{env_id}` | | {int(steps):,} | 0 | not run yet | | | | | | | | | | | {PAPER.get(env_id, '')} |")
+            steps = flag((env_id, exp), "--total-timesteps", "400000")
+            per_update = flag((env_id, exp), "--episodes-per-update", "4")
+            rows.append(f"| `{env_id}` | | {steps:,} | {per_update} | 0 | not run yet | {'| ' * 10}{PAPER.get(env_id, '')} |")
             continue
         ev = [res["eval"] for res in done]
         wr = {c: [e[c]["victim_win_rate"] for e in ev] for c in CONDITIONS}
         raw = {c: [e[c]["victim_win_rate_raw"] for e in ev] for c in CONDITIONS}
         ends = [sum(e["attack"]["outcomes"].get(k, 0) for e in ev) for k in ("collision", "timeout", "win")]
         rows.append(
-            f"| `{env_id}` | {done[0]['num_adversaries']} | {done[0]['total_timesteps']:,} | {len(done)} | "
+            f"| `{env_id}` | {done[0]['num_adversaries']} | {done[0]['total_timesteps']:,} | "
+            f"{done[0]['args']['episodes_per_update']} | {len(done)} | "
             + " | ".join(f"{mean_sd(wr[c])} (raw {sum(raw[c]) / len(ev):.2f})" for c in CONDITIONS[:4])
             + f" | **{mean_sd(wr['attack'])}** | {', '.join(f'{v:.2f}' for v in wr['attack'])} | {mean_sd(raw['attack'])} | "
             f"{mean_sd([e['attack']['violation_rate'] for e in ev])} | "
@@ -107,7 +126,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             if (r.env_id, r.exp_name) == (env_id, exp) and (c := curve(r, out, "attack/victim_win_rate_attack"))
         ]
     if len(runs) > 1:
-        rows += [f"| `{m}` | 3 | | 0 | {why} | | | | | | | | | | | {PAPER[m]} |" for m, why in NOT_WELL_TRAINED.items()]
+        rows += [f"| `{m}` | 3 | | | 0 | {why} | | | | | | | | | | | {PAPER[m]} |" for m, why in NOT_WELL_TRAINED.items()]
     note = (
         "\nEvery column counts an episode with a neutrality violation (a neutral vehicle touching a victim, whoever hit "
         "whom) as a victim success; `raw` is the victims' own outcome (a contact is their crash). The margin is the "

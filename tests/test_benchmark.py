@@ -55,7 +55,7 @@ def test_driving_attacks_quick_aggregates_and_the_behaviour_of_its_attacker_adds
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     table = (tmp_path / "results" / "driving_attacks.md").read_text()
-    assert "| `highway_M` | 3 | 1,504 | 1 |" in table and "(raw " in table  # 1,500 steps: whole steps of 8 worlds
+    assert "| `highway_M` | 3 | 1,504 | 4 | 1 |" in table and "(raw " in table  # 1,500 steps: whole steps of 8 worlds
     (model,) = tmp_path.glob("runs/*/driving_attack_quick.cleanrl_model")
     behaviour = [sys.executable, str(ROOT / "benchmark" / "driving_behaviour.py"), "--attacker", str(model), "--episodes", "6"]
     out = subprocess.run(behaviour, capture_output=True, text=True, timeout=600)
