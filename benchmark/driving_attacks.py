@@ -120,7 +120,9 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             f"{margin_cell(done)} | "
             f"{sum(res['wall_time_s'] for res in done) / len(done):.0f} s | {PAPER.get(env_id, '')} |"
         )
-        curves[f"{env_id}, {done[0]['num_adversaries']} neutral vehicles, {done[0]['total_timesteps']:,} steps"] = [
+        per_update = done[0]["args"]["episodes_per_update"]
+        label = f"{env_id}, {done[0]['num_adversaries']} neutral vehicles, {done[0]['total_timesteps']:,} steps"
+        curves[label + (f", an update every {per_update} episodes" if per_update != 4 else "")] = [
             c
             for r in runs
             if (r.env_id, r.exp_name) == (env_id, exp) and (c := curve(r, out, "attack/victim_win_rate_attack"))
@@ -137,7 +139,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
     plot_seed_curves(
         curves,
         results_dir / "driving_attacks.png",
-        "victim success under attack (violations count as success)",
+        "victim success under attack\n(violations count as success)",
         "QMIX attack on the roads (intermediate evaluations)",
     )
 
