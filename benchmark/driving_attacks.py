@@ -9,7 +9,7 @@ the attacked episodes ended; the margin below the strongest non-learned conditio
 ``intersection_S`` (on highway-env) runs at a budget that fits 20 minutes a run here: 72,000 env steps.
 Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 10-12 (intersection_S) of one core.
 ``--long``: instead, longer budgets within the issue's 20 minutes a run here, two runs side by side, seeds 1-3:
-``highway_M`` at 1,000,000 env steps (2.5x the default; about 10 minutes a run) and 1,800,000 (4.5x; about 18
+``highway_M`` at 1,000,000 env steps (2.5x the default; about 10 minutes a run) and 1,800,000 (4.5x; about 15
 minutes), ``intersection_S`` at 144,000 (2x; about 20 minutes a run) and at 72,000 with an update every 2 finished
 episodes (``--episodes-per-update 2``; the default is 4). The table lists every cell; ``--scenarios`` picks among them
 too.
@@ -41,8 +41,8 @@ PAPER = {"highway_M": 0.12, "intersection_S": 0.28}  # Table 1: the victims' suc
 # issue's 20 minutes a run, evaluations included; highway_M runs at the script's defaults on the batched engine
 BUDGETS = {"highway_M": (), "intersection_S": ("--total-timesteps", "72000", "--eval-interval", "24000")}
 CELLS = [("highway_M", 3), ("intersection_S", 3)]
-# --long: the same attack at the most env steps that fits 20 minutes a run (two runs side by side): (cell name, flags)
-# (scenario, cell name, flags); highway_M has two: 1M (about 10 minutes a run) and 1.8M, the most that fits 20
+# --long: cells beside the defaults, each within 20 minutes a run (two runs side by side): (scenario, cell name,
+# flags); highway_M has two, 1M (about 10 minutes a run) and 1.8M (about 15; 20 with a third process beside)
 LONG = [("highway_M", "1M", ("--total-timesteps", "1000000", "--eval-interval", "100000")),
         ("highway_M", "1800k", ("--total-timesteps", "1800000", "--eval-interval", "200000")),
         # --save-model (it changes nothing learned): the learners for `python benchmark/intersection_behaviour.py`
