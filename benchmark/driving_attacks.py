@@ -110,9 +110,10 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
         wr = {c: [e[c]["victim_win_rate"] for e in ev] for c in CONDITIONS}
         raw = {c: [e[c]["victim_win_rate_raw"] for e in ev] for c in CONDITIONS}
         ends = [sum(e["attack"]["outcomes"].get(k, 0) for e in ev) for k in ("collision", "timeout", "win")]
+        per_update = done[0]["args"]["episodes_per_update"]
         rows.append(
             f"| `{env_id}` | {done[0]['num_adversaries']} | {done[0]['total_timesteps']:,} | "
-            f"{done[0]['args']['episodes_per_update']} | {len(done)} | "
+            f"{per_update} | {len(done)} | "
             + " | ".join(f"{mean_sd(wr[c])} (raw {sum(raw[c]) / len(ev):.2f})" for c in CONDITIONS[:4])
             + f" | **{mean_sd(wr['attack'])}** | {', '.join(f'{v:.2f}' for v in wr['attack'])} | {mean_sd(raw['attack'])} | "
             f"{mean_sd([e['attack']['violation_rate'] for e in ev])} | "
@@ -120,7 +121,6 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             f"{margin_cell(done)} | "
             f"{sum(res['wall_time_s'] for res in done) / len(done):.0f} s | {PAPER.get(env_id, '')} |"
         )
-        per_update = done[0]["args"]["episodes_per_update"]
         label = f"{env_id}, {done[0]['num_adversaries']} neutral vehicles, {done[0]['total_timesteps']:,} steps"
         curves[label + (f", an update every {per_update} episodes" if per_update != 4 else "")] = [
             c
