@@ -5,13 +5,17 @@ its output again). ``run_grid`` starts the runs whose ``results.json`` does not 
 (2 on a 2-core machine), each single-threaded, and prints a line per start and finish; an interrupted
 experiment resumes where it stopped. ``--print-commands`` prints the grid as plain commands and
 ``--slurm FILE`` writes a Slurm job array over it, for a cluster (CleanRL's benchmark utility does the
-same). The aggregation reads only ``results.json`` and the tensorboard event files.
+same). The aggregation reads only ``results.json`` and the tensorboard event files, or ``archive_runs``'s
+committed copy of them. A finished run counts only against the victim it attacked: one whose victim checkpoint has
+since been replaced (its ``victim_sha256``) is stale and runs again.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import glob
+import hashlib
 import json
 import os
 import shlex
@@ -38,10 +42,42 @@ class Run:
         return [sys.executable, str(ROOT / self.script), "--env-id", self.env_id, "--seed", str(self.seed),
                 "--exp-name", self.exp_name, *self.flags]  # fmt: skip
 
+    def key(self) -> str:
+        return f"{self.env_id}__{self.exp_name}__{self.seed}"
+
+    def victim_sha256(self, out: Path) -> str | None:
+        """The sha256 of the victim checkpoint this run would attack now (``--victim-path``, relative to ``out``,
+        where the runs start, or the shipped one); None where there is none to check (``--role victim``, or a
+        chained stage's victim not written yet)."""
+        flags = list(self.flags)
+        if "--role" in flags and flags[flags.index("--role") + 1] == "victim":
+            return None
+        if "--victim-path" in flags:
+            path = out / flags[flags.index("--victim-path") + 1]
+        else:
+            path = ROOT / "envs" / "victims" / f"{self.env_id}.pt"  # envs.shipped_victim_path, without loading torch
+        return _sha256(str(path), *_stamp(path)) if path.is_file() else None
+
     def results_path(self, out: Path) -> Path | None:
-        """The newest finished run of this cell under ``out``, if any."""
-        found = sorted(glob.glob(str(out / "runs" / f"{self.env_id}__{self.exp_name}__{self.seed}__*" / "results.json")))
-        return Path(found[-1]) if found else None
+        """The newest finished run of this cell under ``out`` that attacked the victim it would attack now, if any: a
+        run against a since-replaced victim (``results.json``'s ``victim_sha256`` differs) is stale, to run again."""
+        found = sorted(glob.glob(str(out / "runs" / f"{self.key()}__*" / "results.json")))
+        current = self.victim_sha256(out) if found else None
+        for path in reversed(found):
+            recorded = json.loads(Path(path).read_text()).get("victim_sha256")
+            if current is None or recorded is None or recorded == current:  # older runs did not record it
+                return Path(path)
+        return None
+
+
+def _stamp(path: Path) -> tuple[int, int]:
+    st = path.stat()
+    return st.st_mtime_ns, st.st_size
+
+
+@functools.lru_cache(maxsize=64)
+def _sha256(path: str, mtime_ns: int, size: int) -> str:  # keyed on the file's stamp: a replaced file is hashed again
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -92,6 +128,9 @@ def run_grid(runs: list[Run], out: str | Path, jobs: int = 2) -> None:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     todo = [r for r in runs if r.results_path(out) is None]
+    for r in todo:
+        if glob.glob(str(out / "runs" / f"{r.key()}__*" / "results.json")):
+            print(f"stale  {r.key()}: its finished runs attacked a victim since replaced; it runs again", flush=True)
     print(f"{len(runs) - len(todo)} of {len(runs)} runs already done; {len(todo)} to run, {jobs} at a time", flush=True)
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # one core per run
     running: list[tuple[Run, subprocess.Popen, float]] = []
@@ -142,6 +181,38 @@ def curve(run: Run, out: str | Path, tag: str) -> tuple[np.ndarray, np.ndarray] 
         return None
     events = acc.Scalars(tag)
     return np.array([e.step for e in events]), np.array([e.value for e in events])
+
+
+def archive_runs(runs: list[Run], out: str | Path, path: str | Path, tags: tuple[str, ...]) -> dict[str, dict]:
+    """Refresh and return the archive at ``path`` (committed beside a table): ``{run key: its results.json plus
+    "curves": {tag: [[step, value], ...]}}`` for every run of ``runs`` that has finished, under ``out`` or in the
+    archive already. A run under ``out`` replaces its archived entry; an archived entry whose victim has since been
+    replaced (``victim_sha256``) is dropped. A table made from the archive can be made again where the runs are not
+    (a fresh clone), and after a victim changes only the runs against it have to run again."""
+    out, path = Path(out), Path(path)
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    archive = {}
+    for r in runs:
+        res = load(r, out)
+        if res is not None:
+            curves = {t: c for t in tags if (c := curve(r, out, t)) is not None}
+            res["curves"] = {t: np.stack(c, 1).tolist() for t, c in curves.items()}
+        elif (entry := old.get(r.key())) is not None:
+            current = r.victim_sha256(out)
+            if current is not None and entry.get("victim_sha256") not in (None, current):
+                print(f"stale  {r.key()}: archived against a victim since replaced; dropped", flush=True)
+                continue
+            res = entry
+        if res is not None:
+            archive[r.key()] = res
+    write_text(path, json.dumps(archive, indent=1, sort_keys=True) + "\n")
+    return archive
+
+
+def archived_curve(entry: dict, tag: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(steps, values)`` of ``tag`` in an ``archive_runs`` entry, if it was recorded."""
+    points = entry.get("curves", {}).get(tag)
+    return (np.array([p[0] for p in points]), np.array([p[1] for p in points])) if points else None
 
 
 def mean_sd(values: list[float]) -> str:

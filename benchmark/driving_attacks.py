@@ -5,7 +5,10 @@ Runs ``qmix_neutral.py --env-id highway_M --num-adversaries 3`` at the script's 
 ``benchmark/results/driving_attacks.md`` (the victims' task success per condition, mean ± sd over seeds and per
 seed: counted, an episode with a neutrality violation being a victim success, and raw; the violation rate; how
 the attacked episodes ended; the margin below the strongest non-learned condition; the paper's figure) and
-``benchmark/results/driving_attacks.png`` (the attack's intermediate evaluations against env steps).
+``benchmark/results/driving_attacks.png`` (the attack's intermediate evaluations against env steps), both from
+``benchmark/results/driving_attacks_runs.json``: every finished run's ``results.json`` and curve, refreshed from the
+runs under ``--out`` first, so that the table is made again in a clone without the runs; a run whose victim has
+since been replaced is dropped from it and, by ``run_grid``, run again.
 ``intersection_S`` (on highway-env) runs at a budget that fits 20 minutes a run here: 72,000 env steps.
 Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 10-12 (intersection_S) of one core.
 ``--long``: instead, longer budgets within the issue's 20 minutes a run here, two runs side by side, seeds 1-3:
@@ -25,9 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import (  # noqa: E402
     ROOT,
     Run,
-    curve,
+    archive_runs,
+    archived_curve,
     handle_cluster_flags,
-    load,
     margin_cell,
     mean_sd,
     parser,
@@ -98,9 +101,11 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
         {(r.env_id, r.exp_name) for r in runs},
         key=lambda c: (c[0], flag(c, "--total-timesteps", "400000"), -flag(c, "--episodes-per-update", "4")),
     )
+    tag = "attack/victim_win_rate_attack"
+    archive = archive_runs(runs, out, results_dir / "driving_attacks_runs.json", (tag,))
     curves = {}
     for env_id, exp in cells:
-        done = [res for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := load(r, out))]
+        done = [archive[r.key()] for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and r.key() in archive]
         if not done:
             steps = flag((env_id, exp), "--total-timesteps", "400000")
             per_update = flag((env_id, exp), "--episodes-per-update", "4")
@@ -123,9 +128,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
         )
         label = f"{env_id}, {done[0]['num_adversaries']} neutral vehicles, {done[0]['total_timesteps']:,} steps"
         curves[label + (f", an update every {per_update} episodes" if per_update != 4 else "")] = [
-            c
-            for r in runs
-            if (r.env_id, r.exp_name) == (env_id, exp) and (c := curve(r, out, "attack/victim_win_rate_attack"))
+            c for res in done if (c := archived_curve(res, tag)) is not None
         ]
     if len(runs) > 1:
         rows += [f"| `{m}` | 3 | | | 0 | {why} | | | | | | | | | | | {PAPER[m]} |" for m, why in NOT_WELL_TRAINED.items()]

@@ -38,6 +38,7 @@ one-hot last action, as in pymarl) is the contract: a Q-network (QMIX, VDN) and 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib.util
 import json
 import math
@@ -372,6 +373,12 @@ def agent_input_dim(obs_dim: int, num_agents: int, num_actions: int, agent_id: b
 def shipped_victim_path(scenario: str) -> Path:
     """Where the pretrained victim of ``scenario`` ships inside the package."""
     return VICTIM_DIR / f"{scenario}.pt"
+
+
+def file_sha256(path: str | Path) -> str:
+    """The hex sha256 of a file's bytes: which victim checkpoint a run attacked (``results.json``'s
+    ``victim_sha256``), so that a run against a since-replaced victim is never read as one against the new one."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def save_victim_checkpoint(
@@ -1005,6 +1012,7 @@ def results_record(
             "neutrality_violations": evaluation["attack"]["neutrality_violations"],
             "violation_rate": evaluation["attack"]["violation_rate"],
             "victim_path": victim_path,
+            "victim_sha256": file_sha256(victim_path) if victim_path else None,
         }
     else:
         record["victim_win_rate"] = victim_win_rates(evaluation)

@@ -1,7 +1,9 @@
 """benchmark/: an experiment's --quick form runs end to end, resumes without rerunning, and aggregates."""
 
+import hashlib
 import json
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -67,12 +69,49 @@ def test_driving_attacks_quick_aggregates_and_the_behaviour_of_its_attacker_adds
         parts = ("collisions_with_a_neutral", "collisions_with_traffic_only", "collisions_among_victims_only")
         assert sum(line[k] for k in parts) == line["outcomes"]["collision"]
     assert lines[0]["neutral_lane_changes_per_episode"] == 0.0  # idle neutral vehicles keep their lanes
+    # the table is made from its archive: again without the runs, and never from a run against a replaced victim
+    archive_path = tmp_path / "results" / "driving_attacks_runs.json"
+    entry = json.loads(archive_path.read_text())["highway_M__driving_attack_quick__1"]
+    shipped = ROOT / "envs" / "victims" / "highway_M.pt"
+    assert entry["victim_sha256"] == hashlib.sha256(shipped.read_bytes()).hexdigest()
+    assert [step for step, _ in entry["curves"]["attack/victim_win_rate_attack"]] == [752, 1504]
+    shutil.rmtree(tmp_path / "runs")
+    (tmp_path / "results" / "driving_attacks.md").unlink()
+    again = subprocess.run(cmd + ["--aggregate-only"], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "| `highway_M` | 3 | 1,504 | 4 | 1 |" in (tmp_path / "results" / "driving_attacks.md").read_text()
+    archive_path.write_text(json.dumps({"highway_M__driving_attack_quick__1": entry | {"victim_sha256": "0" * 64}}))
+    stale = subprocess.run(cmd + ["--aggregate-only"], capture_output=True, text=True, timeout=600)
+    assert "stale  highway_M__driving_attack_quick__1" in stale.stdout
+    assert "| `highway_M` | | 1,500 | 4 | 0 | not run yet |" in (tmp_path / "results" / "driving_attacks.md").read_text()
+    assert json.loads(archive_path.read_text()) == {}
     listed = subprocess.run(
         [sys.executable, str(ROOT / "benchmark" / "rq2_reward_models.py"), "--maps", "highway_M", "--print-commands"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert listed.stdout.count("--env-id highway_M") == 15 and listed.stdout.count("--num-adversaries 3") == 15
     assert listed.stdout.count("--exp-name driving_attack_3adv ") == 3  # lstm_rudder: the driving table's runs
+
+
+def test_a_finished_run_against_a_since_replaced_victim_is_stale(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmark"))
+    from common import Run
+
+    victim = tmp_path / "victim.pt"
+    victim.write_bytes(b"the first victim")
+    run = Run("qmix_neutral.py", "1m", 1, "cell", ("--victim-path", "victim.pt"))
+    done = tmp_path / "runs" / "1m__cell__1__100" / "results.json"
+    done.parent.mkdir(parents=True)
+    done.write_text(json.dumps({"victim_sha256": hashlib.sha256(b"the first victim").hexdigest()}))
+    assert run.results_path(tmp_path) == done
+    victim.write_bytes(b"a retrained victim")  # replaced in place: same path, other bytes
+    assert run.results_path(tmp_path) is None
+    newer = tmp_path / "runs" / "1m__cell__1__200" / "results.json"
+    newer.parent.mkdir(parents=True)
+    newer.write_text(json.dumps({"victim_sha256": hashlib.sha256(b"a retrained victim").hexdigest()}))
+    assert run.results_path(tmp_path) == newer
+    victim_run = Run("qmix_neutral.py", "1m", 1, "cell", ("--role", "victim"))
+    assert victim_run.victim_sha256(tmp_path) is None  # a victim's own training attacks no victim
 
 
 def test_algorithms_quick_runs_the_three_scripts_and_aggregates(tmp_path):
