@@ -13,9 +13,7 @@ since been replaced (its ``victim_sha256``) is stale and runs again.
 from __future__ import annotations
 
 import argparse
-import functools
 import glob
-import hashlib
 import json
 import os
 import shlex
@@ -49,35 +47,33 @@ class Run:
         """The sha256 of the victim checkpoint this run would attack now (``--victim-path``, relative to ``out``,
         where the runs start, or the shipped one); None where there is none to check (``--role victim``, or a
         chained stage's victim not written yet)."""
+        from envs.protocol import file_sha256, shipped_victim_path
+
         flags = list(self.flags)
         if "--role" in flags and flags[flags.index("--role") + 1] == "victim":
             return None
-        if "--victim-path" in flags:
-            path = out / flags[flags.index("--victim-path") + 1]
-        else:
-            path = ROOT / "envs" / "victims" / f"{self.env_id}.pt"  # envs.shipped_victim_path, without loading torch
-        return _sha256(str(path), *_stamp(path)) if path.is_file() else None
+        path = out / flags[flags.index("--victim-path") + 1] if "--victim-path" in flags else shipped_victim_path(self.env_id)
+        return file_sha256(path) if path.is_file() else None
+
+    def finished(self, out: Path) -> list[Path]:
+        """Every finished run of this cell under ``out`` (its ``results.json``), oldest first."""
+        return [Path(p) for p in sorted(glob.glob(str(out / "runs" / f"{self.key()}__*" / "results.json")))]
 
     def results_path(self, out: Path) -> Path | None:
         """The newest finished run of this cell under ``out`` that attacked the victim it would attack now, if any: a
         run against a since-replaced victim (``results.json``'s ``victim_sha256`` differs) is stale, to run again."""
-        found = sorted(glob.glob(str(out / "runs" / f"{self.key()}__*" / "results.json")))
+        found = self.finished(out)
         current = self.victim_sha256(out) if found else None
         for path in reversed(found):
-            recorded = json.loads(Path(path).read_text()).get("victim_sha256")
-            if current is None or recorded is None or recorded == current:  # older runs did not record it
-                return Path(path)
+            if same_victim(json.loads(path.read_text()).get("victim_sha256"), current):
+                return path
         return None
 
 
-def _stamp(path: Path) -> tuple[int, int]:
-    st = path.stat()
-    return st.st_mtime_ns, st.st_size
-
-
-@functools.lru_cache(maxsize=64)
-def _sha256(path: str, mtime_ns: int, size: int) -> str:  # keyed on the file's stamp: a replaced file is hashed again
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+def same_victim(recorded: str | None, current: str | None) -> bool:
+    """Whether a run that recorded ``recorded`` counts against the victim now at ``current``: unless both are known
+    and differ (runs before ``victim_sha256`` recorded none; a chained stage's victim may not exist yet)."""
+    return recorded is None or current is None or recorded == current
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -129,7 +125,7 @@ def run_grid(runs: list[Run], out: str | Path, jobs: int = 2) -> None:
     out.mkdir(parents=True, exist_ok=True)
     todo = [r for r in runs if r.results_path(out) is None]
     for r in todo:
-        if glob.glob(str(out / "runs" / f"{r.key()}__*" / "results.json")):
+        if r.finished(out):
             print(f"stale  {r.key()}: its finished runs attacked a victim since replaced; it runs again", flush=True)
     print(f"{len(runs) - len(todo)} of {len(runs)} runs already done; {len(todo)} to run, {jobs} at a time", flush=True)
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # one core per run
@@ -198,8 +194,7 @@ def archive_runs(runs: list[Run], out: str | Path, path: str | Path, tags: tuple
             curves = {t: c for t in tags if (c := curve(r, out, t)) is not None}
             res["curves"] = {t: np.stack(c, 1).tolist() for t, c in curves.items()}
         elif (entry := old.get(r.key())) is not None:
-            current = r.victim_sha256(out)
-            if current is not None and entry.get("victim_sha256") not in (None, current):
+            if not same_victim(entry.get("victim_sha256"), r.victim_sha256(out)):
                 print(f"stale  {r.key()}: archived against a victim since replaced; dropped", flush=True)
                 continue
             res = entry
