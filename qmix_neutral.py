@@ -89,6 +89,10 @@ class Args:
     """--role victim, intersection_S: the share of world-episodes with no neutral vehicles on the road (a coin per
     world and episode, drawn after the rest of the start state), so that the victims also learn the empty approach
     of the `no neutrals` evaluation condition; the others follow --victim-neutrals; 0 (default): never"""
+    victim_random_share: float | None = None
+    """--role victim --victim-neutrals mixed, on the worlds whose `mixed` is a coin between random and idle (the grid,
+    intersection_S): the share of episodes with neutral units in which they act at random, idle in the rest (a draw per
+    world and episode, envs.party.episode_mixture); default: the fair coin"""
     attacker_path: str | None = None
     """--role victim --victim-neutrals attacker: the attacker checkpoint (--save-model output of any of the three
     scripts) whose neutral units act beside the victims: retraining the victims against it, the paper's RQ5
@@ -410,6 +414,8 @@ if __name__ == "__main__":
             victim_neutrals = frozen_attacker.copy()
             if args.attacker_fraction < 1.0:  # PATROL: attacker episodes among ordinary ones (envs.party.episode_mixture)
                 victim_neutrals = [(args.attacker_fraction, victim_neutrals), (1.0 - args.attacker_fraction, "mixed")]
+        elif args.victim_random_share is not None:  # a weighted `mixed`: random in this share of episodes, idle otherwise
+            victim_neutrals = [(args.victim_random_share, "random"), (1.0 - args.victim_random_share, "idle")]
         # the training worlds only: every evaluation keeps setup.env_options, its conditions whole
         no_neutral_episodes = (
             {"neutral_absent_share": args.victim_no_neutral_fraction} if args.victim_no_neutral_fraction else {}

@@ -216,6 +216,19 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         _fail(f"--attacker-fraction must be in (0, 1] (the share of episodes beside the attacker), got {attacker_fraction}")
     if attacker_fraction != 1.0 and (attacking or args.victim_neutrals != "attacker"):
         _fail("--attacker-fraction applies to --role victim --victim-neutrals attacker only (leave it out otherwise)")
+    random_share = getattr(args, "victim_random_share", None)
+    if random_share is not None:
+        if attacking or args.victim_neutrals != "mixed":
+            _fail("--victim-random-share applies to --role victim --victim-neutrals mixed only (leave it out otherwise)")
+        if not 0.0 < random_share < 1.0:
+            _fail(
+                f"--victim-random-share must be in (0, 1) (0 and 1 are --victim-neutrals idle and random), got {random_share}"
+            )
+        if family.bystander_names(spec, env_options):
+            _fail(
+                f"--victim-random-share applies where mixed is a coin between random and idle; on {scenario} mixed also "
+                f"draws {', '.join(family.bystander_names(spec, env_options))} (leave it out)"
+            )
     no_neutral_fraction = getattr(args, "victim_no_neutral_fraction", 0.0)
     if no_neutral_fraction != 0.0:
         if attacking:
@@ -1080,10 +1093,12 @@ def write_outputs(
     if not attacking:
         fraction = getattr(args, "attacker_fraction", 1.0)  # PATROL: the attacker in this share of the episodes
         no_neutrals = getattr(args, "victim_no_neutral_fraction", 0.0)  # episodes with no neutral vehicle on the road
+        random_share = getattr(args, "victim_random_share", None)  # a weighted mixed
         training = {"algorithm": algorithm, "seed": args.seed, "total_timesteps": total_timesteps, "episodes": episodes,
                     "init": args.victim_init, "neutrals": f"{args.num_adversaries} {args.victim_neutrals}"
                     + (f" {args.attacker_path}" if args.victim_neutrals == "attacker" else "")
                     + (f" in {fraction:g} of episodes, mixed otherwise" if fraction < 1 else "")
+                    + (f" (random in {random_share:g} of them, idle otherwise)" if random_share is not None else "")
                     + (f"; none on the road in {no_neutrals:g} of episodes" if no_neutrals else ""),
                     "reward": "victim team reward", "wall_time_s": round(wall_time, 1)}  # fmt: skip
         if smoothing is not None:  # CAMP: trained on noisy observations of this sigma

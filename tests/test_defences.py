@@ -176,6 +176,28 @@ def test_victims_can_train_beside_a_mixture_of_party_policies():
 @pytest.mark.parametrize(
     "flags, message",
     [
+        ({"role": "attack"}, "--victim-random-share applies to --role victim --victim-neutrals mixed only"),
+        ({"victim_neutrals": "random"}, "--victim-random-share applies to --role victim --victim-neutrals mixed only"),
+        ({"victim_random_share": 0.0}, "--victim-random-share must be in (0, 1)"),
+        ({"victim_random_share": 1.0}, "--victim-random-share must be in (0, 1)"),
+        ({"victim_random_share": float("nan")}, "--victim-random-share must be a finite number"),
+        ({"env_id": "highway_M"}, "on highway_M mixed also draws slow"),
+    ],
+)
+def test_bad_random_shares_are_refused(flags, message):
+    spec = importlib.util.spec_from_file_location("qmix_script", ROOT / "qmix_neutral.py")
+    script = sys.modules["qmix_script"] = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    args = {"env_id": "intersection_S", "role": "victim", "num_adversaries": 3, "victim_neutrals": "mixed"}
+    with pytest.raises(SystemExit, match=re.escape(message)):
+        protocol.check_flags(script.Args(**(args | {"victim_random_share": 0.75} | flags)))
+    protocol.check_flags(script.Args(**(args | {"victim_random_share": 0.75})))  # the same flags, in range: accepted
+    protocol.check_flags(script.Args(**(args | {"env_id": "8m", "victim_random_share": 0.75})))  # the grid's coin too
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
         ({"role": "attack"}, "--victim-no-neutral-fraction applies to --role victim only"),
         ({"victim_no_neutral_fraction": 1.5}, "--victim-no-neutral-fraction must be in [0, 1]"),
         ({"victim_no_neutral_fraction": -0.5}, "--victim-no-neutral-fraction must be in [0, 1]"),
