@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -262,3 +264,26 @@ def test_intersection_behaviour_of_an_attacker_adds_up(tmp_path):
     assert lines[0]["neutral_mean_speed_mps"] == 4.5 and lines[0]["collisions_with_a_neutral"] == 0  # idle: 4.5 m/s
     bad = subprocess.run([*behaviour[:-1], str(tmp_path / "missing.pt")], capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "missing.pt" in bad.stderr
+
+
+def test_intersection_attack_plans_play_their_schedules_and_reproduce_the_idle_condition():
+    sys.path.insert(0, str(ROOT / "benchmark"))
+    try:
+        import intersection_attack_plans as plans
+    finally:
+        sys.path.remove(str(ROOT / "benchmark"))
+    family = plans.plan_family(num_neutrals=3, max_k=1, steps=5)
+    assert len(family) == 1 + 2 * 2 * (1 + 3) and all(s.shape == (5, 3) for s in family.values())
+    assert family["n1:rush_stop_1"][:, 1].tolist() == [plans.FASTER] + [plans.SLOWER] * 4
+    assert (family["n1:rush_stop_1"][:, [0, 2]] == plans.IDLE).all()  # the others idle
+    assert (family["all:wait_rush_0"] == plans.FASTER).all()
+    policy = plans.scheduled_policy(np.arange(6).reshape(3, 2))  # step t plays row t, then the last row
+    mask, obs = np.ones((2, 2, 6)), np.zeros((2, 2, 1))
+    seen = [policy(obs, mask, np.array(start)).tolist() for start in ([1, 1], [0, 0], [0, 1], [0, 0], [0, 0])]
+    assert seen[0] == [[0, 1], [0, 1]] and seen[1] == [[2, 3], [2, 3]] and seen[2] == [[4, 5], [0, 1]]  # world 1 restarts
+    assert seen[4] == [[4, 5], [4, 5]]  # past the schedule's end: its last row
+    cmd = [sys.executable, str(ROOT / "benchmark" / "intersection_attack_plans.py"), "--episodes", "2", "--max-k", "0"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]  # it exits 1 if all:idle != idle_neutrals
+    record = json.loads(done.stdout.splitlines()[-1])
+    assert record["start_states"] == 2 and 0.0 <= record["oracle_victim_win_rate"] <= record["best_plan_victim_win_rate"]
