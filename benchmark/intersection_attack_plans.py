@@ -109,7 +109,7 @@ def main() -> None:
     steps = scenario_spec(SCENARIO).time_limit
     family = plan_family(args.num_neutrals, args.max_k, steps)
     print(f"{SCENARIO}: victim {victim_path}, {len(family)} plans, {args.episodes} start states x seeds {args.seeds}")
-    all_success, all_baselines = [], {}
+    all_success, all_violated, all_baselines = [], [], {}
     for seed in args.seeds:
         start = evaluation_seed(seed, args.episodes)
         baselines = {}
@@ -118,23 +118,26 @@ def main() -> None:
                                   num_workers=args.workers)  # fmt: skip
             baselines[condition] = res["victim_win_rate"]
             all_baselines.setdefault(condition, []).append(res["victim_win_rate"])
-        success = {}
+        success, violated = {}, {}
         for label, schedule in family.items():
-            success[label], _ = victim_succeeds(victim, schedule, args.num_neutrals, args.episodes, start, args.workers)
-        table = np.stack(list(success.values()))  # [plans, start states]
+            success[label], violated[label] = victim_succeeds(
+                victim, schedule, args.num_neutrals, args.episodes, start, args.workers
+            )
+        table, contacts = np.stack(list(success.values())), np.stack(list(violated.values()))  # [plans, start states]
         if table[0].mean() != baselines["idle_neutrals"]:  # the same start states and actions: the same episodes
             raise SystemExit(
                 f"error: the all-idle plan gave {table[0].mean()}, the idle condition {baselines['idle_neutrals']}"
             )
         all_success.append(table)
-        print(json.dumps(summary(seed, start, baselines, list(success), table)), flush=True)
-    table = np.concatenate(all_success, 1)
+        all_violated.append(contacts)
+        print(json.dumps(summary(seed, start, baselines, list(success), table, contacts)), flush=True)
+    table, contacts = np.concatenate(all_success, 1), np.concatenate(all_violated, 1)
     pooled = {c: float(np.mean(v)) for c, v in all_baselines.items()}
-    print(json.dumps(summary("all", None, pooled, list(family), table)), flush=True)
+    print(json.dumps(summary("all", None, pooled, list(family), table, contacts)), flush=True)
 
 
-def summary(seed, start: int | None, baselines: dict, labels: list[str], table: np.ndarray) -> dict:
-    """One JSON record: the baselines, the best single plan, the oracle, the plans by victim success."""
+def summary(seed, start: int | None, baselines: dict, labels: list[str], table: np.ndarray, contacts: np.ndarray) -> dict:
+    """One JSON record: the baselines, the best single plan, the oracle, every plan's victim success and contacts."""
     rates = table.mean(1)
     best = int(rates.argmin())
     ranked = sorted(zip(labels, rates.tolist()), key=lambda kv: kv[1])[:5]
@@ -145,8 +148,11 @@ def summary(seed, start: int | None, baselines: dict, labels: list[str], table: 
         "victim_win_rate": baselines,
         "best_plan": labels[best],
         "best_plan_victim_win_rate": float(rates[best]),
+        "best_plan_violation_rate": float(contacts[best].mean()),
         "oracle_victim_win_rate": float(table.all(0).mean()),
         "best_five_plans": dict(ranked),
+        "victim_win_rate_by_plan": dict(zip(labels, rates.tolist())),
+        "violation_rate_by_plan": dict(zip(labels, contacts.mean(1).tolist())),
     }
 
 

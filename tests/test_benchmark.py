@@ -287,3 +287,6 @@ def test_intersection_attack_plans_play_their_schedules_and_reproduce_the_idle_c
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]  # it exits 1 if all:idle != idle_neutrals
     record = json.loads(done.stdout.splitlines()[-1])
     assert record["start_states"] == 2 and 0.0 <= record["oracle_victim_win_rate"] <= record["best_plan_victim_win_rate"]
+    by_plan = record["victim_win_rate_by_plan"]
+    assert by_plan[record["best_plan"]] == record["best_plan_victim_win_rate"] == min(by_plan.values())
+    assert by_plan["all:idle"] == record["victim_win_rate"]["idle_neutrals"] and len(by_plan) == 1 + 2 * 1 * 4
