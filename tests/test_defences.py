@@ -173,6 +173,15 @@ def test_victims_can_train_beside_a_mixture_of_party_policies():
         party.PartyVecEnv("highway_M", "victim", 2, 3, others=[(0.5, "traffic"), (0.5, "idle")])
 
 
+def test_victims_train_beside_a_weighted_random_idle_mix(tmp_path):
+    """--victim-random-share reaches the training worlds (envs.party.episode_mixture, whose draws a test above
+    checks) and the victim checkpoint's record names it."""
+    flags = ["--role", "victim", "--env-id", "8m_gap", "--victim-neutrals", "mixed", "--victim-random-share", "0.75"]
+    run([sys.executable, str(ROOT / "qmix_neutral.py"), *flags, *Q_TINY, "--victim-out", "weighted.pt"], tmp_path)
+    victim = protocol.read_victim_checkpoint(tmp_path / "weighted.pt")
+    assert victim["training"]["neutrals"] == "2 mixed (random in 0.75 of them, idle otherwise)"
+
+
 @pytest.mark.parametrize(
     "flags, message",
     [
