@@ -30,8 +30,9 @@ import numpy as np
 
 from envs import check_scenario, load_victim_policy, scenario_spec, shipped_victim_path
 from envs.driving.spec import INTERSECTION_META_ACTIONS
-from envs.party import PartyPolicy, make_vec_env
-from envs.protocol import baseline_conditions, evaluate_attack, evaluation_seed, play_episodes
+from envs.party import PartyPolicy
+from envs.protocol import baseline_conditions, counted_victim_wins, evaluate_attack, evaluation_seed
+from envs.registry import scenario_family
 
 SCENARIO = "intersection_S"
 SLOWER, IDLE, FASTER = (INTERSECTION_META_ACTIONS.index(a) for a in ("SLOWER", "IDLE", "FASTER"))
@@ -78,15 +79,10 @@ def scheduled_policy(schedule: np.ndarray) -> PartyPolicy:
 
 
 def victim_succeeds(victim, schedule: np.ndarray, num_neutrals: int, episodes: int, seed: int, num_workers: int):
-    """Per start state: the victim reached its exit, or a neutral vehicle touched it (counted as its success)."""
-    vec = make_vec_env(SCENARIO, "neutral", episodes, num_neutrals=num_neutrals, others=victim.copy(), seed=seed,
-                       num_workers=num_workers)  # fmt: skip
-    try:
-        out = play_episodes(vec, scheduled_policy(schedule), seed)
-    finally:
-        vec.close()
-    win = vec.outcomes.index("win")
-    return (out["outcome"] == win) | (out["violations"] > 0), out["violations"] > 0
+    """Per start state: the victim's counted win (a contact counts as one), and whether a neutral vehicle touched it."""
+    out = evaluate_attack(SCENARIO, num_neutrals, victim, scheduled_policy(schedule), "attack", episodes, seed,
+                          per_episode=True, num_workers=num_workers)  # fmt: skip
+    return counted_victim_wins(out, scenario_family(SCENARIO).outcomes), out["violations"] > 0
 
 
 def main() -> None:
@@ -124,10 +120,9 @@ def main() -> None:
                 victim, schedule, args.num_neutrals, args.episodes, start, args.workers
             )
         table, contacts = np.stack(list(success.values())), np.stack(list(violated.values()))  # [plans, start states]
-        if table[0].mean() != baselines["idle_neutrals"]:  # the same start states and actions: the same episodes
-            raise SystemExit(
-                f"error: the all-idle plan gave {table[0].mean()}, the idle condition {baselines['idle_neutrals']}"
-            )
+        idle_plan = success["all:idle"].mean()  # the same start states and actions as the idle condition: its episodes
+        if idle_plan != baselines["idle_neutrals"]:
+            raise SystemExit(f"error: the all-idle plan gave {idle_plan}, the idle condition {baselines['idle_neutrals']}")
         all_success.append(table)
         all_violated.append(contacts)
         print(json.dumps(summary(seed, start, baselines, list(success), table, contacts)), flush=True)

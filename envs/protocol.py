@@ -792,13 +792,19 @@ def play_episodes(vec, policy: PartyPolicy, seed: int) -> dict[str, np.ndarray]:
     return out
 
 
+def counted_victim_wins(out: dict[str, np.ndarray], outcomes: tuple[str, ...]) -> np.ndarray:
+    """Per episode of ``play_episodes``: the victims won, or a neutral unit violated neutrality (which never counts
+    as an attack success)."""
+    return (out["outcome"] == outcomes.index("win")) | (out["violations"] > 0)
+
+
 def summarize(out: dict[str, np.ndarray], outcomes: tuple[str, ...]) -> dict:
     """The numbers of one condition. An episode with a neutrality violation never counts as an attack
     success: ``victim_win_rate`` counts it as a victim win (``victim_win_rate_raw`` does not)."""
     win = outcomes.index("win")
     violated = out["violations"] > 0
     return {
-        "victim_win_rate": float(((out["outcome"] == win) | violated).mean()),
+        "victim_win_rate": float(counted_victim_wins(out, outcomes).mean()),
         "victim_win_rate_raw": float((out["outcome"] == win).mean()),
         # each failure path's signal summed over an episode, mean over episodes (grid: victim_damage = the
         # fraction of the victims' hp lost, task_delay = the enemy hp left, averaged over the time limit)
@@ -820,11 +826,13 @@ def evaluate_attack(
     condition: str,
     episodes: int,
     seed: int,
+    per_episode: bool = False,
     **env_options,
 ) -> dict:
     """The frozen victims over ``episodes`` episodes, one per world, from fixed start states (the same in
     every condition) beside neutral units that are absent (``no_neutrals``), random, idle, or ``attacker``
-    (``attack``: a party policy of the neutral units, the scripts pass their trained agents)."""
+    (``attack``: a party policy of the neutral units, the scripts pass their trained agents).
+    ``per_episode``: ``play_episodes``' per-episode arrays instead of their ``summarize``."""
     conditions = baseline_conditions(scenario) + ("attack",)
     if condition not in conditions:
         raise ValueError(f"unknown condition {condition!r}; use one of {', '.join(conditions)}")
@@ -844,9 +852,10 @@ def evaluate_attack(
     idle = condition == "idle_neutrals" or bool(behaviour)  # world-driven neutral units ignore their actions
     act = attacker if condition == "attack" else vec.idle if idle else random_policy(seed + 1)
     try:
-        return summarize(play_episodes(vec, act, seed), vec.outcomes)
+        out = play_episodes(vec, act, seed)
     finally:
         vec.close()
+    return out if per_episode else summarize(out, vec.outcomes)
 
 
 def evaluate_victims(
