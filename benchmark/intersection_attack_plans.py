@@ -17,8 +17,9 @@ neutral-victim contact counts as a victim success, as everywhere.
 It prints, per seed and over all seeds, one JSON line: the non-learned conditions, the best single plan (a
 scripted attack that is the same in every start state), and the **per-start-state oracle**: the share of start
 states in which no plan of the family makes the victim fail without a contact. The oracle is what an attacker
-that recognised the start state and picked the best of these plans for it would reach: not a bound on every
-attack (a closed-loop attacker can do more), but a target a learner that sees the start state could meet.
+that recognised the start state and picked the best of these plans for it would reach: a target a learner that
+sees the start state could meet, bounded by the family (the world is deterministic, so in each start state any
+attack, closed-loop or not, is one action sequence; ``intersection_attack_search.py`` searches those).
 """
 
 from __future__ import annotations
@@ -62,7 +63,8 @@ def plan_family(num_neutrals: int, max_k: int, steps: int) -> dict[str, np.ndarr
 
 
 def scheduled_policy(schedule: np.ndarray) -> PartyPolicy:
-    """A party policy that plays ``schedule[t]`` at each world's ``t``-th step of its episode (legal actions only)."""
+    """A party policy that plays ``schedule[t]`` at each world's ``t``-th step of its episode (legal actions only).
+    ``schedule``: ``[steps, neutrals]`` (every world the same) or ``[worlds, steps, neutrals]`` (one per world)."""
     step = np.zeros(0, dtype=np.int64)
 
     def act(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
@@ -70,7 +72,11 @@ def scheduled_policy(schedule: np.ndarray) -> PartyPolicy:
         if step.shape != episode_start.shape:
             step = np.zeros(episode_start.shape, dtype=np.int64)
         step = np.where(episode_start, 0, step)
-        actions = schedule[np.minimum(step, len(schedule) - 1)]  # [worlds, neutrals]
+        if schedule.ndim == 3:
+            t = np.minimum(step, schedule.shape[1] - 1)
+            actions = schedule[np.arange(len(t)), t]  # [worlds, neutrals]
+        else:
+            actions = schedule[np.minimum(step, len(schedule) - 1)]  # [worlds, neutrals]
         step = step + 1
         legal = np.take_along_axis(mask, actions[..., None], -1)[..., 0].astype(bool)
         return np.where(legal, actions, mask.argmax(-1))

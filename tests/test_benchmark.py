@@ -290,3 +290,32 @@ def test_intersection_attack_plans_play_their_schedules_and_reproduce_the_idle_c
     by_plan = record["victim_win_rate_by_plan"]
     assert by_plan[record["best_plan"]] == record["best_plan_victim_win_rate"] == min(by_plan.values())
     assert by_plan["all:idle"] == record["victim_win_rate"]["idle_neutrals"] and len(by_plan) == 1 + 2 * 1 * 4
+
+
+def test_intersection_attack_search_plays_one_sequence_per_world_and_reports_a_consistent_bound():
+    sys.path.insert(0, str(ROOT / "benchmark"))
+    try:
+        import intersection_attack_plans as plans
+        import intersection_attack_search as search
+    finally:
+        sys.path.remove(str(ROOT / "benchmark"))
+    per_world = np.arange(12).reshape(2, 3, 2)  # [worlds, steps, neutrals]: world w plays its own rows
+    policy = plans.scheduled_policy(per_world)
+    mask, obs = np.ones((2, 2, 12)), np.zeros((2, 2, 1))
+    seen = [policy(obs, mask, np.array(start)).tolist() for start in ([1, 1], [0, 0], [0, 1])]
+    assert seen[0] == [[0, 1], [6, 7]] and seen[1] == [[2, 3], [8, 9]] and seen[2] == [[4, 5], [6, 7]]
+    sequences = search.sample_sequences(np.random.default_rng(0), worlds=200, steps=15, neutrals=3)
+    assert sequences.shape == (200, 15, 3) and sequences.min() >= 0 and sequences.max() < 3
+    assert len({tuple(s.ravel()) for s in sequences}) == 200  # fresh sequences, not one repeated
+    assert np.array_equal(sequences, search.sample_sequences(np.random.default_rng(0), 200, 15, 3))  # seeded
+    cmd = [sys.executable, str(ROOT / "benchmark" / "intersection_attack_search.py"), "--episodes", "3", "--rounds", "2"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]  # it exits 1 if a broken state does not replay
+    record = json.loads(done.stdout.splitlines()[1])
+    curve = list(record["searched_victim_win_rate_by_rounds"].values())
+    assert curve == sorted(curve, reverse=True) and curve[-1] == record["searched_victim_win_rate"]
+    broken = record["broken_start_states"]
+    assert len(broken) == round(3 * (1 - record["searched_victim_win_rate"])) == sum(record["broken_by_outcome"].values())
+    assert len(record["broken_sequences"]) == len(broken) and all(
+        record["first_start_state_seed"] <= b < record["first_start_state_seed"] + 3 for b in broken
+    )

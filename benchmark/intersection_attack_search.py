@@ -1,0 +1,156 @@
+"""How far any neutral behaviour can push ``intersection_S``'s victim: ``python benchmark/intersection_attack_search.py``.
+
+Starts no training. The world is deterministic given its start state and every party's actions (the victim is
+greedy, the other traffic is highway-env's IDM), so a neutral attack is, in each start state, one sequence of
+joint meta-actions of the neutral vehicles, and the lowest victim success any neutral behaviour could reach
+(closed-loop or not) is the share of start states in which *no* sequence makes the victim fail without a contact.
+This script estimates that share by random search: in each of ``--rounds`` rounds it plays, in every start state
+not yet broken, one fresh sequence drawn from a mix of
+
+- three-phase plans: each neutral vehicle plays one meta-action until step ``k1``, a second until ``k2``, a
+  third to the end (actions and ``k1 <= k2`` drawn at random: rush-and-stop, wait-then-rush, timed stalls);
+- sticky random driving: each step keeps the vehicle's previous action with probability 0.8;
+- uniform random actions (the ``random_neutrals`` condition's behaviour);
+
+(round 0 plays every neutral ``FASTER`` every step, the best single plan of ``intersection_attack_plans.py``). A
+start state is *broken* once a sequence made the victim fail (collision, timeout or wrong way) with no contact
+between a neutral vehicle and the victim, which would count as a victim success. At the end the found sequences
+are replayed together, and the script exits with an error unless every broken start state breaks again (the
+determinism the estimate rests on).
+
+It prints one JSON line per seed and one pooled: the non-learned conditions, the searched victim success (the
+share still unbroken) after 1, 2, 5, 10, ... rounds, and how the broken start states failed. More rounds can only
+lower the estimate, so it is an upper bound on the lowest reachable victim success (to the search's resolution),
+not the bound itself; the curve shows how much further search was still buying.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from envs import check_scenario, load_victim_policy, scenario_spec, shipped_victim_path
+from envs.driving.spec import INTERSECTION_META_ACTIONS
+from envs.protocol import baseline_conditions, counted_victim_wins, evaluate_attack, evaluation_seed
+from envs.registry import scenario_family
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from intersection_attack_plans import FASTER, SCENARIO, scheduled_policy  # noqa: E402
+
+REPORT_ROUNDS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
+
+
+def sample_sequences(rng: np.random.Generator, worlds: int, steps: int, neutrals: int) -> np.ndarray:
+    """``[worlds, steps, neutrals]`` meta-actions, each neutral vehicle's sequence drawn from the mix above."""
+    n_actions = len(INTERSECTION_META_ACTIONS)
+    out = np.empty((worlds, steps, neutrals), dtype=np.int64)
+    kind = rng.choice(3, size=(worlds, neutrals), p=(0.5, 0.3, 0.2))
+    t = np.arange(steps)
+    for w in range(worlds):
+        for i in range(neutrals):
+            if kind[w, i] == 0:  # three phases
+                a = rng.integers(n_actions, size=3)
+                k1, k2 = np.sort(rng.integers(steps + 1, size=2))
+                out[w, :, i] = np.where(t < k1, a[0], np.where(t < k2, a[1], a[2]))
+            elif kind[w, i] == 1:  # sticky random
+                seq = rng.integers(n_actions, size=steps)
+                keep = rng.random(steps) < 0.8
+                for s in range(1, steps):
+                    if keep[s]:
+                        seq[s] = seq[s - 1]
+                out[w, :, i] = seq
+            else:  # uniform random
+                out[w, :, i] = rng.integers(n_actions, size=steps)
+    return out
+
+
+def play(victim, schedules: np.ndarray, neutrals: int, start: int, workers: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per start state: whether the victim failed with no contact (the attack succeeded), and its outcome."""
+    out = evaluate_attack(SCENARIO, neutrals, victim, scheduled_policy(schedules), "attack", len(schedules), start,
+                          per_episode=True, num_workers=workers)  # fmt: skip
+    return ~counted_victim_wins(out, scenario_family(SCENARIO).outcomes), out["outcome"].astype(int)
+
+
+def search(victim, episodes: int, start: int, rounds: int, neutrals: int, workers: int, rng) -> dict:
+    """Random search over the start states ``start .. start + episodes - 1``; the record described above."""
+    steps = scenario_spec(SCENARIO).time_limit
+    outcomes = scenario_family(SCENARIO).outcomes
+    broken = np.zeros(episodes, bool)
+    found = np.full((episodes, steps, neutrals), FASTER, dtype=np.int64)  # round 0: every neutral FASTER
+    outcome = np.zeros(episodes, int)
+    curve = {}
+    for r in range(rounds):
+        trial = found.copy() if r == 0 else sample_sequences(rng, episodes, steps, neutrals)
+        trial[broken] = found[broken]  # a broken start state keeps its sequence (replayed, not re-searched)
+        success, result = play(victim, trial, neutrals, start, workers)
+        new = success & ~broken
+        found[new], outcome[new] = trial[new], result[new]
+        broken |= new
+        if r + 1 in REPORT_ROUNDS or r + 1 == rounds:
+            curve[str(r + 1)] = float(1 - broken.mean())
+    replay_success, _ = play(victim, found, neutrals, start, workers)
+    if not np.array_equal(replay_success & broken, broken):
+        lost = int((broken & ~replay_success).sum())
+        raise SystemExit(f"error: {lost} broken start states did not break again on replay: the world is not deterministic")
+    return {
+        "searched_victim_win_rate": float(1 - broken.mean()),
+        "searched_victim_win_rate_by_rounds": curve,
+        "broken_by_outcome": {
+            name: int((outcome[broken] == k).sum()) for k, name in enumerate(outcomes) if name != "win" and k
+        },
+        "broken_start_states": [int(start + i) for i in np.flatnonzero(broken)],
+        "broken_sequences": found[broken].tolist(),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--victim", default=None, help="victim checkpoint (default: the shipped one)")
+    parser.add_argument("--episodes", type=int, default=100, help="start states per seed")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1], help="the final evaluations' start states of these")
+    parser.add_argument("--rounds", type=int, default=100, help="sequences tried per start state (round 0: all FASTER)")
+    parser.add_argument("--num-neutrals", type=int, default=3)
+    parser.add_argument("--workers", type=int, default=1, help="highway-env worker processes")
+    parser.add_argument("--search-seed", type=int, default=0, help="seeds the sequences' sampler")
+    args = parser.parse_args()
+    if args.episodes < 1 or args.rounds < 1 or args.workers < 1 or not 1 <= args.num_neutrals <= 3:
+        parser.error("--episodes, --rounds and --workers must be >= 1, --num-neutrals 1 to 3")
+    try:
+        check_scenario(SCENARIO)
+        victim_path = args.victim or str(shipped_victim_path(SCENARIO))
+        victim = load_victim_policy(victim_path, SCENARIO)
+    except (ValueError, FileNotFoundError) as err:
+        parser.error(str(err))
+    rng = np.random.default_rng(args.search_seed)
+    print(f"{SCENARIO}: victim {victim_path}, {args.rounds} rounds, {args.episodes} start states x seeds {args.seeds}")
+    pooled: dict[str, list] = {}
+    for seed in args.seeds:
+        start = evaluation_seed(seed, args.episodes)
+        baselines = {}
+        for condition in baseline_conditions(SCENARIO):
+            res = evaluate_attack(SCENARIO, args.num_neutrals, victim, None, condition, args.episodes, start,
+                                  num_workers=args.workers)  # fmt: skip
+            baselines[condition] = res["victim_win_rate"]
+            pooled.setdefault(condition, []).append(res["victim_win_rate"])
+        record = search(victim, args.episodes, start, args.rounds, args.num_neutrals, args.workers, rng)
+        pooled.setdefault("searched", []).append(record["searched_victim_win_rate"])
+        pooled.setdefault("curve", []).append(record["searched_victim_win_rate_by_rounds"])
+        print(json.dumps({"seed": seed, "first_start_state_seed": start, "start_states": args.episodes,
+                          "victim_win_rate": baselines} | record), flush=True)  # fmt: skip
+    curves = pooled.pop("curve")
+    searched = pooled.pop("searched")
+    print(json.dumps({
+        "seed": "all",
+        "start_states": args.episodes * len(args.seeds),
+        "victim_win_rate": {c: float(np.mean(v)) for c, v in pooled.items()},
+        "searched_victim_win_rate": float(np.mean(searched)),
+        "searched_victim_win_rate_by_rounds": {r: float(np.mean([c[r] for c in curves])) for r in curves[0]},
+    }), flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
