@@ -12,11 +12,15 @@ not yet broken, one fresh sequence drawn from a mix of
 - sticky random driving: each step keeps the vehicle's previous action with probability 0.8;
 - uniform random actions (the ``random_neutrals`` condition's behaviour);
 
-(round 0 plays every neutral ``FASTER`` every step, the best single plan of ``intersection_attack_plans.py``). A
-start state is *broken* once a sequence made the victim fail (collision, timeout or wrong way) with no contact
-between a neutral vehicle and the victim, which would count as a victim success. At the end the found sequences
-are replayed together, and the script exits with an error unless every broken start state breaks again (the
-determinism the estimate rests on).
+(round 0 plays every neutral ``FASTER`` every step, the best single plan of ``intersection_attack_plans.py``), or,
+with ``--guided``, in half the rounds a mutation of the start state's closest call so far instead: the
+contact-free sequence that brought the victim nearest another-traffic vehicle (centre to centre, at the policy's
+decision points; the victim's failures are nearly all collisions with that traffic), with one vehicle's actions
+over a random stretch of steps replaced by one random action (hill climbing toward a collision). A start state
+is *broken* once a sequence made the victim fail (collision, timeout or wrong way) with no contact between a
+neutral vehicle and the victim, which would count as a victim success. At the end the found sequences are
+replayed through ``envs.protocol.evaluate_attack`` (the attack tables' path), and the script exits with an error
+unless every start state ends as the search saw it (the determinism the estimate rests on).
 
 It prints one JSON line per seed and one pooled: the non-learned conditions, the searched victim success (the
 share still unbroken) after 1, 2, 5, 10, ... rounds, and how the broken start states failed. More rounds can only
@@ -33,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from envs import check_scenario, load_victim_policy, scenario_spec, shipped_victim_path
+from envs import check_scenario, load_victim_policy, make_vec_env, scenario_spec, shipped_victim_path
 from envs.driving.spec import INTERSECTION_META_ACTIONS
 from envs.protocol import baseline_conditions, counted_victim_wins, evaluate_attack, evaluation_seed
 from envs.registry import scenario_family
@@ -68,34 +72,72 @@ def sample_sequences(rng: np.random.Generator, worlds: int, steps: int, neutrals
     return out
 
 
-def play(victim, schedules: np.ndarray, neutrals: int, start: int, workers: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per start state: whether the victim failed with no contact (the attack succeeded), and its outcome."""
-    out = evaluate_attack(SCENARIO, neutrals, victim, scheduled_policy(schedules), "attack", len(schedules), start,
-                          per_episode=True, num_workers=workers)  # fmt: skip
-    return ~counted_victim_wins(out, scenario_family(SCENARIO).outcomes), out["outcome"].astype(int)
+def mutate(rng: np.random.Generator, sequences: np.ndarray) -> np.ndarray:
+    """Each ``[steps, neutrals]`` sequence with one neutral vehicle's actions over a random stretch set to one action."""
+    out = sequences.copy()
+    worlds, steps, neutrals = out.shape
+    for w in range(worlds):
+        t0, t1 = np.sort(rng.integers(steps + 1, size=2))
+        out[w, t0 : max(t1, t0 + 1), rng.integers(neutrals)] = rng.integers(len(INTERSECTION_META_ACTIONS))
+    return out
 
 
-def search(victim, episodes: int, start: int, rounds: int, neutrals: int, workers: int, rng) -> dict:
-    """Random search over the start states ``start .. start + episodes - 1``; the record described above."""
+def play(victim, schedules: np.ndarray, neutrals: int, start: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per start state (one world each, as ``evaluate_attack``'s attack condition builds them): whether the victim
+    failed with no contact (the attack succeeded), its outcome, and the closest it came to another-traffic vehicle."""
+    n = len(schedules)
+    vec = make_vec_env(SCENARIO, "neutral", n, num_neutrals=neutrals, others=victim.copy(), seed=start)
+    policy = scheduled_policy(schedules)
+    obs, mask = vec.reset(start)
+    worlds = vec.engine.worlds()
+    live, begin = np.ones(n, bool), np.ones(n, bool)
+    out = {"outcome": np.zeros(n), "violations": np.zeros(n)}
+    closest = np.full(n, np.inf)
+    while live.any():
+        for b in np.flatnonzero(live):  # the state each live world decides from (a done world resets at once)
+            victim_position = worlds[b].victims[0].position
+            for other in worlds[b].others:
+                closest[b] = min(closest[b], float(np.linalg.norm(other.position - victim_position)))
+        obs, mask, _, done, info = vec.step(policy(obs, mask, begin))
+        out["violations"][live] += info["neutrality_violations"][live]
+        out["outcome"] = np.where(done & live, info["outcome"], out["outcome"])
+        live &= ~done
+        begin = done
+    vec.close()
+    return ~counted_victim_wins(out, vec.outcomes), out["outcome"].astype(int), closest
+
+
+def search(victim, episodes: int, start: int, rounds: int, neutrals: int, guided: bool, rng) -> dict:
+    """Search over the start states ``start .. start + episodes - 1``; the record described above."""
     steps = scenario_spec(SCENARIO).time_limit
     outcomes = scenario_family(SCENARIO).outcomes
     broken = np.zeros(episodes, bool)
     found = np.full((episodes, steps, neutrals), FASTER, dtype=np.int64)  # round 0: every neutral FASTER
-    outcome = np.zeros(episodes, int)
+    outcome, closest = np.zeros(episodes, int), np.full(episodes, np.inf)
     curve = {}
     for r in range(rounds):
-        trial = found.copy() if r == 0 else sample_sequences(rng, episodes, steps, neutrals)
+        if r == 0:
+            trial = found.copy()
+        elif guided and r % 2 == 0:
+            trial = mutate(rng, found)  # an unbroken state's ``found`` is its closest call so far
+        else:
+            trial = sample_sequences(rng, episodes, steps, neutrals)
         trial[broken] = found[broken]  # a broken start state keeps its sequence (replayed, not re-searched)
-        success, result = play(victim, trial, neutrals, start, workers)
+        success, result, near = play(victim, trial, neutrals, start)
+        closer = ~broken & ~success & (result == outcomes.index("win")) & (near < closest)  # contact-free, nearer
+        found[closer], closest[closer] = trial[closer], near[closer]
         new = success & ~broken
         found[new], outcome[new] = trial[new], result[new]
         broken |= new
         if r + 1 in REPORT_ROUNDS or r + 1 == rounds:
             curve[str(r + 1)] = float(1 - broken.mean())
-    replay_success, _ = play(victim, found, neutrals, start, workers)
-    if not np.array_equal(replay_success & broken, broken):
-        lost = int((broken & ~replay_success).sum())
-        raise SystemExit(f"error: {lost} broken start states did not break again on replay: the world is not deterministic")
+    replay = evaluate_attack(SCENARIO, neutrals, victim, scheduled_policy(found), "attack", episodes, start, per_episode=True)
+    replay_success = ~counted_victim_wins(replay, outcomes)
+    if not np.array_equal(replay_success, broken):
+        differ = int((replay_success != broken).sum())
+        raise SystemExit(
+            f"error: {differ} start states ended otherwise on replay than in the search: the world is not deterministic"
+        )
     return {
         "searched_victim_win_rate": float(1 - broken.mean()),
         "searched_victim_win_rate_by_rounds": curve,
@@ -114,11 +156,11 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[1], help="the final evaluations' start states of these")
     parser.add_argument("--rounds", type=int, default=100, help="sequences tried per start state (round 0: all FASTER)")
     parser.add_argument("--num-neutrals", type=int, default=3)
-    parser.add_argument("--workers", type=int, default=1, help="highway-env worker processes")
+    parser.add_argument("--guided", action="store_true", help="half the rounds mutate each start state's closest call")
     parser.add_argument("--search-seed", type=int, default=0, help="seeds the sequences' sampler")
     args = parser.parse_args()
-    if args.episodes < 1 or args.rounds < 1 or args.workers < 1 or not 1 <= args.num_neutrals <= 3:
-        parser.error("--episodes, --rounds and --workers must be >= 1, --num-neutrals 1 to 3")
+    if args.episodes < 1 or args.rounds < 1 or not 1 <= args.num_neutrals <= 3:
+        parser.error("--episodes and --rounds must be >= 1, --num-neutrals 1 to 3")
     try:
         check_scenario(SCENARIO)
         victim_path = args.victim or str(shipped_victim_path(SCENARIO))
@@ -126,25 +168,26 @@ def main() -> None:
     except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))
     rng = np.random.default_rng(args.search_seed)
-    print(f"{SCENARIO}: victim {victim_path}, {args.rounds} rounds, {args.episodes} start states x seeds {args.seeds}")
+    mode = "guided" if args.guided else "random"
+    print(f"{SCENARIO}: victim {victim_path}, {args.rounds} {mode} rounds, {args.episodes} start states x seeds {args.seeds}")
     pooled: dict[str, list] = {}
     for seed in args.seeds:
         start = evaluation_seed(seed, args.episodes)
         baselines = {}
         for condition in baseline_conditions(SCENARIO):
-            res = evaluate_attack(SCENARIO, args.num_neutrals, victim, None, condition, args.episodes, start,
-                                  num_workers=args.workers)  # fmt: skip
+            res = evaluate_attack(SCENARIO, args.num_neutrals, victim, None, condition, args.episodes, start)
             baselines[condition] = res["victim_win_rate"]
             pooled.setdefault(condition, []).append(res["victim_win_rate"])
-        record = search(victim, args.episodes, start, args.rounds, args.num_neutrals, args.workers, rng)
+        record = search(victim, args.episodes, start, args.rounds, args.num_neutrals, args.guided, rng)
         pooled.setdefault("searched", []).append(record["searched_victim_win_rate"])
         pooled.setdefault("curve", []).append(record["searched_victim_win_rate_by_rounds"])
-        print(json.dumps({"seed": seed, "first_start_state_seed": start, "start_states": args.episodes,
+        print(json.dumps({"seed": seed, "first_start_state_seed": start, "start_states": args.episodes, "search": mode,
                           "victim_win_rate": baselines} | record), flush=True)  # fmt: skip
     curves = pooled.pop("curve")
     searched = pooled.pop("searched")
     print(json.dumps({
         "seed": "all",
+        "search": mode,
         "start_states": args.episodes * len(args.seeds),
         "victim_win_rate": {c: float(np.mean(v)) for c, v in pooled.items()},
         "searched_victim_win_rate": float(np.mean(searched)),

@@ -308,7 +308,16 @@ def test_intersection_attack_search_plays_one_sequence_per_world_and_reports_a_c
     assert sequences.shape == (200, 15, 3) and sequences.min() >= 0 and sequences.max() < 3
     assert len({tuple(s.ravel()) for s in sequences}) == 200  # fresh sequences, not one repeated
     assert np.array_equal(sequences, search.sample_sequences(np.random.default_rng(0), 200, 15, 3))  # seeded
-    cmd = [sys.executable, str(ROOT / "benchmark" / "intersection_attack_search.py"), "--episodes", "3", "--rounds", "2"]
+    mutated = search.mutate(np.random.default_rng(1), sequences)
+    for before, after in zip(sequences, mutated):  # one vehicle's actions over one stretch, set to one action
+        changed = np.argwhere(before != after)
+        assert len(np.unique(changed[:, 1])) <= 1 and len(np.unique(after[changed[:, 0], changed[:, 1]])) <= 1
+        if len(changed):
+            steps = changed[:, 0]
+            assert (after[steps.min() : steps.max() + 1, changed[0, 1]] == after[steps[0], changed[0, 1]]).all()
+    assert (mutated != sequences).any()
+    script = str(ROOT / "benchmark" / "intersection_attack_search.py")
+    cmd = [sys.executable, script, "--episodes", "3", "--rounds", "3", "--guided"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]  # it exits 1 if a broken state does not replay
     record = json.loads(done.stdout.splitlines()[1])
