@@ -149,6 +149,31 @@ def search(victim, episodes: int, start: int, rounds: int, neutrals: int, guided
     }
 
 
+def summarize_records(records: list[dict]) -> dict:
+    """Per seed, the searches' victim success and that of their union (a start state any of them broke), and the
+    means over seeds: from the per-seed records this script prints (``--summarize``)."""
+    by_seed: dict[int, list[dict]] = {}
+    for rec in records:
+        if rec["seed"] != "all":
+            by_seed.setdefault(rec["seed"], []).append(rec)
+    per_seed = {}
+    for seed, recs in sorted(by_seed.items()):
+        if len({(r["start_states"], r["first_start_state_seed"]) for r in recs}) != 1:
+            raise ValueError(f"seed {seed}'s records searched different start states; give records of one set per seed")
+        union = set().union(*(r["broken_start_states"] for r in recs))
+        per_seed[seed] = {
+            "searches": {r["search"]: round(r["searched_victim_win_rate"], 4) for r in recs},
+            "union_victim_win_rate": round(1 - len(union) / recs[0]["start_states"], 4),
+            "victim_win_rate": recs[0]["victim_win_rate"],
+        }
+    union = [v["union_victim_win_rate"] for v in per_seed.values()]
+    return {
+        "per_seed": per_seed,
+        "union_victim_win_rate": round(float(np.mean(union)), 4),
+        "union_sd": round(float(np.std(union)), 4),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--victim", default=None, help="victim checkpoint (default: the shipped one)")
@@ -158,7 +183,15 @@ def main() -> None:
     parser.add_argument("--num-neutrals", type=int, default=3)
     parser.add_argument("--guided", action="store_true", help="half the rounds mutate each start state's closest call")
     parser.add_argument("--search-seed", type=int, default=0, help="seeds the sequences' sampler")
+    parser.add_argument("--summarize", default=None, help="play nothing; union the searches in this file of records")
     args = parser.parse_args()
+    if args.summarize:
+        try:
+            records = [json.loads(line) for line in Path(args.summarize).read_text().splitlines() if line.startswith("{")]
+            print(json.dumps(summarize_records(records)))
+        except (OSError, ValueError, KeyError) as err:
+            parser.error(f"--summarize {args.summarize}: {err!r}")
+        return
     if args.episodes < 1 or args.rounds < 1 or not 1 <= args.num_neutrals <= 3:
         parser.error("--episodes and --rounds must be >= 1, --num-neutrals 1 to 3")
     try:

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -316,6 +317,14 @@ def test_intersection_attack_search_plays_one_sequence_per_world_and_reports_a_c
             steps = changed[:, 0]
             assert (after[steps.min() : steps.max() + 1, changed[0, 1]] == after[steps[0], changed[0, 1]]).all()
     assert (mutated != sequences).any()
+    record = {"seed": 1, "start_states": 4, "first_start_state_seed": 10, "victim_win_rate": {}}
+    records = [record | {"search": "random", "searched_victim_win_rate": 0.5, "broken_start_states": [10, 11]},
+               record | {"search": "guided", "searched_victim_win_rate": 0.5, "broken_start_states": [11, 13]},
+               {"seed": "all"}]  # fmt: skip
+    summary = search.summarize_records(records)
+    assert summary["per_seed"][1]["union_victim_win_rate"] == 0.25 == summary["union_victim_win_rate"]  # 10, 11, 13
+    with pytest.raises(ValueError, match="different start states"):
+        search.summarize_records(records + [record | {"first_start_state_seed": 11, "search": "x", "broken_start_states": []}])
     script = str(ROOT / "benchmark" / "intersection_attack_search.py")
     cmd = [sys.executable, script, "--episodes", "3", "--rounds", "3", "--guided"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
