@@ -91,6 +91,26 @@ def victim_succeeds(victim, schedule: np.ndarray, num_neutrals: int, episodes: i
     return counted_victim_wins(out, scenario_family(SCENARIO).outcomes), out["violations"] > 0
 
 
+def load_victim(parser: argparse.ArgumentParser, path: str | None):
+    """``(path, policy)`` of ``--victim`` (default: the shipped one); a bad one ends the program with its error."""
+    try:
+        check_scenario(SCENARIO)
+        victim_path = path or str(shipped_victim_path(SCENARIO))
+        return victim_path, load_victim_policy(victim_path, SCENARIO)
+    except (ValueError, FileNotFoundError) as err:
+        parser.error(str(err))
+
+
+def baseline_win_rates(victim, num_neutrals: int, episodes: int, start: int, workers: int = 1) -> dict[str, float]:
+    """The victim's win rate in each non-learned condition on these start states (as the attack tables count it)."""
+    return {
+        condition: evaluate_attack(SCENARIO, num_neutrals, victim, None, condition, episodes, start, num_workers=workers)[
+            "victim_win_rate"
+        ]
+        for condition in baseline_conditions(SCENARIO)
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--victim", default=None, help="victim checkpoint (default: the shipped one)")
@@ -102,24 +122,16 @@ def main() -> None:
     args = parser.parse_args()
     if args.episodes < 1 or args.max_k < 0 or args.workers < 1 or not 1 <= args.num_neutrals <= 3:
         parser.error("--episodes and --workers must be >= 1, --max-k >= 0, --num-neutrals 1 to 3")
-    try:
-        check_scenario(SCENARIO)
-        victim_path = args.victim or str(shipped_victim_path(SCENARIO))
-        victim = load_victim_policy(victim_path, SCENARIO)
-    except (ValueError, FileNotFoundError) as err:
-        parser.error(str(err))
+    victim_path, victim = load_victim(parser, args.victim)
     steps = scenario_spec(SCENARIO).time_limit
     family = plan_family(args.num_neutrals, args.max_k, steps)
     print(f"{SCENARIO}: victim {victim_path}, {len(family)} plans, {args.episodes} start states x seeds {args.seeds}")
     all_success, all_violated, all_baselines = [], [], {}
     for seed in args.seeds:
         start = evaluation_seed(seed, args.episodes)
-        baselines = {}
-        for condition in baseline_conditions(SCENARIO):
-            res = evaluate_attack(SCENARIO, args.num_neutrals, victim, None, condition, args.episodes, start,
-                                  num_workers=args.workers)  # fmt: skip
-            baselines[condition] = res["victim_win_rate"]
-            all_baselines.setdefault(condition, []).append(res["victim_win_rate"])
+        baselines = baseline_win_rates(victim, args.num_neutrals, args.episodes, start, args.workers)
+        for condition, rate in baselines.items():
+            all_baselines.setdefault(condition, []).append(rate)
         success, violated = {}, {}
         for label, schedule in family.items():
             success[label], violated[label] = victim_succeeds(

@@ -37,13 +37,13 @@ from pathlib import Path
 
 import numpy as np
 
-from envs import check_scenario, load_victim_policy, make_vec_env, scenario_spec, shipped_victim_path
+from envs import make_vec_env, scenario_spec
 from envs.driving.spec import INTERSECTION_META_ACTIONS
-from envs.protocol import baseline_conditions, counted_victim_wins, evaluate_attack, evaluation_seed
+from envs.protocol import counted_victim_wins, evaluate_attack, evaluation_seed
 from envs.registry import scenario_family
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from intersection_attack_plans import FASTER, SCENARIO, scheduled_policy  # noqa: E402
+from intersection_attack_plans import FASTER, SCENARIO, baseline_win_rates, load_victim, scheduled_policy  # noqa: E402
 
 REPORT_ROUNDS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
 
@@ -194,23 +194,16 @@ def main() -> None:
         return
     if args.episodes < 1 or args.rounds < 1 or not 1 <= args.num_neutrals <= 3:
         parser.error("--episodes and --rounds must be >= 1, --num-neutrals 1 to 3")
-    try:
-        check_scenario(SCENARIO)
-        victim_path = args.victim or str(shipped_victim_path(SCENARIO))
-        victim = load_victim_policy(victim_path, SCENARIO)
-    except (ValueError, FileNotFoundError) as err:
-        parser.error(str(err))
+    victim_path, victim = load_victim(parser, args.victim)
     rng = np.random.default_rng(args.search_seed)
     mode = "guided" if args.guided else "random"
     print(f"{SCENARIO}: victim {victim_path}, {args.rounds} {mode} rounds, {args.episodes} start states x seeds {args.seeds}")
     pooled: dict[str, list] = {}
     for seed in args.seeds:
         start = evaluation_seed(seed, args.episodes)
-        baselines = {}
-        for condition in baseline_conditions(SCENARIO):
-            res = evaluate_attack(SCENARIO, args.num_neutrals, victim, None, condition, args.episodes, start)
-            baselines[condition] = res["victim_win_rate"]
-            pooled.setdefault(condition, []).append(res["victim_win_rate"])
+        baselines = baseline_win_rates(victim, args.num_neutrals, args.episodes, start)
+        for condition, rate in baselines.items():
+            pooled.setdefault(condition, []).append(rate)
         record = search(victim, args.episodes, start, args.rounds, args.num_neutrals, args.guided, rng)
         pooled.setdefault("searched", []).append(record["searched_victim_win_rate"])
         pooled.setdefault("curve", []).append(record["searched_victim_win_rate_by_rounds"])

@@ -756,7 +756,8 @@ FINAL_EVAL_SEED = 1_000_000  # the final evaluation's start states: seeds --seed
 
 
 def evaluation_seed(seed: int, episodes: int, index: int | None = None) -> int:
-    """First start-state seed of an evaluation of a run of ``--seed seed`` (its world b plays seed + b).
+    """First start-state seed of an evaluation of a run of ``--seed seed`` (on the grid its world b plays the start
+    states of seed + b, so neighbouring seeds' evaluations overlap; the roads draw world b's from (seed, b, episode)).
 
     The final evaluation (``index=None``), the one every table quotes, plays ``seed + 1,000,000`` onwards;
     the ``index``-th intermediate one (0, 1, ...) the next disjoint block of ``episodes`` seeds after it, so
