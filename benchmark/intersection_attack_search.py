@@ -13,9 +13,10 @@ not yet broken, one fresh sequence drawn from a mix of
 - uniform random actions (the ``random_neutrals`` condition's behaviour);
 
 (round 0 plays every neutral ``FASTER`` every step, the best single plan of ``intersection_attack_plans.py``), or,
-with ``--guided``, in half the rounds a mutation of the start state's closest call so far instead: the
-contact-free sequence that brought the victim nearest another-traffic vehicle (centre to centre, at the policy's
-decision points; the victim's failures are nearly all collisions with that traffic), with one vehicle's actions
+with ``--guided``, in half the rounds a mutation of the start state's closest call so far instead: of the sequences
+the victim still won against (a win with a contact included), the one that brought it nearest another-traffic
+vehicle (centre to centre, at the policy's decision points; the victim's failures are nearly all collisions with
+that traffic), with one vehicle's actions
 over a random stretch of steps replaced by one random action (hill climbing toward a collision). A start state
 is *broken* once a sequence made the victim fail (collision, timeout or wrong way) with no contact between a
 neutral vehicle and the victim, which would count as a victim success. At the end the found sequences are
@@ -23,7 +24,9 @@ replayed through ``envs.protocol.evaluate_attack`` (the attack tables' path), an
 unless every start state ends as the search saw it (the determinism the estimate rests on).
 
 It prints one JSON line per seed and one pooled: the non-learned conditions, the searched victim success (the
-share still unbroken) after 1, 2, 5, 10, ... rounds, and how the broken start states failed. More rounds can only
+share still unbroken) after 1, 2, 5, 10, ... rounds, how the broken start states failed, and which they were
+(``broken_start_states``: ``first_start_state_seed`` + the world's index, a label within its record; on the roads a
+world's start state is drawn from (first seed, index, episode)) with the sequence that broke each. More rounds can only
 lower the estimate, so it is an upper bound on the lowest reachable victim success (to the search's resolution),
 not the bound itself; the curve shows how much further search was still buying.
 """
@@ -124,7 +127,7 @@ def search(victim, episodes: int, start: int, rounds: int, neutrals: int, guided
             trial = sample_sequences(rng, episodes, steps, neutrals)
         trial[broken] = found[broken]  # a broken start state keeps its sequence (replayed, not re-searched)
         success, result, near = play(victim, trial, neutrals, start)
-        closer = ~broken & ~success & (result == outcomes.index("win")) & (near < closest)  # contact-free, nearer
+        closer = ~broken & ~success & (result == outcomes.index("win")) & (near < closest)  # still a win, nearer
         found[closer], closest[closer] = trial[closer], near[closer]
         new = success & ~broken
         found[new], outcome[new] = trial[new], result[new]
