@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -153,8 +154,9 @@ def search(victim, episodes: int, start: int, rounds: int, neutrals: int, guided
 
 
 def summarize_records(records: list[dict]) -> dict:
-    """Per seed, the searches' victim success and that of their union (a start state any of them broke), and the
-    means over seeds: from the per-seed records this script prints (``--summarize``)."""
+    """Per seed, the searches' victim success and that of their union (a start state any of them broke), how many
+    start states each, all and only one of them broke, and how those failed; the means and sums over seeds: from the
+    per-seed records this script prints (``--summarize``)."""
     by_seed: dict[int, list[dict]] = {}
     for rec in records:
         if rec["seed"] != "all":
@@ -163,17 +165,27 @@ def summarize_records(records: list[dict]) -> dict:
     for seed, recs in sorted(by_seed.items()):
         if len({(r["start_states"], r["first_start_state_seed"]) for r in recs}) != 1:
             raise ValueError(f"seed {seed}'s records searched different start states; give records of one set per seed")
-        union = set().union(*(r["broken_start_states"] for r in recs))
+        sets = {r["search"]: set(r["broken_start_states"]) for r in recs}
+        union = set().union(*sets.values())
         per_seed[seed] = {
             "searches": {r["search"]: round(r["searched_victim_win_rate"], 4) for r in recs},
             "union_victim_win_rate": round(1 - len(union) / recs[0]["start_states"], 4),
             "victim_win_rate": recs[0]["victim_win_rate"],
+            "broken": {name: len(b) for name, b in sets.items()}
+            | {"union": len(union), "every_search": len(set.intersection(*sets.values()))},
+            "broken_by_this_search_only": {
+                name: len(b - set().union(*(o for k, o in sets.items() if k != name))) for name, b in sets.items()
+            },
+            "failures": {f"{r['search']}:{outcome}": n for r in recs for outcome, n in r["broken_by_outcome"].items()},
         }
     union = [v["union_victim_win_rate"] for v in per_seed.values()]
+    totals = {key: dict(sum((Counter(v[key]) for v in per_seed.values()), Counter()))
+              for key in ("broken", "broken_by_this_search_only", "failures")}  # fmt: skip
     return {
         "per_seed": per_seed,
         "union_victim_win_rate": round(float(np.mean(union)), 4),
         "union_sd": round(float(np.std(union)), 4),
+        "totals_over_seeds": totals,
     }
 
 

@@ -318,11 +318,16 @@ def test_intersection_attack_search_plays_one_sequence_per_world_and_reports_a_c
             assert (after[steps.min() : steps.max() + 1, changed[0, 1]] == after[steps[0], changed[0, 1]]).all()
     assert (mutated != sequences).any()
     record = {"seed": 1, "start_states": 4, "first_start_state_seed": 10, "victim_win_rate": {}}
-    records = [record | {"search": "random", "searched_victim_win_rate": 0.5, "broken_start_states": [10, 11]},
-               record | {"search": "guided", "searched_victim_win_rate": 0.5, "broken_start_states": [11, 13]},
+    records = [record | {"search": "random", "searched_victim_win_rate": 0.5, "broken_start_states": [10, 11],
+                         "broken_by_outcome": {"collision": 2}},
+               record | {"search": "guided", "searched_victim_win_rate": 0.5, "broken_start_states": [11, 13],
+                         "broken_by_outcome": {"collision": 1, "timeout": 1}},
                {"seed": "all"}]  # fmt: skip
     summary = search.summarize_records(records)
     assert summary["per_seed"][1]["union_victim_win_rate"] == 0.25 == summary["union_victim_win_rate"]  # 10, 11, 13
+    assert summary["totals_over_seeds"]["broken"] == {"random": 2, "guided": 2, "union": 3, "every_search": 1}
+    assert summary["totals_over_seeds"]["broken_by_this_search_only"] == {"random": 1, "guided": 1}
+    assert summary["totals_over_seeds"]["failures"] == {"random:collision": 2, "guided:collision": 1, "guided:timeout": 1}
     with pytest.raises(ValueError, match="different start states"):
         search.summarize_records(records + [record | {"first_start_state_seed": 11, "search": "x", "broken_start_states": []}])
     script = str(ROOT / "benchmark" / "intersection_attack_search.py")
