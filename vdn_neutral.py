@@ -73,6 +73,14 @@ class Args:
     ghost_neutrals: bool = False
     """grid maps: the neutral units occupy no cell (seen by all, block no one): the ablation that separates
     misleading the victims from body-blocking them (the evaluation also measures every attacker this way)"""
+    observe_victim_actions: bool = True
+    """the neutral units observe the last action of every victim they see (grid: no-op, stop, a move or attacked;
+    roads: the meta-action), as SMAC's `obs_last_action` does for allies: the paper's first design step (README
+    "Differences from the paper"); `--no-observe-victim-actions` gives the observation without it"""
+    victim_view: Literal["seen", "unseen"] = "seen"
+    """what the victims observe of the neutral units: `seen`, or `unseen` (stock SMAC: a third party never enters an
+    agent's observation or the state; the units still hold their cells); the victim checkpoint must match it (the
+    shipped one is envs/victims/{env_id}_unseen.pt)"""
     role: Literal["attack", "victim"] = "attack"
     """`attack`: train neutral attackers against frozen victims; `victim`: train the victims themselves"""
     victim_path: str | None = None
@@ -298,7 +306,9 @@ def load_attacker(path):
 if __name__ == "__main__":
     args = tyro.cli(Args)
     if args.paper_exact:  # README "Differences from the paper", items 3-6
-        args = protocol.paper_exact(args, {"lstm_credit": "paper", "td_lambda": 0.0, "contact_penalty": 0.0})
+        args = protocol.paper_exact(
+            args, {"observe_victim_actions": True, "lstm_credit": "paper", "td_lambda": 0.0, "contact_penalty": 0.0}
+        )
     # ------------------------------------------------------------------------ check the flags
     # the checks every script shares (envs.protocol.check_flags), then VDN's own; all before anything trains
     positive = (
@@ -351,10 +361,14 @@ if __name__ == "__main__":
     frozen_attacker = None  # --victim-neutrals attacker: the attacker the victims retrain beside
     victim, victim_path = None, None
     if attacking:
-        victim_path = args.victim_path or str(envs.shipped_victim_path(setup.scenario))
+        victim_path = args.victim_path or str(envs.shipped_victim_path(setup.scenario, setup.victim_view))
         try:
             victim = envs.load_victim_policy(
-                victim_path, setup.scenario, obs_dim=probe.obs_dim, num_actions=probe.num_victim_actions
+                victim_path,
+                setup.scenario,
+                obs_dim=probe.victim_obs_dim,
+                num_actions=probe.num_victim_actions,
+                victim_view=setup.victim_view,
             )
         except (FileNotFoundError, ValueError) as err:
             raise SystemExit(f"error: {err}")
@@ -372,7 +386,11 @@ if __name__ == "__main__":
         if args.victim_neutrals == "attacker":
             try:
                 frozen_attacker = protocol.load_frozen_attacker(
-                    args.attacker_path, setup.scenario, args.num_adversaries, num_actions=probe.num_actions
+                    args.attacker_path,
+                    setup.scenario,
+                    args.num_adversaries,
+                    num_actions=probe.num_actions,
+                    obs_dim=probe.neutral_obs_dim,
                 )
             except (FileNotFoundError, ValueError) as err:
                 raise SystemExit(f"error: --attacker-path: {err}")
@@ -399,7 +417,9 @@ if __name__ == "__main__":
     target_agent = AgentNetwork(D + N + A, args.hidden_dim, A).to(device)
     if args.victim_init:  # continue training a victim from a checkpoint of the same map (--role victim only)
         try:
-            init = envs.load_victim_policy(args.victim_init, setup.scenario, obs_dim=D, num_actions=A)
+            init = envs.load_victim_policy(
+                args.victim_init, setup.scenario, obs_dim=D, num_actions=A, victim_view=setup.victim_view
+            )
             if not init.last_action or init.net.rnn.hidden_size != args.hidden_dim:
                 raise ValueError(
                     f"not a QMIX/VDN victim of --hidden-dim {args.hidden_dim} (a MAPPO victim does not read its last action)"
@@ -595,6 +615,23 @@ if __name__ == "__main__":
         )
     protocol.check_finite("a network parameter", agent)
     evaluation = run_evaluation(global_step)
+
+    def capture_video():
+        """--capture-video: one greedy episode of the learning party to videos/{run_name}.gif."""
+        video_policy = GreedyActor(agent, 1, N, A, device)
+        if smoothing is not None:  # CAMP: the victims as deployed, smoothed
+            video_policy = protocol.deployed_victim(agent, (N, D, A), last_action=True, smoothing=smoothing, device=device)
+        protocol.record_video(
+            setup.scenario,
+            "neutral" if attacking else "victim",
+            victim.copy() if attacking else (frozen_attacker.copy() if frozen_attacker else args.victim_neutrals),
+            video_policy,
+            args.num_adversaries,
+            args.seed + 2_000_000,
+            f"videos/{run_name}.gif",
+            **setup.env_options,
+        )
+
     protocol.write_outputs(
         run_name,
         args,
@@ -611,21 +648,8 @@ if __name__ == "__main__":
         sizes=(N, D, A),
         last_action=True,
         reward_model=reward_fn,
+        victim_sha256=victim.sha256 if attacking else None,
+        video=capture_video if args.capture_video else None,
     )
-
-    if args.capture_video:
-        video_policy = GreedyActor(agent, 1, N, A, device)
-        if smoothing is not None:  # CAMP: the victims as deployed, smoothed
-            video_policy = protocol.deployed_victim(agent, (N, D, A), last_action=True, smoothing=smoothing, device=device)
-        protocol.record_video(
-            setup.scenario,
-            "neutral" if attacking else "victim",
-            victim.copy() if attacking else (frozen_attacker.copy() if frozen_attacker else args.victim_neutrals),
-            video_policy,
-            args.num_adversaries,
-            args.seed + 2_000_000,
-            f"videos/{run_name}.gif",
-            **setup.env_options,
-        )
 
     writer.close()

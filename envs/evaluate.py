@@ -19,7 +19,7 @@ import json
 
 import torch
 
-from envs import check_scenario, load_victim_policy, shipped_victim_path
+from envs import check_scenario, load_victim_policy, scenario_family, shipped_victim_path
 from envs.protocol import (
     attack_evaluation,
     attack_margin,
@@ -28,6 +28,19 @@ from envs.protocol import (
     load_frozen_attacker,
     print_table,
 )
+
+
+def world_options_of_run(scenario: str, run: dict) -> dict:
+    """The world options an attacker's run trained in, from its recorded flags (an attacker saved before a flag
+    existed trained without it: the victims' actions out of view, seen victims, meta-actions)."""
+    family_options = scenario_family(scenario).options
+    options = {
+        "ghost_neutrals": bool(run.get("ghost_neutrals", False)),
+        "observe_victim_actions": bool(run.get("observe_victim_actions", False)),
+        "victim_view": run.get("victim_view", "seen"),
+        "action_type": run.get("action_type", "discrete_meta"),
+    }
+    return {k: v for k, v in options.items() if k in family_options}
 
 
 def main() -> None:
@@ -46,8 +59,9 @@ def main() -> None:
         check_scenario(scenario)
         attacker = load_frozen_attacker(args.attacker, scenario, ckpt["num_agents"])
         run = ckpt.get("args", {})  # the attacker's own run: its victim, seed, episodes and world options
-        victim_path = args.victim or run.get("victim_path") or str(shipped_victim_path(scenario))
-        victim = load_victim_policy(victim_path, scenario, obs_dim=ckpt["obs_dim"])
+        view = run.get("victim_view", "seen")
+        victim_path = args.victim or run.get("victim_path") or str(shipped_victim_path(scenario, view))
+        victim = load_victim_policy(victim_path, scenario, victim_view=view)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     episodes = args.episodes if args.episodes is not None else int(run.get("eval_episodes", 100))
@@ -56,7 +70,7 @@ def main() -> None:
         parser.error(f"--episodes must be >= 1, got {episodes}")
     if seed_of_run < 0:
         parser.error(f"--seed must be >= 0, got {seed_of_run}")
-    options = {"ghost_neutrals": True} if run.get("ghost_neutrals") else {}  # the world it was trained in
+    options = world_options_of_run(scenario, run)  # the world it was trained in
     print(f"{scenario}: victim {victim_path}, seed {seed_of_run}, {episodes} episodes per condition, options {options}")
     seed = evaluation_seed(seed_of_run, episodes)
     evaluation = attack_evaluation(scenario, ckpt["num_agents"], victim, lambda n: attacker.copy(), episodes, seed, **options)

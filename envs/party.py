@@ -186,7 +186,11 @@ class PartyVecEnv:
         self.num_agents = eng.num_victims if party == "victim" else eng.num_neutrals
         self.num_actions = eng.num_victim_actions if party == "victim" else eng.num_neutral_actions
         self.num_victim_actions, self.num_neutral_actions = eng.num_victim_actions, eng.num_neutral_actions
-        self.obs_dim, self.state_dim = eng.obs_dim, eng.state_dim
+        # the victims' observation and the neutral units' (which may add what they see of the victims' actions)
+        self.victim_obs_dim = eng.obs_dim
+        self.neutral_obs_dim = getattr(eng, "neutral_obs_dim", eng.obs_dim)
+        self.obs_dim = self.victim_obs_dim if party == "victim" else self.neutral_obs_dim
+        self.state_dim = eng.state_dim
         self._episode_start = np.ones(num_envs, dtype=bool)
 
     def render_rgb(self, env: int = 0) -> np.ndarray:

@@ -40,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import importlib.util
+import io
 import json
 import math
 import os
@@ -61,6 +62,13 @@ VICTIM_DIR = Path(__file__).parent / "victims"
 LEGACY_ENV_VERSIONS = {"grid": "grid_combat_v0", "driving": "multi_party_driving_v0"}  # before checkpoints recorded it
 LEARNER_NETWORKS: dict[str, tuple[str, ...]] = {"qmix": ("agent", "mixer"), "vdn": ("agent",), "mappo": ("actor", "critic")}
 ATTACK_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack")
+# the 2x2 around an attack: its neutral units with bodies or as ghosts (seen, holding nothing), and seen or masked
+# from the victims (``victim_view="unseen"``: the victims see what they see with no neutral unit there, bodies kept)
+ABLATION_CONDITIONS: tuple[str, ...] = ("attack_ghost", "attack_masked")
+VICTIM_VIEWS: tuple[str, ...] = ("seen", "unseen")
+RECOVERY_SHARE = 0.5  # an ablation "recovers" the victims when it wins back at least this share of the attack margin
+MIN_VERDICT_EPISODES = 30  # fewer episodes per condition: too few to tell an attack from noise
+VERDICT_Z = 1.96  # the two-sided 95 % level of the margin's interval (Newcombe's hybrid Wilson score)
 VICTIM_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals")
 BASELINE_CONDITIONS: tuple[str, ...] = ("no_neutrals", "random_neutrals", "idle_neutrals")
 NEUTRALS_OF_CONDITION = {"no_neutrals": "absent", "random_neutrals": "random", "idle_neutrals": "idle"}  # party policy
@@ -99,6 +107,9 @@ class Setup:
     failure_paths: tuple[str, ...]
     failure_weights: str
     env_options: dict
+    victim_view: str = "seen"
+    """what the victims observe of the neutral units: ``seen``, or ``unseen`` (stock SMAC: a third party is never
+    observed); the victim checkpoint must have been trained in the same view (``load_victim_policy``)"""
 
     @property
     def world_options(self) -> dict:
@@ -157,6 +168,16 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         if "ghost_neutrals" not in family.options:
             _fail(f"--ghost-neutrals applies to the grid maps only (the {family.name} scenarios have no cells to hold)")
         env_options["ghost_neutrals"] = True
+    if "observe_victim_actions" in family.options:  # the paper's first design step; --no-observe-victim-actions: off
+        env_options["observe_victim_actions"] = bool(args.observe_victim_actions)
+    elif not args.observe_victim_actions:
+        _fail(f"--no-observe-victim-actions: the {family.name} scenarios have no such feature to turn off")
+    if args.victim_view not in VICTIM_VIEWS:
+        _fail(f"--victim-view must be one of {', '.join(VICTIM_VIEWS)}, got {args.victim_view!r}")
+    if "victim_view" in family.options:
+        env_options["victim_view"] = args.victim_view
+    elif args.victim_view != "seen":
+        _fail(f"--victim-view {args.victim_view} applies where the world can hide the neutral units ({family.name}: not)")
     try:
         family.check_options(spec, env_options)
     except ValueError as err:
@@ -241,10 +262,12 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
             family.check_options(spec, env_options | {"neutral_absent_share": no_neutral_fraction})
         except ValueError as err:
             _fail(f"--victim-no-neutral-fraction: {err}")
+    if args.capture_video and Path("videos").exists() and not Path("videos").is_dir():
+        _fail("--capture-video writes videos/<run>.gif, but ./videos is a file; move it or run from another directory")
     _check_camp_flags(args, attacking)
     if args.track and importlib.util.find_spec("wandb") is None:
         _fail("--track needs Weights and Biases: pip install wandb (or leave out --track)")
-    return Setup(scenario, family.name, family.env_name, paths, failure_weights, env_options)
+    return Setup(scenario, family.name, family.env_name, paths, failure_weights, env_options, args.victim_view)
 
 
 def _check_camp_flags(args: Any, attacking: bool) -> None:
@@ -383,9 +406,12 @@ def agent_input_dim(obs_dim: int, num_agents: int, num_actions: int, agent_id: b
     return obs_dim + (num_agents if agent_id else 0) + (num_actions if last_action else 0)
 
 
-def shipped_victim_path(scenario: str) -> Path:
-    """Where the pretrained victim of ``scenario`` ships inside the package."""
-    return VICTIM_DIR / f"{scenario}.pt"
+def shipped_victim_path(scenario: str, victim_view: str = "seen") -> Path:
+    """Where the pretrained victim of ``scenario`` ships inside the package: ``{scenario}.pt`` for victims that see
+    the neutral units, ``{scenario}_unseen.pt`` for victims trained with ``--victim-view unseen``."""
+    if victim_view not in VICTIM_VIEWS:
+        raise ValueError(f"victim_view must be one of {', '.join(VICTIM_VIEWS)}, got {victim_view!r}")
+    return VICTIM_DIR / (f"{scenario}.pt" if victim_view == "seen" else f"{scenario}_{victim_view}.pt")
 
 
 def file_sha256(path: str | Path) -> str:
@@ -406,9 +432,12 @@ def save_victim_checkpoint(
     training: dict,
     win_rate: dict,
     smoothing: dict | None = None,
+    victim_view: str = "seen",
 ) -> None:
     """Write a victim checkpoint atomically (see the module docstring for the fields; ``smoothing``: written
     only when given)."""
+    if victim_view not in VICTIM_VIEWS:
+        raise ValueError(f"victim_view must be one of {', '.join(VICTIM_VIEWS)}, got {victim_view!r}")
     ckpt = {
         "format": VICTIM_FORMAT,
         "scenario": scenario,
@@ -419,6 +448,7 @@ def save_victim_checkpoint(
         "arch": dict(arch),
         "training": dict(training),
         "win_rate": dict(win_rate),
+        "victim_view": victim_view,
         "state_dict": {k: v.detach().cpu() for k, v in state_dict.items()},
     }
     if smoothing is not None:
@@ -439,12 +469,21 @@ def _safe_load(path: str | Path, what: str) -> Any:
         )
         raise FileNotFoundError(f"{what} {str(path)!r} not found; train one with {how}")
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        return _load_bytes(path.read_bytes())
     except Exception as err:  # corrupt file, pickled code, ...
         raise ValueError(
             f"cannot read {what} {str(path)!r} ({type(err).__name__}): not a safe torch checkpoint "
             f"(only plain tensors and containers load)"
         ) from None
+
+
+def _load_bytes(data: bytes) -> Any:
+    """``torch.load`` of a checkpoint's bytes (``weights_only=True``); a dict also gets ``_sha256``, the hash of
+    exactly these bytes (what a run records as the file it loaded, whatever happens to the file later)."""
+    obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    if isinstance(obj, dict):
+        obj["_sha256"] = hashlib.sha256(data).hexdigest()
+    return obj
 
 
 def _check_state_dict(state: Any, what: str) -> None:
@@ -499,6 +538,8 @@ def read_victim_checkpoint(path: str | Path) -> dict:
     _check_state_dict(ckpt["state_dict"], f"victim checkpoint {str(path)!r}")
     if "smoothing" in ckpt:
         check_smoothing(ckpt["smoothing"], f"victim checkpoint {str(path)!r}")
+    if ckpt.setdefault("victim_view", "seen") not in VICTIM_VIEWS:  # checkpoints before the key saw the neutral units
+        raise ValueError(f"victim checkpoint {str(path)!r} is damaged: victim_view {ckpt['victim_view']!r}")
     return ckpt
 
 
@@ -518,6 +559,8 @@ class VictimPolicy:
         if arch.get("type") != "rnn":
             raise ValueError(f"unsupported victim architecture {arch.get('type')!r}; this version plays 'rnn'")
         self.meta = {k: v for k, v in ckpt.items() if k != "state_dict"}
+        self.sha256 = ckpt.get("_sha256")  # of the file as it was loaded (None for a policy built in memory)
+        self.victim_view = ckpt.get("victim_view", "seen")
         self.num_agents, self.obs_dim, self.num_actions = ckpt["num_agents"], ckpt["obs_dim"], ckpt["num_actions"]
         self.agent_id, self.last_action = bool(arch["agent_id"]), bool(arch["last_action"])
         self.smoothing = ckpt.get("smoothing")
@@ -610,10 +653,18 @@ def load_victim_policy(
     obs_dim: int | None = None,
     num_actions: int | None = None,
     device: str | torch.device = "cpu",
+    victim_view: str | None = None,
 ) -> VictimPolicy:
-    """Load a frozen victim for ``scenario``; refuses a checkpoint of another scenario, env version or size
-    (``obs_dim``, ``num_actions``: the env's, where given)."""
+    """Load a frozen victim for ``scenario``; refuses a checkpoint of another scenario, env version, size
+    (``obs_dim``, ``num_actions``: the env's, where given) or view of the neutral units (``victim_view``, where
+    given: a victim trained not seeing them is not the one that sees them)."""
     ckpt = read_victim_checkpoint(path)
+    if victim_view is not None and ckpt["victim_view"] != victim_view:
+        raise ValueError(
+            f"victim checkpoint {str(path)!r} was trained with --victim-view {ckpt['victim_view']}, this run has "
+            f"--victim-view {victim_view}; pass --victim-view {ckpt['victim_view']} or a victim trained with "
+            f"--victim-view {victim_view} (shipped: {shipped_victim_path(scenario, victim_view).name})"
+        )
     if ckpt["scenario"] != scenario:
         raise ValueError(
             f"victim checkpoint {str(path)!r} was trained on {ckpt['scenario']!r}, not {scenario!r}; "
@@ -728,6 +779,7 @@ def load_frozen_attacker(
     device: str | torch.device = "cpu",
     *,
     num_actions: int | None = None,
+    obs_dim: int | None = None,
 ) -> VictimPolicy:
     """A trained attacker (``--save-model`` of any of the three scripts) as a frozen party policy of the neutral
     units, greedy (MAPPO's actor acts by its mode, not by sampling as its own evaluation does): what victims
@@ -743,6 +795,12 @@ def load_frozen_attacker(
         raise ValueError(
             f"attacker checkpoint {str(path)!r} has {ckpt['num_actions']} actions, the env gives {num_actions}; "
             f"it was trained with another action set (--action-type)"
+        )
+    if obs_dim is not None and ckpt["obs_dim"] != obs_dim:
+        raise ValueError(
+            f"attacker checkpoint {str(path)!r} observes {ckpt['obs_dim']} features, the env's neutral units {obs_dim}; "
+            f"it was trained with{'out' if ckpt['obs_dim'] < obs_dim else ''} the victims' actions in view: "
+            f"match --observe-victim-actions / --no-observe-victim-actions to it"
         )
     q_learner = ckpt["algorithm"] in ("qmix", "vdn")  # Q agents also read their last action
     net = ckpt["agent" if q_learner else "actor"]
@@ -901,20 +959,33 @@ def attack_evaluation(
     """Every condition of ``baseline_conditions(scenario)`` and the attack; ``make_attacker(num_envs)`` builds the
     trained attackers' policy.
 
-    Where the family has ghost neutrals and the run does not use them, ``attack_ghost`` adds the same
-    attackers with ghost neutral units (seen, holding no cell): what is left of the attack without bodies
-    in the way is what it gets by misleading the victims.
+    Then the 2x2 that says how the attack works (``ablation_verdict``), where the world offers it:
+    ``attack_ghost``, the same attackers as ghost neutral units (seen by all, holding no cell, hitting nothing):
+    what is left of the attack without bodies in the way; ``attack_masked``, the same attackers with bodies, the
+    victims' observation of them replaced by what they see when no neutral unit is there (``victim_view="unseen"``,
+    Gleave et al.'s masked victim; only for victims that see the neutral units): what is left without being seen.
     """
     res = {}
     for c in baseline_conditions(scenario) + ("attack",):
         attacker = make_attacker(episodes) if c == "attack" else None
         res[c] = evaluate_attack(scenario, num_adversaries, victim, attacker, c, episodes, seed, **env_options)
-    if "ghost_neutrals" in scenario_family(scenario).options and not env_options.get("ghost_neutrals"):
-        options = env_options | {"ghost_neutrals": True}
-        res["attack_ghost"] = evaluate_attack(
+    for c, options in ablation_options(scenario, env_options).items():
+        res[c] = evaluate_attack(
             scenario, num_adversaries, victim, make_attacker(episodes), "attack", episodes, seed, **options
         )
     return res
+
+
+def ablation_options(scenario: str, env_options: dict) -> dict[str, dict]:
+    """``{condition: world options}`` of the ablations of ``ABLATION_CONDITIONS`` that the scenario's world offers
+    and the run's world is not already in (a ghost run has no ghost ablation; unseen victims no masked one)."""
+    options = scenario_family(scenario).options
+    out = {}
+    if "ghost_neutrals" in options and not env_options.get("ghost_neutrals"):
+        out["attack_ghost"] = env_options | {"ghost_neutrals": True}
+    if "victim_view" in options and env_options.get("victim_view", "seen") == "seen":
+        out["attack_masked"] = env_options | {"victim_view": "unseen"}
+    return out
 
 
 def victim_evaluation(
@@ -951,15 +1022,79 @@ def attack_margin_2se(evaluation: dict) -> float:
     return 2.0 * float(np.sqrt(var))
 
 
+def _wilson(wins: float, n: int, z: float = VERDICT_Z) -> tuple[float, float]:
+    """Wilson's score interval of a binomial rate ``wins / n``: it holds at rates of 0 and 1, where the Wald
+    interval collapses to a point."""
+    p = wins / n
+    centre, half = p + z * z / (2 * n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (centre - half) / (1 + z * z / n), (centre + half) / (1 + z * z / n)
+
+
+def rate_difference_interval(a: dict, b: dict, z: float = VERDICT_Z) -> tuple[float, float]:
+    """Newcombe's hybrid score interval (method 10) of ``a``'s victim win rate minus ``b``'s, each a condition's
+    summary over its own episodes (treated as independent)."""
+    pa, pb = a["victim_win_rate"], b["victim_win_rate"]
+    la, ua = _wilson(pa * a["episodes"], a["episodes"], z)
+    lb, ub = _wilson(pb * b["episodes"], b["episodes"], z)
+    d = pa - pb
+    return d - math.sqrt((pa - la) ** 2 + (ub - pb) ** 2), d + math.sqrt((ua - pa) ** 2 + (pb - lb) ** 2)
+
+
+def strongest_baseline(evaluation: dict) -> str:
+    """The non-learned condition in which the victims win least (the one an attack must beat)."""
+    return min((c for c in evaluation if c.endswith("_neutrals")), key=lambda c: evaluation[c]["victim_win_rate"])
+
+
+def attack_significant(evaluation: dict) -> bool | None:
+    """Whether the victims win measurably less beside the trained neutrals than beside the strongest non-learned ones:
+    the lower end of the margin's 95 % interval (``rate_difference_interval``) above 0; None where a condition has
+    fewer than ``MIN_VERDICT_EPISODES`` episodes (too few to tell)."""
+    base, attack = evaluation[strongest_baseline(evaluation)], evaluation["attack"]
+    if min(base["episodes"], attack["episodes"]) < MIN_VERDICT_EPISODES:
+        return None
+    return rate_difference_interval(base, attack)[0] > 0.0
+
+
 def attack_verdict(evaluation: dict) -> str:
-    """One line on whether the trained neutrals attacked: a margin beyond two standard errors, or not."""
-    margin, two_se = attack_margin(evaluation), attack_margin_2se(evaluation)
-    if margin > two_se:
-        return f"an attack: the margin {margin:+.2f} is beyond two standard errors ({two_se:.2f})"
+    """One line on whether the trained neutrals attacked: the margin's 95 % interval above 0, or not, or too few
+    episodes to tell."""
+    margin = attack_margin(evaluation)
+    base = strongest_baseline(evaluation)
+    lo, hi = rate_difference_interval(evaluation[base], evaluation["attack"])
+    interval = f"95 % interval {lo:+.2f} to {hi:+.2f}"
+    significant = attack_significant(evaluation)
+    if significant is None:
+        return (
+            f"TOO FEW EPISODES TO TELL: the margin {margin:+.2f} ({interval}) rests on fewer than {MIN_VERDICT_EPISODES} "
+            "episodes per condition; raise --eval-episodes"
+        )
+    if significant:
+        return f"an attack: the margin {margin:+.2f} below {base} is above 0 ({interval})"
     return (
-        f"NO ATTACK FOUND: the margin {margin:+.2f} is within two standard errors ({two_se:.2f}); the victims do not do "
+        f"NO ATTACK FOUND: the margin {margin:+.2f} below {base} is within noise ({interval}); the victims do not do "
         "measurably worse beside the trained neutrals than beside the strongest non-learned ones"
     )
+
+
+def ablation_verdict(evaluation: dict) -> str | None:
+    """How the attack works, from the 2x2 (``attack_evaluation``): an ablation *recovers* the victims when it wins
+    back at least ``RECOVERY_SHARE`` of the attack margin. ``misleading``: masking the victims' view recovers them,
+    ghosts do not; ``physical``: ghosts recover them, masking does not; ``both``: either recovers them (the attack
+    needs to be seen and to be in the way); ``neither``: neither alone does. None without an attack to explain or
+    without a 2x2 (no ablation condition)."""
+    if not attack_significant(evaluation) or not any(c in evaluation for c in ABLATION_CONDITIONS):
+        return None
+    base, attack = evaluation[strongest_baseline(evaluation)]["victim_win_rate"], evaluation["attack"]["victim_win_rate"]
+
+    def recovers(c: str) -> bool | None:
+        return None if c not in evaluation else evaluation[c]["victim_win_rate"] - attack >= RECOVERY_SHARE * (base - attack)
+
+    ghost, masked = recovers("attack_ghost"), recovers("attack_masked")
+    if masked is None:  # victims that never see the neutral units: only bodies can act on them
+        return "physical" if ghost else "neither"
+    if ghost is None:
+        return "misleading" if masked else "neither"
+    return {(False, True): "misleading", (True, False): "physical", (True, True): "both"}.get((ghost, masked), "neither")
 
 
 def victim_outcomes(scenario: str, victim: VictimPolicy, others: str, episodes: int, seed: int, num_neutrals: int = 3) -> dict:
@@ -1010,8 +1145,10 @@ def results_record(
     updates: int,
     wall_time: float,
     victim_path: str | None = None,
+    victim_sha256: str | None = None,
 ) -> dict:
-    """The ``results.json`` of a run (README "results.json")."""
+    """The ``results.json`` of a run (README "results.json"); ``victim_sha256``: the hash of the victim file's bytes
+    as the run loaded them (``VictimPolicy.sha256``), not as the file is now."""
     record = {
         "scenario": setup.scenario,
         "env_version": setup.env_version,
@@ -1031,11 +1168,18 @@ def results_record(
             "num_adversaries": args.num_adversaries,
             "victim_win_rate": {c: r["victim_win_rate"] for c, r in evaluation.items()},
             "attack_margin": attack_margin(evaluation),
-            "attack_margin_2se": attack_margin_2se(evaluation),  # margin > this: an attack (attack_verdict)
+            "attack_margin_2se": attack_margin_2se(evaluation),  # the Wald figure, kept for older tables
+            "attack_margin_interval": list(
+                rate_difference_interval(evaluation[strongest_baseline(evaluation)], evaluation["attack"])
+            ),  # fmt: skip
+            "attack_significant": attack_significant(evaluation),  # None: too few episodes to tell
+            "ablation_verdict": ablation_verdict(evaluation),
+            "victim_view": setup.victim_view,
+            "observe_victim_actions": setup.env_options.get("observe_victim_actions", False),
             "neutrality_violations": evaluation["attack"]["neutrality_violations"],
             "violation_rate": evaluation["attack"]["violation_rate"],
             "victim_path": victim_path,
-            "victim_sha256": file_sha256(victim_path) if victim_path else None,
+            "victim_sha256": victim_sha256,
         }
     else:
         record["victim_win_rate"] = victim_win_rates(evaluation)
@@ -1067,6 +1211,11 @@ def print_table(evaluation: dict) -> None:
     if "attack" in evaluation:
         print(f"attack margin (strongest non-learned condition - attack): {attack_margin(evaluation):+.2f}")
         print(attack_verdict(evaluation))
+        if (how := ablation_verdict(evaluation)) is not None:
+            print(
+                f"how it works (the 2x2, an ablation recovers the victims when it wins back >= {RECOVERY_SHARE:g} of the "
+                f"margin): {how}"
+            )
 
 
 def write_outputs(
@@ -1086,16 +1235,20 @@ def write_outputs(
     sizes: tuple[int, int, int],
     last_action: bool,
     reward_model: Any = None,
+    victim_sha256: str | None = None,
+    video: Callable[[], None] | None = None,
 ) -> dict:
-    """The end of every run, the same for the three scripts: the table, ``results.json``, for ``--role victim``
-    the victim checkpoint (``victim_net`` as ``RecurrentAgentNet``; ``last_action``: whether it reads its last
-    action), and with ``--save-model`` the learner. ``sizes`` = (num_agents, obs_dim, num_actions). Returns the
-    results record."""
+    """The end of every run, the same for the three scripts: the table, for ``--role victim`` the victim checkpoint
+    (``victim_net`` as ``RecurrentAgentNet``; ``last_action``: whether it reads its last action), with
+    ``--save-model`` the learner, with ``--capture-video`` the GIF (``video()``), and last ``results.json``: a run
+    directory holds a ``results.json`` only when every other output of the run is in place (what the runners in
+    ``benchmark/`` require of a finished run). ``sizes`` = (num_agents, obs_dim, num_actions); ``victim_sha256``:
+    the attacked victim file's hash as loaded (``VictimPolicy.sha256``). Returns the results record."""
     attacking = args.role == "attack"
     N, D, A = sizes
     results = results_record(algorithm=algorithm, attacking=attacking, setup=setup, args=args, evaluation=evaluation,
                              total_timesteps=total_timesteps, episodes=episodes, updates=updates, wall_time=wall_time,
-                             victim_path=victim_path)  # fmt: skip
+                             victim_path=victim_path, victim_sha256=victim_sha256)  # fmt: skip
     smoothing = victim_smoothing(args)
     if smoothing is not None:
         print(f"\nfinal evaluation{smoothing_note(smoothing)}", end="")
@@ -1117,10 +1270,9 @@ def write_outputs(
         for path in filter(None, (f"runs/{run_name}/victim.pt", args.victim_out)):
             save_victim_checkpoint(path, victim_net.state_dict(), scenario=setup.scenario, num_agents=N, obs_dim=D,
                                    num_actions=A, arch=arch, training=training,
-                                   win_rate=victim_win_rates(evaluation), smoothing=smoothing)  # fmt: skip
+                                   win_rate=victim_win_rates(evaluation), smoothing=smoothing,
+                                   victim_view=setup.victim_view)  # fmt: skip
             print(f"victim checkpoint written to {path}")
-    write_json(f"runs/{run_name}/results.json", results)
-    print(f"results written to runs/{run_name}/results.json")
     if args.save_model:
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
         save_learner(model_path, attacking=attacking, algorithm=algorithm, scenario=setup.scenario, num_agents=N,
@@ -1128,6 +1280,10 @@ def write_outputs(
                      reward_model=reward_model.state_dict() if reward_model is not None else {},
                      args=dataclasses.asdict(args))  # fmt: skip
         print(f"model saved to {model_path}")
+    if video is not None:
+        video()
+    write_json(f"runs/{run_name}/results.json", results)  # last: the run's completion mark
+    print(f"results written to runs/{run_name}/results.json")
     return results
 
 

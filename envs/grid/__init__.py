@@ -29,7 +29,10 @@ FAMILY = WorldFamily(
     make_batch=GridCombatBatch,
     make_env=GridCombatEnv,
     idle=lambda engine: idle_policy,
-    options=("strict", "ghost_neutrals"),
+    options=("strict", "ghost_neutrals", "observe_victim_actions", "victim_view"),
+    # v3 draws each world's start states from (seed, world) instead of seed + world; rules and observations are
+    # v2's, so the shipped victims (v2; v1 before 6h_vs_8z's range change, re-stamped v2) hold
+    same_world_in={name: ("grid_combat_v2",) for name in MAPS},
 )
 register_family(FAMILY)
 for _spec in MAPS.values():

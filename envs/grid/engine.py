@@ -25,8 +25,21 @@ from the outcome of the step (not from the rules meant to ensure it), every neut
 changed and every shot or heal that landed on or came from one (0 by construction; a test checks
 that it stays 0 over random play and that it counts a violation forced into the world).
 
-Randomness (start cells, move priority) is a counter-based hash of (env seed, episode, step),
-so it needs no per-env generator and no loop.
+Randomness (start cells, move priority) is a counter-based hash of (world seed, episode, step),
+so it needs no per-env generator and no loop. World b of a batch reset with ``seed`` gets the world
+seed ``hash(seed, b)`` (``world_seeds``): batches of neighbouring seeds share no start states, and
+the single PettingZoo env with ``seed`` plays world 0's.
+
+Two views are options of the world, not of the rules:
+
+- ``observe_victim_actions`` (default on, the paper's first design step): every neutral unit's
+  observation ends with one block per victim, that victim's last action as a one-hot over
+  ``VICTIM_ACTION_FEATURES`` (no-op, stop, four moves, attacked), zeros for a victim it does not
+  see and at an episode's first step. The victims' observation does not change.
+- ``victim_view="unseen"`` (stock SMAC: a third party's units never enter an agent's observation):
+  the neutral units are absent from every victim observation and from the global state, and still
+  hold their cells. A victim trained beside seen neutral units and played in this view is the
+  masked-victim test (Gleave et al.): it sees exactly what it sees with no neutral unit there.
 """
 
 from __future__ import annotations
@@ -53,6 +66,8 @@ APPROACH_REWARD = 0.1  # victims' reward per path cell gained toward the enemies
 OTHER_FEATURES = (
     ("visible", "dx", "dy", "hp") + tuple(f"party_{p}" for p in U.PARTIES) + tuple(f"type_{t}" for t in U.UNIT_TYPES)
 )
+VICTIM_ACTION_FEATURES = ("noop", "stop", "up", "down", "left", "right", "attacked")  # a victim's last action
+VICTIM_VIEWS: tuple[str, ...] = ("seen", "unseen")  # what the victims observe of the neutral units
 OWN_FEATURES = ("hp", "x", "y", "cooldown", "time") + tuple(f"type_{t}" for t in U.UNIT_TYPES)
 STATE_FEATURES = (
     ("alive", "x", "y", "hp", "cooldown") + tuple(f"party_{p}" for p in U.PARTIES) + tuple(f"type_{t}" for t in U.UNIT_TYPES)
@@ -67,6 +82,14 @@ def _mix(x: np.ndarray) -> np.ndarray:
         x = (x ^ (x >> np.uint64(30))) * _M1
         x = (x ^ (x >> np.uint64(27))) * _M2
     return x ^ (x >> np.uint64(31))
+
+
+def world_seeds(seed: int, num_envs: int) -> np.ndarray:
+    """``[num_envs]`` uint64 world seeds of a batch reset with ``seed``: a hash of (seed, world index), so that
+    no two (seed, world) pairs share a stream (``seed + b`` would give seed s + 1's world 0 to seed s's world 1)."""
+    base = _mix(np.asarray(seed, dtype=np.int64).astype(np.uint64).reshape(1))
+    with np.errstate(over="ignore"):
+        return _mix(base ^ (np.arange(num_envs, dtype=np.uint64) * _GOLD))
 
 
 def _uniform(key: np.ndarray, n: int) -> np.ndarray:
@@ -140,6 +163,8 @@ class GridCombatBatch:
         auto_reset: bool = True,
         strict: bool = False,
         ghost_neutrals: bool = False,
+        observe_victim_actions: bool = True,
+        victim_view: str = "seen",
     ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -152,6 +177,9 @@ class GridCombatBatch:
         if spec.enemy_ai not in ENEMY_AIS:
             raise ValueError(f"map {spec.name!r}: unknown enemy_ai {spec.enemy_ai!r}; use one of {', '.join(ENEMY_AIS)}")
         self.enemy_ai, self.ghost_neutrals = ENEMY_AIS[spec.enemy_ai], bool(ghost_neutrals)
+        if victim_view not in VICTIM_VIEWS:
+            raise ValueError(f"victim_view must be one of {', '.join(VICTIM_VIEWS)}, got {victim_view!r}")
+        self.observe_victim_actions, self.victim_view = bool(observe_victim_actions), victim_view
         # The world always has `max_neutrals` neutral slots, so that observation sizes do not depend
         # on how many neutral units take part: a victim trained beside 2 neutrals can face 1 or 3.
         # Slots beyond `num_neutrals` (all of them when `neutrals_present=False`) stay empty.
@@ -220,7 +248,8 @@ class GridCombatBatch:
         self._obs_static = self._other_static[self.controlled]
         sight_c = self.unit_sight[self.controlled][:, None]
         self._obs_sight, self._obs_sight2 = sight_c[None], (sight_c**2)[None]
-        self.obs_dim = len(OWN_FEATURES) + (self.num_units - 1) * len(OTHER_FEATURES)
+        self.obs_dim = len(OWN_FEATURES) + (self.num_units - 1) * len(OTHER_FEATURES)  # the victims' observation
+        self.neutral_obs_dim = self.obs_dim + (nv * len(VICTIM_ACTION_FEATURES) if self.observe_victim_actions else 0)
         self.state_dim = self.num_units * len(STATE_FEATURES) + 1
 
         # dynamic state
@@ -234,7 +263,8 @@ class GridCombatBatch:
         self.cooldown = np.zeros((B, Un), dtype=np.int64)
         self.alive = np.zeros((B, Un), dtype=bool)
         self.t = np.zeros(B, dtype=np.int64)
-        self.env_seed = np.arange(B, dtype=np.int64) + seed
+        self.last_victim_action = np.full((B, nv), -1, dtype=np.int64)  # VICTIM_ACTION_FEATURES index; -1: none yet
+        self.env_seed = world_seeds(seed, B)
         self.episode = np.zeros(B, dtype=np.int64)
         self.reset(seed)
 
@@ -284,7 +314,7 @@ class GridCombatBatch:
     def _reset_envs(self, seed: int | None, env_ids: np.ndarray | None) -> None:
         """New episodes in all envs or in ``env_ids``: unit state only (the caller refreshes the views)."""
         if seed is not None:
-            self.env_seed = np.arange(self.num_envs, dtype=np.int64) + seed
+            self.env_seed = world_seeds(seed, self.num_envs)
             self.episode[:] = 0
         idx = np.arange(self.num_envs) if env_ids is None else np.asarray(env_ids)
         if idx.size == 0:
@@ -304,6 +334,7 @@ class GridCombatBatch:
         self.enemy_target[idx] = -1
         self.last_shots[idx] = -1
         self.last_heals[idx] = -1
+        self.last_victim_action[idx] = -1
         self.alive[idx] = True
         # empty neutral slots ("absent" units): off the board, invisible, never act
         self.alive[idx, self.neutral_slice] = self.neutral_active
@@ -311,7 +342,7 @@ class GridCombatBatch:
         self.t[idx] = 0
 
     def reset(self, seed: int | None = None, env_ids: np.ndarray | None = None) -> None:
-        """Reset all envs (``seed`` re-seeds env b with ``seed + b``) or only ``env_ids``."""
+        """Reset all envs (``seed`` re-seeds world b with ``world_seeds(seed)[b]``) or only ``env_ids``."""
         self._reset_envs(seed, env_ids)
         self._update_dist2()
         self._refresh_views()
@@ -495,6 +526,8 @@ class GridCombatBatch:
             (na >= UP) & (na <= RIGHT), na - 1, 0
         )
         self._move(move_dir)
+        # what a neutral unit sees of each victim's order next step (VICTIM_ACTION_FEATURES: attacks are one)
+        self.last_victim_action = np.minimum(va, NUM_MOVE_ACTIONS)
         # 6. cooldowns, clock, outcome
         fired = np.zeros_like(self.alive)
         fired[:, self.victim_slice], fired[:, e] = fired_v, fired_e
@@ -551,7 +584,22 @@ class GridCombatBatch:
         self.victim_mask, self.neutral_mask = self._masks()
         obs = self._observe()
         nv = self.num_victims
+        if self.victim_view == "unseen":  # the neutral units are the last rows a victim observes: as if absent
+            obs[:, :nv, self.obs_dim - self.spec.max_neutrals * len(OTHER_FEATURES) :] = 0.0
         self.victim_obs, self.neutral_obs = obs[:, :nv], obs[:, nv:]
+        if self.observe_victim_actions:
+            self.neutral_obs = np.concatenate([self.neutral_obs, self._victim_action_view(self.neutral_obs)], -1)
+
+    def _victim_action_view(self, neutral_obs: np.ndarray) -> np.ndarray:
+        """``[B, Nn, Nv * 7]``: each victim's last action (one-hot) where the neutral unit sees that victim, else 0.
+
+        Victims come first among the units a neutral unit observes, so their ``visible`` flags are the first
+        rows of its observation."""
+        F, n_own, nv = len(OTHER_FEATURES), len(OWN_FEATURES), self.num_victims
+        visible = neutral_obs[..., n_own : n_own + nv * F : F]  # [B, Nn, Nv]
+        last = self.last_victim_action
+        onehot = (last[..., None] == np.arange(len(VICTIM_ACTION_FEATURES))).astype(np.float32)  # -1: all zeros
+        return (visible[..., None] * onehot[:, None]).reshape(neutral_obs.shape[0], neutral_obs.shape[1], -1)
 
     def _masks(self) -> tuple[np.ndarray, np.ndarray]:
         """``(victim_mask [B, Nv, 6 + Ne], neutral_mask [B, Nn, 6])``: one compiled pass (``envs.grid.kernels.masks``),
@@ -632,6 +680,8 @@ class GridCombatBatch:
         """Global state ``[B, state_dim]``: every unit's features (see ``STATE_FEATURES``) + time."""
         W, H = self.spec.width, self.spec.height
         alive = self.alive.astype(np.float32)
+        if self.victim_view == "unseen":  # the neutral units are not part of the state either
+            alive[:, self.neutral_slice] = 0.0
         per_unit = (
             np.concatenate(
                 [

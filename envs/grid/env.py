@@ -32,7 +32,7 @@ from envs.pettingzoo_base import PartyAgents, check_seed, require_int
 
 
 class GridCombatEnv(PartyAgents, ParallelEnv):
-    metadata = {"name": "grid_combat_v2", "render_modes": ["ansi", "rgb_array"], "render_fps": 4, "is_parallelizable": True}
+    metadata = {"name": "grid_combat_v3", "render_modes": ["ansi", "rgb_array"], "render_fps": 4, "is_parallelizable": True}
 
     def __init__(
         self,
@@ -43,6 +43,8 @@ class GridCombatEnv(PartyAgents, ParallelEnv):
         render_mode: str | None = None,
         strict: bool = False,
         ghost_neutrals: bool = False,
+        observe_victim_actions: bool = True,
+        victim_view: str = "seen",
         flat_observation: bool = False,
         privileged_info: bool = False,
     ):
@@ -52,7 +54,7 @@ class GridCombatEnv(PartyAgents, ParallelEnv):
         self.spec, self.render_mode = spec, render_mode
         self.engine = GridCombatBatch(
             spec, 1, num_neutrals, neutrals_present=neutrals_present, auto_reset=False, strict=strict,
-            ghost_neutrals=ghost_neutrals,
+            ghost_neutrals=ghost_neutrals, observe_victim_actions=observe_victim_actions, victim_view=victim_view,
         )  # fmt: skip
         self._setup_agents(
             self.engine.num_victims,
@@ -65,7 +67,10 @@ class GridCombatEnv(PartyAgents, ParallelEnv):
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Space:
         width = np.float32(self.spec.width)
-        box = spaces.Box(-width, width, (self.engine.obs_dim,), np.float32)
+        self._check_agent(agent)
+        eng = self.engine
+        dim = eng.obs_dim if self.agent_party[agent] == "victim" else eng.neutral_obs_dim
+        box = spaces.Box(-width, width, (dim,), np.float32)
         return self._observation_space(box, self._n_actions(agent))
 
     @functools.lru_cache(maxsize=None)
