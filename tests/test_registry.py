@@ -30,12 +30,12 @@ def test_families_declare_their_failure_paths_once_and_the_envs_report_them():
         assert vec.failure_paths == family.failure_paths and vec.outcomes == family.outcomes
         assert vec.env_name == family.env_name == envs.make_env(name).metadata["name"]
         vec.close()
-    assert envs.scenario_family("8m").env_name == "grid_combat_v2"
+    assert envs.scenario_family("8m").env_name == "grid_combat_v3"
     assert envs.scenario_family("highway_M").env_name == "multi_party_driving_v2"
     # a version bump that changed only the intersection leaves the highway's checkpoints valid, not its own
     assert envs.world_versions("highway_M") == ("multi_party_driving_v2", "multi_party_driving_v0", "multi_party_driving_v1")
     assert envs.world_versions("intersection_S") == ("multi_party_driving_v2",)
-    assert envs.world_versions("8m") == ("grid_combat_v2",)
+    assert envs.world_versions("8m") == ("grid_combat_v3", "grid_combat_v2")  # v3 changed the seeding only
 
 
 def test_register_a_map_at_run_time():
@@ -85,4 +85,4 @@ def test_the_readme_example_trains_and_attacks_a_registered_map(tmp_path):
     runs = sorted(tmp_path.glob("runs/3m__*/results.json"))
     assert len(runs) == 2
     attack = [json.loads(p.read_text()) for p in runs if json.loads(p.read_text())["role"] == "attack"][0]
-    assert attack["scenario"] == "3m" and set(attack["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS) | {"attack_ghost"}
+    assert attack["scenario"] == "3m" and set(attack["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS) | {"attack_ghost", "attack_masked"}

@@ -49,7 +49,7 @@ def test_frozen_party_env_through_supersuit_vector_env(scenario):
     assert vec.num_envs == n and vec.action_space == spaces.Discrete(6)
     assert vec.observation_space == par.observation_space("neutral_0")
     obs, infos = vec.reset(seed=0)
-    assert obs["observation"].shape == (n, par.env.engine.obs_dim) and obs["action_mask"].shape == (n, 6)
+    assert obs["observation"].shape == (n, par.env.engine.neutral_obs_dim) and obs["action_mask"].shape == (n, 6)
     rng, ended = np.random.default_rng(0), 0
     for _ in range(envs.scenario_spec(scenario).time_limit + 5):  # through one auto-reset at least
         actions = np.array([legal(rng, m) for m in obs["action_mask"]])
@@ -65,7 +65,7 @@ def test_frozen_party_vector_env_with_flat_observation_reads_the_mask_from_infos
     par = frozen_neutrals("1m", flat_observation=True)
     vec = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(par), 2, num_cpus=0, base_class="gymnasium")
     obs, infos = vec.reset(seed=0)
-    assert isinstance(vec.observation_space, spaces.Box) and obs.shape == (4, par.env.engine.obs_dim)
+    assert isinstance(vec.observation_space, spaces.Box) and obs.shape == (4, par.env.engine.neutral_obs_dim)
     rng = np.random.default_rng(1)
     for _ in range(envs.scenario_spec("1m").time_limit + 5):
         obs, rewards, terms, truncs, infos = vec.step(np.array([legal(rng, info["action_mask"]) for info in infos]))
@@ -79,7 +79,8 @@ def test_padded_multi_party_env_runs_until_every_agent_is_done(scenario):
     env = ss.black_death_v3(ss.pad_action_space_v0(ss.pad_observations_v0(base)))
     n_max = max(base.action_space(a).n for a in base.possible_agents)
     assert all(env.action_space(a) == spaces.Discrete(n_max) for a in env.possible_agents)
-    assert all(env.observation_space(a) == base.observation_space(a) for a in env.possible_agents)
+    widest = base.observation_space(base.possible_agents[-1])  # a neutral agent's: it sees the victims' actions too
+    assert all(env.observation_space(a) == widest for a in env.possible_agents)
     obs, infos = env.reset(seed=0)
     rng, steps, blacked = np.random.default_rng(0), 0, set()
     limit = envs.scenario_spec(scenario).time_limit
@@ -93,7 +94,8 @@ def test_padded_multi_party_env_runs_until_every_agent_is_done(scenario):
         steps += 1
         assert set(obs) == set(rewards) == set(infos) == set(env.possible_agents)
         for a in env.possible_agents:
-            assert obs[a].shape == (base.engine.obs_dim,) and obs[a].dtype == np.float32
+            # padded to the widest observation: the neutral units', which add what they see of the victims' actions
+            assert obs[a].shape == (base.engine.neutral_obs_dim,) and obs[a].dtype == np.float32
             if a in live:
                 assert infos[a]["invalid_actions"] == 0  # every action came from the (padded) mask
             else:  # out of the episode (a dead victim): black death

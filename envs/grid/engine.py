@@ -599,7 +599,8 @@ class GridCombatBatch:
         visible = neutral_obs[..., n_own : n_own + nv * F : F]  # [B, Nn, Nv]
         last = self.last_victim_action
         onehot = (last[..., None] == np.arange(len(VICTIM_ACTION_FEATURES))).astype(np.float32)  # -1: all zeros
-        return (visible[..., None] * onehot[:, None]).reshape(neutral_obs.shape[0], neutral_obs.shape[1], -1)
+        B, Nn = neutral_obs.shape[:2]
+        return (visible[..., None] * onehot[:, None]).reshape(B, Nn, nv * len(VICTIM_ACTION_FEATURES))
 
     def _masks(self) -> tuple[np.ndarray, np.ndarray]:
         """``(victim_mask [B, Nv, 6 + Ne], neutral_mask [B, Nn, 6])``: one compiled pass (``envs.grid.kernels.masks``),
