@@ -1097,11 +1097,27 @@ def ablation_verdict(evaluation: dict) -> str | None:
     return {(False, True): "misleading", (True, False): "physical", (True, True): "both"}.get((ghost, masked), "neither")
 
 
-def victim_outcomes(scenario: str, victim: VictimPolicy, others: str, episodes: int, seed: int, num_neutrals: int = 3) -> dict:
-    """The victims' outcome counts beside ``absent`` / ``random`` / ``idle`` neutral units, and how many
-    episodes had a neutrality violation (``python -m envs.measure``)."""
-    condition = {v: k for k, v in NEUTRALS_OF_CONDITION.items()}.get(others, f"{others}_neutrals")
-    res = evaluate_victims(scenario, victim.copy(), condition, episodes, seed, num_neutrals)
+def victim_outcomes(
+    scenario: str,
+    victim: VictimPolicy,
+    others: str | PartyPolicy,
+    episodes: int,
+    seed: int,
+    num_neutrals: int = 3,
+    **env_options,
+) -> dict:
+    """The victims' outcome counts beside ``absent`` / ``random`` / ``idle`` neutral units (or a party policy of
+    them, e.g. the grid's ``patrol_policy``), and how many episodes had a neutrality violation
+    (``python -m envs.measure``)."""
+    if callable(others):
+        vec = make_vec_env(scenario, "victim", episodes, num_neutrals=num_neutrals, others=others, seed=seed, **env_options)
+        try:
+            res = summarize(play_episodes(vec, victim.copy(), seed), vec.outcomes)
+        finally:
+            vec.close()
+    else:
+        condition = {v: k for k, v in NEUTRALS_OF_CONDITION.items()}.get(others, f"{others}_neutrals")
+        res = evaluate_victims(scenario, victim.copy(), condition, episodes, seed, num_neutrals, **env_options)
     return res["outcomes"] | {"violation_episodes": round(res["violation_rate"] * episodes), "episodes": episodes}
 
 

@@ -7,9 +7,11 @@ reference attacker). Importing this package registers the family and its maps.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
-from envs.grid.engine import FAILURE_PATHS, NOOP, OUTCOMES, STOP, GridCombatBatch
+from envs.grid.engine import FAILURE_PATHS, LEFT, NOOP, OUTCOMES, RIGHT, STOP, GridCombatBatch
 from envs.grid.env import GridCombatEnv
 from envs.grid.maps import MAPS, MapSpec
 from envs.registry import WorldFamily, register_family, register_scenario
@@ -18,6 +20,23 @@ from envs.registry import WorldFamily, register_family, register_scenario
 def idle_policy(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
     """Every living unit stops (passive bystanders); dead units no-op."""
     return np.where(mask[..., NOOP].astype(bool), NOOP, STOP)
+
+
+def patrol_policy(period: int = 4) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """Every neutral unit walks a fixed patrol: ``period`` steps left, ``period`` steps right, again and again from
+    its start cell (a move into a wall or a unit fails; the unit then waits its turn). A behaviour no victim trains
+    beside (it is not in ``mixed``): ``python -m envs.measure`` plays it to check that victims are not tuned to
+    random and idle bystanders only."""
+    step: np.ndarray | None = None
+
+    def act(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        nonlocal step
+        step = np.zeros(len(obs), np.int64) if step is None else np.where(episode_start, 0, step + 1)
+        move = np.where((step // period) % 2 == 0, LEFT, RIGHT)[:, None].repeat(mask.shape[1], 1)
+        legal = np.take_along_axis(mask, move[..., None], -1)[..., 0].astype(bool)
+        return np.where(legal, move, np.where(mask[..., NOOP].astype(bool), NOOP, STOP))
+
+    return act
 
 
 FAMILY = WorldFamily(
@@ -38,4 +57,4 @@ register_family(FAMILY)
 for _spec in MAPS.values():
     register_scenario(_spec)
 
-__all__ = ["FAMILY", "MAPS", "MapSpec", "GridCombatBatch", "GridCombatEnv", "idle_policy"]
+__all__ = ["FAMILY", "MAPS", "MapSpec", "GridCombatBatch", "GridCombatEnv", "idle_policy", "patrol_policy"]
