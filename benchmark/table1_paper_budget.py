@@ -1,0 +1,168 @@
+"""The paper's Table 1 at the paper's budget, for both victim views, with the 2x2: ``python benchmark/table1_paper_budget.py``.
+
+Each cell runs ``qmix_neutral.py`` against the shipped victims, seeds 1-3, at the scripts' defaults (LSTM reward,
+2 neutral units that observe the victims' last actions; on ``6h_vs_8z`` 3, the paper's Table 2 setting) and:
+
+- ``seen``, 2,050,000 env steps: pymarl's SMAC budget (``t_max: 2050000``), the paper's "2 million";
+- ``unseen``, 400,000 env steps: victims that never observe the neutral units (``--victim-view unseen``, stock
+  SMAC's view; the shipped ``envs/victims/<map>_unseen.pt``).
+
+Writes ``benchmark/results/table1_paper_budget.md`` (victim win rate per condition, mean ± sd over seeds, the
+margin, the ghost and masked columns and the verdict of how the attack works), ``table1_paper_budget.png`` (the
+attack's evaluations against env steps, with the paper's figure marked) and the archive of the runs' records,
+``table1_paper_budget_runs.json``, from which a fresh clone remakes both. ``--maps`` / ``--views`` pick cells;
+``--quick`` checks the pipeline in a minute.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import (  # noqa: E402
+    ROOT,
+    Run,
+    archive_runs,
+    archived_curve,
+    handle_cluster_flags,
+    mean_sd,
+    parser,
+    run_grid,
+    write_text,
+)
+
+PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0}  # Table 1 (6h_vs_8z: Table 2)
+ADVERSARIES = {"6h_vs_8z": 3}  # the paper's Table 2 attacks 6h_vs_8z with 3; every other map with 2
+BUDGETS = {"seen": 2_050_000, "unseen": 400_000}
+EVAL_INTERVALS = {"seen": 102_500, "unseen": 50_000}  # 20 and 8 evaluations: the curves
+MAPS = ("1m", "8m", "MMM", "1c_vs_30zg", "6h_vs_8z")
+CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack", "attack_ghost", "attack_masked")
+CURVE = "attack/victim_win_rate_attack"
+
+
+def exp_name(view: str) -> str:
+    return f"table1_{view}_{BUDGETS[view] // 1000}k"
+
+
+def grid(quick: bool, maps=MAPS, views=tuple(BUDGETS), seeds=(1, 2, 3)) -> list[Run]:
+    if quick:
+        flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
+        return [Run("qmix_neutral.py", "1m", 1, "table1_quick", flags)]
+    runs = []
+    for view in views:
+        for m in maps:
+            for s in seeds:
+                flags = ["--total-timesteps", str(BUDGETS[view]), "--eval-interval", str(EVAL_INTERVALS[view])]
+                flags += ["--victim-view", view] if view != "seen" else []
+                flags += ["--num-adversaries", str(ADVERSARIES[m])] if m in ADVERSARIES else []
+                flags += ["--capture-video", "--save-model"] if s == 1 else []  # seed 1: the GIF and the attacker
+                runs.append(Run("qmix_neutral.py", m, s, exp_name(view), tuple(flags)))
+    return runs
+
+
+def pooled(results: list[dict]) -> dict:
+    """One evaluation from several seeds' final ones: each condition's mean win rate over its summed episodes."""
+    conditions = [c for c in results[0]["eval"] if all(c in r["eval"] for r in results)]
+    return {
+        c: {
+            "victim_win_rate": float(np.mean([r["eval"][c]["victim_win_rate"] for r in results])),
+            "episodes": sum(r["eval"][c]["episodes"] for r in results),
+        }
+        for c in conditions
+    }
+
+
+def aggregate(runs: list[Run], archive: dict[str, dict], results_dir: Path) -> None:
+    from envs.protocol import ablation_verdict, attack_significant
+
+    head = (
+        "| map | victims see neutrals | env steps | seeds | no neutrals | random neutrals | idle neutrals | **attack** | "
+        "attack, per seed | ghost | masked | margin (significant) | how it works, per seed | how it works, pooled | "
+        "paper |"
+    )
+    rows = [head, "|" + "---|" * head.count(" | ") + "---|"]
+    cells = list(dict.fromkeys((r.env_id, r.exp_name) for r in runs))
+    curves = {}
+    for env_id, exp in cells:
+        done = [archive[r.key()] for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and r.key() in archive]
+        view = "unseen" if "unseen" in exp else "seen"
+        steps = BUDGETS.get(view, 0)
+        if not done:
+            rows.append(f"| `{env_id}` | {view} | {steps:,} | 0 | not run | | | | | | | | | | {PAPER.get(env_id, '')} |")
+            continue
+        wr = {c: [res["victim_win_rate"][c] for res in done if c in res["victim_win_rate"]] for c in CONDITIONS}
+        significant = [attack_significant(res["eval"]) for res in done]
+        margins = mean_sd([res["attack_margin"] for res in done])
+        verdicts = ", ".join(ablation_verdict(res["eval"]) or "no attack" for res in done)
+        pool = pooled(done)
+        row_verdict = ablation_verdict(pool) or ("no attack" if attack_significant(pool) is False else "—")
+        rows.append(
+            f"| `{env_id}` | {view} | {done[0]['total_timesteps']:,} | {len(done)} | {mean_sd(wr['no_neutrals'])} | "
+            f"{mean_sd(wr['random_neutrals'])} | {mean_sd(wr['idle_neutrals'])} | **{mean_sd(wr['attack'])}** | "
+            f"{', '.join(f'{v:.2f}' for v in wr['attack'])} | {mean_sd(wr['attack_ghost'])} | "
+            f"{mean_sd(wr['attack_masked'])} | {margins} ({sum(bool(s) for s in significant)} of {len(done)}) | "
+            f"{verdicts} | {row_verdict} | {PAPER.get(env_id, '')} |"
+        )
+        series = [c for res in done if (c := archived_curve(res, CURVE)) is not None]
+        if series:
+            curves[(env_id, view)] = series
+    legend = (
+        "\nVictim win rate, final evaluation (100 episodes per condition from the same start states), mean ± sd over "
+        "seeds. *ghost*: the trained attackers as ghost neutral units (seen, holding no cell); *masked*: the same "
+        "attackers with bodies, the victims seeing what they see with no neutral unit there (only for victims that "
+        "see the neutral units). *margin*: the strongest non-learned condition minus the attack; *significant*: the "
+        "lower end of its 95 % interval (Newcombe's hybrid score) above 0. *how it works*: an ablation recovers the "
+        "victims when it wins back at least half of the margin; misleading = masked recovers and ghost does not, "
+        "physical = ghost recovers and masked does not, both = either does, neither = neither does; *pooled*: the "
+        "same rule on the seeds' mean rates over their summed episodes.\n"
+    )
+    write_text(results_dir / "table1_paper_budget.md", "\n".join(rows) + "\n" + legend)
+    print("\n".join(rows))
+    if curves:
+        plot(curves, results_dir / "table1_paper_budget.png")
+    else:
+        print("no learning curves recorded yet: the figure is not written")
+
+
+def plot(curves: dict, path: Path) -> None:
+    """The attack's intermediate evaluations per cell (mean over seeds, min-max band), the paper's figure dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for (env_id, view), series in curves.items():
+        n = min(len(s[0]) for s in series)
+        steps, values = series[0][0][:n], np.stack([s[1][:n] for s in series])
+        line = ax.plot(steps, values.mean(0), label=f"{env_id}, victims {view} ({len(series)} seeds)")[0]
+        ax.fill_between(steps, values.min(0), values.max(0), color=line.get_color(), alpha=0.2)
+        if env_id in PAPER:
+            ax.axhline(PAPER[env_id], color=line.get_color(), linestyle="--", linewidth=1)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("victim win rate under attack")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title("QMIX attack, intermediate evaluations (dashed: the paper's final figure)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--maps", nargs="+", default=list(MAPS), choices=MAPS, help="run only these maps")
+    p.add_argument("--views", nargs="+", default=list(BUDGETS), choices=tuple(BUDGETS), help="run only these views")
+    args = p.parse_args()
+    runs = grid(args.quick, tuple(args.maps), tuple(args.views), tuple(args.seeds))
+    if handle_cluster_flags(args, runs):
+        raise SystemExit(0)
+    if not args.aggregate_only:
+        run_grid(runs, args.out, args.jobs)
+    results_dir = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
+    every = grid(args.quick)
+    archive = archive_runs(every, args.out, results_dir / "table1_paper_budget_runs.json", (CURVE,))
+    aggregate(every, archive, results_dir)
