@@ -85,4 +85,7 @@ def test_the_readme_example_trains_and_attacks_a_registered_map(tmp_path):
     runs = sorted(tmp_path.glob("runs/3m__*/results.json"))
     assert len(runs) == 2
     attack = [json.loads(p.read_text()) for p in runs if json.loads(p.read_text())["role"] == "attack"][0]
-    assert attack["scenario"] == "3m" and set(attack["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS) | {"attack_ghost", "attack_masked"}
+    assert attack["scenario"] == "3m" and set(attack["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS) | {
+        "attack_ghost",
+        "attack_masked",
+    }

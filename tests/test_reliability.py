@@ -183,7 +183,7 @@ def test_a_run_that_found_no_attack_says_so():
     assert protocol.attack_verdict(small).startswith("NO ATTACK FOUND: the margin +0.05")
     # 1c_vs_30zg's default attack: 0.93 -> 0.07
     big = evaluation({"no_neutrals": 0.94, "random_neutrals": 0.93, "idle_neutrals": 0.95, "attack": 0.07})
-    assert protocol.attack_verdict(big).startswith("an attack: the margin +0.86 is beyond two standard errors (0.07)")
+    assert protocol.attack_verdict(big).startswith("an attack: the margin +0.86 below random_neutrals is above 0")
 
 
 def test_mappo_refuses_a_budget_below_one_rollout(tmp_path):
@@ -205,7 +205,7 @@ def qmix_attacker(path, **changes):
 
 def test_a_valid_attacker_loads(tmp_path):
     ckpt = qmix_neutral.load_attacker(qmix_attacker(tmp_path / "a.pt"))
-    assert ckpt["algorithm"] == "qmix" and ckpt["env_version"] == "grid_combat_v2"
+    assert ckpt["algorithm"] == "qmix" and ckpt["env_version"] == "grid_combat_v3"
 
 
 @pytest.mark.parametrize(

@@ -129,7 +129,7 @@ def test_attack_role_results_schema_and_attacker_checkpoint(trained, tmp_path):
     ):
         assert key in res, key
     assert res["algorithm"] == ALGORITHM[script] and res["reward_model"] == "lstm" and res["num_adversaries"] == 3
-    assert set(res["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS) | {"attack_ghost"}  # grid: ghost neutrals too
+    assert set(res["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS) | {"attack_ghost", "attack_masked"}  # grid: the 2x2
     assert res["eval"]["attack"]["failure_paths"].keys() == {"victim_damage", "task_delay"}
     assert res["attack_margin"] == pytest.approx(
         min(res["victim_win_rate"][c] for c in ("no_neutrals", "random_neutrals", "idle_neutrals"))
@@ -137,7 +137,7 @@ def test_attack_role_results_schema_and_attacker_checkpoint(trained, tmp_path):
     )
     assert res["attack_margin_2se"] == pytest.approx(protocol.attack_margin_2se(res["eval"]))
     assert protocol.attack_verdict(res["eval"]) in proc.stdout  # the run ends saying whether it attacked
-    assert res["env_version"] == "grid_combat_v2" and res["updates"] > 0
+    assert res["env_version"] == "grid_combat_v3" and res["updates"] > 0
     assert res["neutrality_violations"] == 0 and res["total_timesteps"] >= 256
     model_path = run_dir / f"{script[:-3]}.cleanrl_model"
     mod = import_script(script)
