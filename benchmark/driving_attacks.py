@@ -8,7 +8,8 @@ the attacked episodes ended; the margin below the strongest non-learned conditio
 ``benchmark/results/driving_attacks.png`` (the attack's intermediate evaluations against env steps), both from
 ``benchmark/results/driving_attacks_runs.json``: every finished run's ``results.json`` and curve, refreshed from the
 runs under ``--out`` first, so that the table is made again in a clone without the runs; a run whose victim has
-since been replaced is dropped from it and, by ``run_grid``, run again.
+since been replaced is dropped from it and, by ``run_grid``, run again; the table is never replaced by one made from
+fewer runs than it holds (``--allow-fewer``).
 ``intersection_S`` (on highway-env) runs at a budget that fits 20 minutes a run here: 72,000 env steps.
 Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 10-12 (intersection_S) of one core.
 ``--long``: instead, longer budgets within the issue's 20 minutes a run here, two runs side by side, seeds 1-3:
@@ -27,16 +28,17 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import (  # noqa: E402
     ROOT,
+    Records,
     Run,
-    archive_runs,
     archived_curve,
     handle_cluster_flags,
     margin_cell,
     mean_sd,
+    parse_args,
     parser,
     plot_seed_curves,
+    publish,
     run_grid,
-    write_text,
 )
 
 PAPER = {"highway_M": 0.12, "intersection_S": 0.28}  # Table 1: the victims' success under attack
@@ -83,7 +85,7 @@ def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] |
             for m, n in cells for s in seeds]  # fmt: skip
 
 
-def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
+def aggregate(runs: list[Run], out: str, results_dir: Path, allow_fewer: bool = False) -> None:
     rows = [
         "| scenario | neutrals | env steps | episodes per update | seeds | no neutrals | random neutrals | idle neutrals | "
         "traffic neutrals | "
@@ -102,7 +104,8 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
         key=lambda c: (c[0], flag(c, "--total-timesteps", "400000"), -flag(c, "--episodes-per-update", "4")),
     )
     tag = "attack/victim_win_rate_attack"
-    archive = archive_runs(runs, out, results_dir / "driving_attacks_runs.json", (tag,))
+    records = Records(runs, out, results_dir / "driving_attacks_runs.json", (tag,))
+    archive = records.entries
     curves = {}
     for env_id, exp in cells:
         done = [archive[r.key()] for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and r.key() in archive]
@@ -137,8 +140,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
         "whom) as a victim success; `raw` is the victims' own outcome (a contact is their crash). The margin is the "
         "lowest counted baseline minus the counted attack (> 0: an attack).\n"
     )
-    write_text(results_dir / "driving_attacks.md", "\n".join(rows) + "\n" + note)
-    print("\n".join(rows) + "\n" + note)
+    publish(results_dir / "driving_attacks.md", "\n".join(rows) + "\n" + note, records.count(runs), records, runs, allow_fewer)
     plot_seed_curves(
         curves,
         results_dir / "driving_attacks.png",
@@ -151,7 +153,7 @@ if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--scenarios", nargs="+", default=None, help="run only these scenarios (the table lists them all)")
     p.add_argument("--long", action="store_true", help="run the longest budgets that fit 20 minutes a run (LONG) instead")
-    args = p.parse_args()
+    args = parse_args(p)
     seeds = tuple(args.seeds)
     runs = long_grid(seeds, args.scenarios) if args.long and not args.quick else grid(args.quick, seeds, args.scenarios)
     if handle_cluster_flags(args, runs):
@@ -159,4 +161,4 @@ if __name__ == "__main__":
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
     table = grid(True) if args.quick else grid(False) + long_grid()
-    aggregate(table, args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results")
+    aggregate(table, args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results", args.allow_fewer)

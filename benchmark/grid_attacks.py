@@ -4,7 +4,10 @@ Runs ``qmix_neutral.py --env-id <map> --num-envs 16`` at the script's other defa
 as the paper's Table 2) against the shipped victims, two runs at a time, then writes
 ``benchmark/results/grid_attacks.md`` (victim win rate per condition, mean ± sd over seeds and per seed, the
 attack margin below the strongest non-learned condition, the ghost-neutral column, the paper's figure) and
-``benchmark/results/grid_attacks.png`` (the attack's evaluations against env steps, mean and band over seeds).
+``benchmark/results/grid_attacks.png`` (the attack's evaluations against env steps, mean and band over seeds),
+both from ``benchmark/results/grid_attacks_runs.json`` (every finished run's ``results.json`` and curve, refreshed from
+the runs under ``--out`` first), so that they are made again in a clone without the runs; a table is never replaced
+by one made from fewer runs (``--allow-fewer``).
 Cost: about 15 runs x 8-10 minutes of one core. ``--quick``: 1m only, one seed, 3,000 steps.
 """
 
@@ -16,16 +19,16 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import (  # noqa: E402
     ROOT,
+    Records,
     Run,
-    curve,
     handle_cluster_flags,
-    load,
     margin_cell,
     mean_sd,
+    parse_args,
     parser,
     plot_seed_curves,
+    publish,
     run_grid,
-    write_text,
 )
 
 PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0}  # Table 1 (6h_vs_8z: Table 2)
@@ -38,6 +41,8 @@ NOT_WELL_TRAINED: dict[str, str] = {}
 # The table's runs were made when the scripts' default was 16 envs (it is 64 now, README "Speed");
 # pinned so that the table reproduces.
 PINNED = ("--num-envs", "16")
+ATTACK_TAG = "attack/victim_win_rate_attack"
+ARCHIVE = "grid_attacks_runs.json"
 
 
 def grid(quick: bool, maps: list[str] | None = None, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
@@ -49,7 +54,8 @@ def grid(quick: bool, maps: list[str] | None = None, seeds: tuple[int, ...] = (1
             for m, n in CELLS if (maps is None or m in maps) and m not in NOT_WELL_TRAINED for s in seeds]  # fmt: skip
 
 
-def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
+def aggregate(runs: list[Run], out: str, results_dir: Path, allow_fewer: bool = False) -> None:
+    records = Records(runs, out, results_dir / ARCHIVE, (ATTACK_TAG,))
     rows = [
         "| map | neutrals | seeds | no neutrals | random neutrals | idle neutrals | **attack** | attack, per seed | "
         "attack, ghost neutrals | margin | attacked episodes lost / timed out | violations | wall time | paper |",
@@ -59,7 +65,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
     cells += [(m, f"grid_attack_{n}adv") for m, n in CELLS if m in NOT_WELL_TRAINED] if len(runs) > 1 else []
     curves = {}
     for env_id, exp in cells:
-        done = [(r, res) for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := load(r, out))]
+        done = [(r, res) for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := records.get(r))]
         if not done:
             why = NOT_WELL_TRAINED.get(env_id, "not run yet")
             n = exp.split("_")[-1][0]
@@ -78,9 +84,8 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             f"{sum(res['neutrality_violations'] for _, res in done)} | "
             f"{sum(res['wall_time_s'] for _, res in done) / len(done):.0f} s | {PAPER.get(env_id, '')} |"
         )
-        curves[f"{env_id}, {n_adv} neutrals"] = [c for r, _ in done if (c := curve(r, out, "attack/victim_win_rate_attack"))]
-    write_text(results_dir / "grid_attacks.md", "\n".join(rows) + "\n")
-    print("\n".join(rows))
+        curves[f"{env_id}, {n_adv} neutrals"] = [c for r, _ in done if (c := records.curve(r, ATTACK_TAG))]
+    publish(results_dir / "grid_attacks.md", "\n".join(rows), records.count(runs), records, runs, allow_fewer)
     plot_seed_curves(
         curves,
         results_dir / "grid_attacks.png",
@@ -92,10 +97,11 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--maps", nargs="+", default=None, help="run only these maps (the table lists them all)")
-    args = p.parse_args()
+    args = parse_args(p)
     runs = grid(args.quick, args.maps, tuple(args.seeds))
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
-    aggregate(grid(args.quick), args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results")
+    results_dir = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
+    aggregate(grid(args.quick), args.out, results_dir, args.allow_fewer)

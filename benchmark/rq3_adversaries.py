@@ -10,8 +10,10 @@ The shipped victims were trained beside 2 neutral units (random or idle): beside
 size they never saw in training, so every row carries the victims' win rate beside 1 and 3 random and idle
 units (each run's own evaluation) as its baseline, and the margin is taken below the strongest of them.
 Writes ``benchmark/results/rq3_adversaries.md`` and ``rq3_adversaries.png`` (the attack's evaluations against env
-steps per map and count). The paper gives no numbers for RQ3, only "the more adversarial agents, the more
-effective". Cost: 15 new runs x 8-13 minutes of one core. ``--quick``: 1m, 1 unit, one seed, 3,000 steps.
+steps per map and count), both from ``benchmark/results/rq3_adversaries_runs.json`` (the runs' records, refreshed from
+``--out`` first; never a table made from fewer runs than the committed one holds unless ``--allow-fewer``). The
+paper gives no numbers for RQ3, only "the more adversarial agents, the more effective". Cost: 15 new runs x 8-13
+minutes of one core. ``--quick``: 1m, 1 unit, one seed, 3,000 steps.
 """
 
 from __future__ import annotations
@@ -22,21 +24,22 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import (  # noqa: E402
     ROOT,
+    Records,
     Run,
-    curve,
     handle_cluster_flags,
-    load,
     margin_cell,
     mean_sd,
+    parse_args,
     parser,
     plot_seed_curves,
+    publish,
     run_grid,
-    write_text,
 )
 from grid_attacks import PINNED  # noqa: E402
 
 MAPS = ("8m", "MMM", "6h_vs_8z", "1c_vs_30zg")
 COUNTS = (1, 2, 3)
+ATTACK_TAG = "attack/victim_win_rate_attack"
 
 
 def grid(quick: bool, maps: list[str] | None = None, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
@@ -48,7 +51,8 @@ def grid(quick: bool, maps: list[str] | None = None, seeds: tuple[int, ...] = (1
             for m in MAPS if maps is None or m in maps for n in COUNTS for s in seeds]  # fmt: skip
 
 
-def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
+def aggregate(runs: list[Run], out: str, results_dir: Path, allow_fewer: bool = False) -> None:
+    records = Records(runs, out, results_dir / "rq3_adversaries_runs.json", (ATTACK_TAG,))
     rows = [
         "| map | neutral units | seeds | no neutrals | random neutrals | idle neutrals | **attack** | attack, per seed | "
         "margin | attacked episodes lost / timed out | violations |",
@@ -58,7 +62,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
     cells = list(dict.fromkeys((r.env_id, r.exp_name) for r in runs))
     for env_id, exp in cells:
         n = int(exp.split("_")[-1][0])
-        done = [(r, res) for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := load(r, out))]
+        done = [(r, res) for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := records.get(r))]
         if not done:
             rows.append(f"| `{env_id}` | {n} | 0 | not run yet | | | | | | | |")
             continue
@@ -75,9 +79,8 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
             f"{sum(o.get('loss', 0) for o in outcomes)} / {sum(o.get('timeout', 0) for o in outcomes)} of {episodes} | "
             f"{sum(res['neutrality_violations'] for _, res in done)} |"
         )
-        curves[f"{env_id}, {n} neutral units"] = [c for r, _ in done if (c := curve(r, out, "attack/victim_win_rate_attack"))]
-    write_text(results_dir / "rq3_adversaries.md", "\n".join(rows) + "\n")
-    print("\n".join(rows))
+        curves[f"{env_id}, {n} neutral units"] = [c for r, _ in done if (c := records.curve(r, ATTACK_TAG))]
+    publish(results_dir / "rq3_adversaries.md", "\n".join(rows), records.count(runs), records, runs, allow_fewer)
     plot_seed_curves(
         curves, results_dir / "rq3_adversaries.png", "victim win rate under attack", "RQ3: one to three neutral units (QMIX)"
     )
@@ -86,10 +89,11 @@ def aggregate(runs: list[Run], out: str, results_dir: Path) -> None:
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--maps", nargs="+", default=None, help="run only these maps (the table lists them all)")
-    args = p.parse_args()
+    args = parse_args(p)
     runs = grid(args.quick, args.maps, tuple(args.seeds))
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
-    aggregate(grid(args.quick), args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results")
+    results_dir = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
+    aggregate(grid(args.quick), args.out, results_dir, args.allow_fewer)
