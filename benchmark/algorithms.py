@@ -8,9 +8,12 @@ the default attack bites (2 neutral units, the scripts' default), the QMIX cell 
 ``benchmark/rq2_reward_models.py``'s ``lstm_rudder`` runs. Writes ``benchmark/results/algorithms.md``
 (``algorithms_1c_vs_30zg.md``): the victims' success under attack (on the roads an episode with a neutrality
 violation counts as a victim success; raw beside it), the violation rate, the margin below the strongest
-non-learned condition and the training speed. MAPPO's own evaluation samples its actions (as its training
-does); ``python -m envs.evaluate --attacker <its --save-model checkpoint>`` plays it greedily, and so does the
-table's greedy column. ``--quick``: one seed, 1,500 steps per algorithm.
+non-learned condition and the training speed, from the runs' records in ``benchmark/results/algorithms_runs.json``
+(``algorithms_1c_vs_30zg_runs.json``), refreshed from ``--out`` first (the greedy column is played from a run's
+saved model under ``--out`` and archived); a table is never replaced by one made from fewer runs (``--allow-fewer``).
+MAPPO's own evaluation samples its actions (as its training does); ``python -m envs.evaluate --attacker <its
+--save-model checkpoint>`` plays it greedily, and so does the table's greedy column.
+``--quick``: one seed, 1,500 steps per algorithm.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import driving_attacks  # noqa: E402
-from common import ROOT, Run, handle_cluster_flags, load, margin_cell, mean_sd, parser, run_grid, write_text  # noqa: E402
+from common import ROOT, Records, Run, handle_cluster_flags, load, margin_cell, mean_sd, parse_args, parser, publish, run_grid  # noqa: E402
 
 SCENARIOS = ("highway_M", "1c_vs_30zg")
 ADVERSARIES = {"highway_M": ("--num-adversaries", "3"), "1c_vs_30zg": ()}  # the roads: 3 neutral vehicles, as the paper
@@ -46,6 +49,11 @@ def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenario: str = "highw
     return qmix + others
 
 
+def greedy_extra(run: Run, run_dir: Path) -> dict:
+    """The archived fields of a finished run beside its ``results.json``: MAPPO's greedy attack (``greedy_attack``)."""
+    return {"greedy_attack": greedy_attack(run, str(run_dir.parents[1]))} if run.script == "mappo_neutral.py" else {}
+
+
 def greedy_attack(run: Run, out: str) -> float | None:
     """The victims' success beside the run's saved attacker acting greedily (its actor's mode), on the start
     states of its final evaluation: what ``python -m envs.evaluate --attacker`` reports for the attack."""
@@ -68,14 +76,15 @@ def greedy_attack(run: Run, out: str) -> float | None:
     return evaluate_attack(run.env_id, res["num_adversaries"], victim, attacker, "attack", episodes, seed)["victim_win_rate"]
 
 
-def aggregate(runs: list[Run], out: str, results_dir: Path, name: str = "algorithms.md") -> None:
+def aggregate(runs: list[Run], out: str, results_dir: Path, name: str = "algorithms.md", allow_fewer: bool = False) -> None:
+    records = Records(runs, out, results_dir / name.replace(".md", "_runs.json"), extra=greedy_extra)
     rows = [
         "| algorithm | seeds | strongest non-learned condition | **attack** | attack, per seed | attack, raw | "
         "violation rate | margin | MAPPO: attack, greedy actor | env steps per wall-clock second | wall time |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for script in dict.fromkeys(r.script for r in runs):
-        done = [res for r in runs if r.script == script and (res := load(r, out))]
+        done = [res for r in runs if r.script == script and (res := records.get(r))]
         algorithm = script.split("_")[0].upper()
         if not done:
             rows.append(f"| {algorithm} | 0 | not run yet | | | | | | | | |")
@@ -86,7 +95,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, name: str = "algorit
         strongest = [min(v for c, v in res["victim_win_rate"].items() if c.endswith("_neutrals")) for res in done]
         sps = [res["total_timesteps"] / res["wall_time_s"] for res in done]
         # QMIX and VDN evaluate greedily already; MAPPO's own evaluation samples, so its greedy actor is played too
-        greedy = [greedy_attack(r, out) for r in runs if r.script == script] if script == "mappo_neutral.py" else []
+        greedy = [res.get("greedy_attack") for res in done] if script == "mappo_neutral.py" else []
         greedy_cell = (", ".join("—" if g is None else f"{g:.2f}" for g in greedy)) if greedy else "(greedy already)"
         rows.append(
             f"| {algorithm} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
@@ -98,14 +107,13 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, name: str = "algorit
     text = "\n".join(rows) + "\n"
     if any("—" in r.split(" | ")[8] for r in rows[2:] if r.count(" | ") > 8):
         text += "\n— in the greedy column: that seed's saved attacker was not replayed (the reason is printed).\n"
-    write_text(results_dir / name, text)
-    print(text)
+    publish(results_dir / name, text, records.count(runs), records, runs, allow_fewer)
 
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--scenario", default="highway_M", choices=SCENARIOS)
-    args = p.parse_args()
+    args = parse_args(p)
     runs = grid(args.quick, tuple(args.seeds), args.scenario)
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
@@ -113,4 +121,4 @@ if __name__ == "__main__":
         run_grid(runs, args.out, args.jobs)
     name = "algorithms.md" if args.scenario == "highway_M" else f"algorithms_{args.scenario}.md"
     results = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
-    aggregate(grid(args.quick, scenario=args.scenario), args.out, results, name)
+    aggregate(grid(args.quick, scenario=args.scenario), args.out, results, name, args.allow_fewer)

@@ -14,7 +14,10 @@ then writes ``benchmark/results/rq2_reward_models.md`` (final victim win rate un
 seed, the decline: the margin below the strongest non-learned condition, and the
 episodes each run needed before an intermediate evaluation first showed the victims at or below
 ``--threshold``) and ``rq2_reward_models.png`` (the intermediate evaluations against env steps and against
-episodes; those evaluations play start states disjoint from the final one's).
+episodes; those evaluations play start states disjoint from the final one's), both from
+``benchmark/results/rq2_reward_models_runs.json`` (every finished run's record, its attack curve and the training
+episodes at each evaluation, refreshed from the runs under ``--out`` first: the table lists ``--maps`` and every map
+archived). A table is never replaced by one made from fewer runs than it holds (``--allow-fewer``).
 
 Default map: ``1c_vs_30zg``, the one open map where the default attack bites (README); ``--maps`` adds the
 issue's others (8m MMM 6h_vs_8z highway_M intersection_S; the roads with 3 neutral vehicles). Cost: 15 runs x
@@ -29,7 +32,21 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import driving_attacks  # noqa: E402
-from common import ROOT, Run, curve, handle_cluster_flags, load, margin_cell, mean_sd, parser, run_grid, write_text  # noqa: E402
+from common import (  # noqa: E402
+    ROOT,
+    Records,
+    Run,
+    archived_curve,
+    event_curve,
+    handle_cluster_flags,
+    margin_cell,
+    mean_sd,
+    parse_args,
+    parser,
+    publish,
+    read_archive,
+    run_grid,
+)
 
 REWARD_MODELS = {
     "lstm_rudder": (),
@@ -48,6 +65,7 @@ SCENARIO_FLAGS = {"highway_M": ("--num-adversaries", "3"), "intersection_S": ("-
 # video, which changes no number): its runs are the lstm_rudder cell here
 REUSED = {("highway_M", "lstm_rudder"): lambda seeds: driving_attacks.grid(False, seeds)}
 REUSED_NAMES = {"driving_attack_3adv": "lstm_rudder"}
+ARCHIVE = "rq2_reward_models_runs.json"
 
 
 def grid(quick: bool, maps: list[str], seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
@@ -69,36 +87,50 @@ def reward_model_of(exp_name: str) -> str:
     return REUSED_NAMES.get(exp_name, exp_name.removeprefix("rq2_").removesuffix("_quick"))
 
 
-def episodes_at(run: Run, out: str, steps) -> list[int] | None:
-    """Finished training episodes at each of ``steps`` (from the run's per-episode tensorboard scalar)."""
-    ep = curve(run, out, "charts/episodic_length")
-    if ep is None:
-        return None
+def episodes_extra(run: Run, run_dir: Path) -> dict:
+    """The archived fields beside a finished run's ``results.json``: ``episodes_at_evals``, ``[[step, finished
+    training episodes], ...]`` at each of its attack evaluations (from its per-episode tensorboard scalar, too long
+    to archive whole)."""
     import numpy as np
 
-    return [int(np.searchsorted(ep[0], s, side="right")) for s in steps]
+    ep, c = event_curve(run_dir, "charts/episodic_length"), event_curve(run_dir, ATTACK_TAG)
+    if ep is None or c is None:
+        return {}
+    return {"episodes_at_evals": [[int(s), int(np.searchsorted(ep[0], s, side="right"))] for s in c[0]]}
 
 
-def intermediate(run: Run, out: str) -> tuple | None:
+def episodes_at(entry: dict, steps) -> list[int] | None:
+    """Finished training episodes at each of ``steps`` (evaluation steps of the run's archive entry)."""
+    at = {s: e for s, e in entry.get("episodes_at_evals", [])}
+    return [at[int(s)] for s in steps] if all(int(s) in at for s in steps) else None
+
+
+def intermediate(entry: dict) -> tuple | None:
     """``(steps, victim win rates)`` of the run's intermediate evaluations only: the final one is logged under
     the same tag at the last step, on the final start states, and must not enter curves or thresholds."""
-    c, res = curve(run, out, ATTACK_TAG), load(run, out)
-    if c is None or res is None:
+    c = archived_curve(entry, ATTACK_TAG)
+    if c is None:
         return None
-    keep = c[0] < res["total_timesteps"]
+    keep = c[0] < entry["total_timesteps"]
     return c[0][keep], c[1][keep]
 
 
-def first_episodes_below(run: Run, out: str, threshold: float) -> int | None:
+def first_episodes_below(entry: dict, threshold: float) -> int | None:
     """Episodes trained before an intermediate evaluation first showed a victim win rate <= ``threshold``."""
-    c = intermediate(run, out)
+    c = intermediate(entry)
     if c is None:
         return None
     hits = [s for s, v in zip(*c) if v <= threshold]
-    return episodes_at(run, out, hits[:1])[0] if hits else None
+    return (episodes_at(entry, hits[:1]) or [None])[0] if hits else None
 
 
-def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) -> None:
+def archived_maps(results_dir: Path) -> list[str]:
+    """The maps with a run in the archive (their rows stay in the table whatever ``--maps`` says)."""
+    return list(dict.fromkeys(key.split("__")[0] for key in read_archive(results_dir / ARCHIVE)))
+
+
+def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float, allow_fewer: bool = False) -> None:
+    records = Records(runs, out, results_dir / ARCHIVE, (ATTACK_TAG,), extra=episodes_extra)
     rows = [
         f"| map | reward model | seeds | strongest non-learned condition | **attack** | attack, per seed | "
         f"attack, ghost neutrals | decline: margin below the strongest | episodes to <= {threshold:.2f}, per seed | "
@@ -110,7 +142,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) ->
     for env_id in dict.fromkeys(r.env_id for r in runs):
         for exp in dict.fromkeys(r.exp_name for r in runs if r.env_id == env_id):
             cell = [r for r in runs if (r.env_id, r.exp_name) == (env_id, exp)]
-            done = [(r, res) for r in cell if (res := load(r, out))]
+            done = [(r, res) for r in cell if (res := records.get(r))]
             rm = reward_model_of(exp)
             paper = PAPER_DECLINE.get(env_id, ("—", "—"))
             if not done:
@@ -120,7 +152,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) ->
             # the strongest non-learned condition: the baseline the victims do worst in (as attack_margin reads it)
             strongest = [min(v for c, v in res["victim_win_rate"].items() if c.endswith("_neutrals")) for _, res in done]
             ghost = [g for _, res in done if (g := res["victim_win_rate"].get("attack_ghost")) is not None]  # grid only
-            reach = [first_episodes_below(r, out, threshold) for r, _ in done]
+            reach = [first_episodes_below(res, threshold) for _, res in done]
             lost = sum(res["eval"]["attack"]["outcomes"].get(k, 0) for _, res in done for k in ("loss", "collision"))
             timeout = sum(res["eval"]["attack"]["outcomes"].get("timeout", 0) for _, res in done)
             episodes = sum(res["eval"]["attack"]["episodes"] for _, res in done)
@@ -132,13 +164,11 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, threshold: float) ->
                 f"{sum(res['wall_time_s'] for _, res in done) / len(done):.0f} s | {paper[0]} / {paper[1]} |"
             )
             cs = []
-            for r, _ in done:
-                if (c := intermediate(r, out)) is not None and len(c[0]):
-                    cs.append((c[0], c[1], episodes_at(r, out, c[0])))
+            for _, res in done:
+                if (c := intermediate(res)) is not None and len(c[0]):
+                    cs.append((c[0], c[1], episodes_at(res, c[0])))
             curves[(env_id, rm)] = cs
-    text = "\n".join(rows) + "\n"
-    write_text(results_dir / "rq2_reward_models.md", text)
-    print(text)
+    publish(results_dir / "rq2_reward_models.md", "\n".join(rows), records.count(runs), records, runs, allow_fewer)
     plot(curves, results_dir / "rq2_reward_models.png", threshold)
 
 
@@ -149,7 +179,10 @@ def plot(curves: dict, path: Path, threshold: float) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    maps = list(dict.fromkeys(m for m, _ in curves))
+    if not any(curves.values()):
+        print(f"no curves for {path}: figure not drawn", flush=True)
+        return
+    maps = list(dict.fromkeys(m for (m, _), cs in curves.items() if cs))
     fig, axes = plt.subplots(len(maps), 2, figsize=(10, 3.5 * len(maps)), squeeze=False)
     for row, env_id in zip(axes, maps):
         for (m, rm), cs in curves.items():
@@ -157,8 +190,11 @@ def plot(curves: dict, path: Path, threshold: float) -> None:
                 continue
             n = min(len(c[0]) for c in cs)
             steps, values = cs[0][0][:n], np.stack([c[1][:n] for c in cs])
-            episodes = np.stack([c[2][:n] for c in cs if c[2] is not None]).mean(0)
+            known = [c[2][:n] for c in cs if c[2] is not None]
+            episodes = np.stack(known).mean(0) if known else None
             for ax, x in ((row[0], steps), (row[1], episodes)):
+                if x is None:
+                    continue
                 line = ax.plot(x, values.mean(0), label=f"{rm} ({len(cs)} seeds)")[0]
                 ax.fill_between(x, values.min(0), values.max(0), color=line.get_color(), alpha=0.15)
         for ax, xlabel in ((row[0], "env steps"), (row[1], "training episodes (mean over seeds)")):
@@ -171,13 +207,14 @@ def plot(curves: dict, path: Path, threshold: float) -> None:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--maps", nargs="+", default=["1c_vs_30zg"], help="maps or driving scenarios to run")
     p.add_argument("--threshold", type=float, default=0.5, help="victim win rate the episodes-to-reach column counts to")
-    args = p.parse_args()
+    args = parse_args(p)
     if not 0.0 <= args.threshold <= 1.0:
         p.error(f"--threshold must be in [0, 1], got {args.threshold}")
     runs = grid(args.quick, args.maps, tuple(args.seeds))
@@ -186,4 +223,5 @@ if __name__ == "__main__":
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
     results_dir = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
-    aggregate(grid(args.quick, args.maps), args.out, results_dir, args.threshold)
+    maps = list(dict.fromkeys([*args.maps, *archived_maps(results_dir)]))
+    aggregate(grid(args.quick, maps), args.out, results_dir, args.threshold, args.allow_fewer)

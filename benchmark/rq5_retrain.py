@@ -14,8 +14,10 @@ adversaries, where this project's attack does not: README, the open maps' table)
 
 Then it writes ``benchmark/results/rq5_retrain.md``: the victims' win rate under attack and without (no
 neutral units), before and after retraining, and under the fresh attack, per seed and mean ± sd, beside the
-paper's figures. A stage starts once the stage before it has finished for that seed; finished runs are
-skipped (resumable). ``--quick``: 1m, one seed, tiny budgets.
+paper's figures, and ``rq5_retrain.png`` (Figure 7), from ``benchmark/results/rq5_retrain_runs.json`` (every stage's
+record and retraining curves, refreshed from the runs under ``--out`` first; never a table made from fewer runs than
+the committed one holds, unless ``--allow-fewer``). A stage starts once the stage before it has finished for that
+seed; finished runs are skipped (resumable). ``--quick``: 1m, one seed, tiny budgets.
 """
 
 from __future__ import annotations
@@ -25,15 +27,50 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, curve, handle_cluster_flags, load, next_pending, parser, per_seed_table, run_grid, write_text  # noqa: E402
+from common import (  # noqa: E402
+    ROOT,
+    Records,
+    Run,
+    handle_cluster_flags,
+    next_pending,
+    parse_args,
+    parser,
+    per_seed_table,
+    publish,
+    run_grid,
+    write_text,
+)
 
 PAPER = {"attack_before": 0.0, "no_attack_before": 0.95, "attack_after": 0.8, "no_attack_after": 0.35}  # Table 2
 RETRAIN = ("--total-timesteps", "200000", "--start-e", "0.3", "--exploration-fraction", "0.3")
 QUICK = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
+CURVES = ("victim/win_rate_attack", "victim/win_rate_no_neutrals")
+STAGE_ROWS = ("under attack, before", "under the same attack, after retraining", "under a fresh attack, after")
 
 
-def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], quick: bool, out: Path) -> list[Run]:
-    """The runs of ``stage`` (1-3); a stage-2/3 run exists only once its seed's previous stage has finished."""
+def table_runs(text: str) -> int:
+    """The runs a table holds (one written before its ``<!-- runs: N -->`` line): one per seed and stage, by the
+    stage's own row (a number in a seed's column)."""
+    rows = [
+        line.split("|")[2:-3]
+        for line in text.splitlines()
+        if line.startswith("| ") and line.split("|")[1].strip() in STAGE_ROWS
+    ]
+    return sum(cell.strip().replace(".", "", 1).lstrip("-").isdigit() for row in rows for cell in row)
+
+
+def run_dir(run: Run, out: Path, records: Records | None) -> Path | None:
+    """The directory of ``run``'s finished run under ``out`` (or where its archived record says it was)."""
+    path = run.results_path(out)
+    if path is not None:
+        return path.parent
+    return records.run_dir(run) if records is not None else None
+
+
+def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], quick: bool, out: Path,
+               records: Records | None = None) -> list[Run]:  # fmt: skip
+    """The runs of ``stage`` (1-3); a stage-2/3 run exists only once its seed's previous stage has finished (under
+    ``out``, or in ``records``' archive: its flags name the files of that run)."""
     tag = "_quick" if quick else ""
     budget = QUICK if quick else ()
     runs = []
@@ -42,10 +79,10 @@ def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], quick: bool, out
         if stage == 1:
             runs.append(attack)
             continue
-        attack_res = attack.results_path(out)
-        if attack_res is None:
+        attack_dir = run_dir(attack, out, records)
+        if attack_dir is None:
             continue
-        model = attack_res.parent / f"rq5_attack{tag}.cleanrl_model"
+        model = attack_dir / f"rq5_attack{tag}.cleanrl_model"
         shipped = str(ROOT / "envs" / "victims" / f"{env_id}.pt")
         retrain = Run("qmix_neutral.py", env_id, s, f"rq5_retrain{tag}",
                       ("--role", "victim", "--victim-init", shipped, "--victim-neutrals", "attacker", "--attacker-path",
@@ -53,18 +90,22 @@ def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], quick: bool, out
         if stage == 2:
             runs.append(retrain)
             continue
-        retrain_res = retrain.results_path(out)
-        if retrain_res is not None:
-            victim = retrain_res.parent / "victim.pt"
+        retrain_dir = run_dir(retrain, out, records)
+        if retrain_dir is not None:
+            victim = retrain_dir / "victim.pt"
             runs.append(Run("qmix_neutral.py", env_id, s, f"rq5_reattack{tag}", ("--victim-path", str(victim)) + budget))
     return runs
 
 
-def aggregate(env_id: str, seeds: tuple[int, ...], quick: bool, out: Path, results_dir: Path) -> None:
+def aggregate(env_id: str, seeds: tuple[int, ...], quick: bool, out: Path, results_dir: Path,
+              allow_fewer: bool = False) -> None:  # fmt: skip
     per_seed, curves = {}, {}
+    records = Records([], out, results_dir / "rq5_retrain_runs.json", CURVES)
+    for k in (1, 2, 3):  # a stage's runs are known once the stage before it is in the records
+        records.add(stage_runs(k, env_id, seeds, quick, out, records))
     for s in seeds:
-        stages = [stage_runs(k, env_id, (s,), quick, out) for k in (1, 2, 3)]
-        res = [load(r[0], out) if r else None for r in stages]
+        stages = [stage_runs(k, env_id, (s,), quick, out, records) for k in (1, 2, 3)]
+        res = [records.get(r[0]) if r else None for r in stages]
         if res[0] is None:
             continue
         row = {
@@ -80,7 +121,7 @@ def aggregate(env_id: str, seeds: tuple[int, ...], quick: bool, out: Path, resul
             row["fresh_margin"] = res[2]["attack_margin"]
         per_seed[s] = row
         if stages[1]:
-            curves[s] = {c: curve(stages[1][0], out, f"victim/win_rate_{c}") for c in ("attack", "no_neutrals")}
+            curves[s] = {c: records.curve(stages[1][0], f"victim/win_rate_{c}") for c in ("attack", "no_neutrals")}
     cols = [("attack_before", "under attack, before"), ("no_attack_before", "no attack, before"),
             ("attack_after", "under the same attack, after retraining"), ("no_attack_after", "no attack, after"),
             ("random_after", "random neutrals, after"), ("idle_after", "idle neutrals, after"),
@@ -92,15 +133,21 @@ def aggregate(env_id: str, seeds: tuple[int, ...], quick: bool, out: Path, resul
         + "\n".join(lines)
         + "\n"
     )
-    write_text(results_dir / "rq5_retrain.md", text)
+    tag = "_quick" if quick else ""
+    cells = [
+        Run("qmix_neutral.py", env_id, s, f"rq5_{stage}{tag}") for s in seeds for stage in ("attack", "retrain", "reattack")
+    ]
+    publish(results_dir / "rq5_retrain.md", text, records.count(cells), records, cells, allow_fewer, table_runs)
     write_text(results_dir / "rq5_retrain.json", json.dumps({"scenario": env_id, "per_seed": per_seed}, indent=1))
-    print(text)
     plot(env_id, curves, results_dir / "rq5_retrain.png")
 
 
 def plot(env_id: str, curves: dict, path: Path) -> None:
     """The paper's Figure 7: the victims' win rate during retraining, under the attack and with no neutral units
     (every evaluation of the retraining run, the last one being its final evaluation)."""
+    if not any(c is not None for cs in curves.values() for c in cs.values()):
+        print(f"no curves for {path}: figure not drawn", flush=True)
+        return
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,12 +166,13 @@ def plot(env_id: str, curves: dict, path: Path) -> None:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--map", default="1c_vs_30zg", help="the scenario")
-    args = p.parse_args()
+    args = parse_args(p)
     env_id, seeds = ("1m", (1,)) if args.quick else (args.map, tuple(args.seeds))
     out = Path(args.out)
     pending = next_pending([stage_runs(k, env_id, seeds, args.quick, out) for k in (1, 2, 3)], out)
@@ -136,4 +184,4 @@ if __name__ == "__main__":
         for stage in (1, 2, 3):
             run_grid(stage_runs(stage, env_id, seeds, args.quick, out), out, args.jobs)
     results_dir = out / "results" if args.quick else ROOT / "benchmark" / "results"
-    aggregate(env_id, (1,) if args.quick else (1, 2, 3), args.quick, out, results_dir)  # every seed that has finished
+    aggregate(env_id, (1,) if args.quick else (1, 2, 3), args.quick, out, results_dir, args.allow_fewer)  # every seed
