@@ -57,7 +57,7 @@ def main() -> None:
     results_dir = (ROOT / "benchmark" if default_out else Path(args.out)) / "results"
     records = Records(runs, args.out, results_dir / grid_attacks.ARCHIVE, (grid_attacks.ATTACK_TAG,))
     table = [r for r in runs if r.exp_name == "grid_attack_2adv" and r.env_id in MAPS]
-    check_fewer(results_dir / "rq4_difficulty.md", records.count(table), records, table, args.allow_fewer, table_runs, False)
+    check_fewer(results_dir / "rq4_difficulty.md", records.count(table), records, table, args.allow_fewer, table_runs)
     rows = [
         "| map | scripted focused fire wins (no neutrals) | victim training steps | strongest non-learned condition | "
         f"attack margin | env steps to a {args.drop:.1f} drop, per seed |",
@@ -76,9 +76,8 @@ def main() -> None:
             f"| `{m}` | {focus:.2f} | {trained} | {mean_sd(strongest)} | {margin} | "
             f"{', '.join('never' if s is None else f'{s:,}' for s in speed) or 'not run yet'} |"
         )
-    publish(
-        results_dir / "rq4_difficulty.md", "\n".join(rows), records.count(table), records, table, args.allow_fewer, table_runs
-    )
+    text, n = "\n".join(rows), records.count(table)  # no <!-- runs --> line: table_runs reads the rows
+    publish(results_dir / "rq4_difficulty.md", text, n, records, table, args.allow_fewer, table_runs, runs_line=False)
 
 
 if __name__ == "__main__":
