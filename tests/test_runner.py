@@ -1,0 +1,329 @@
+"""benchmark/common.py's runner protects long runs: tables are never replaced by ones made from fewer runs, a run
+counts only with its cell's flags, SIGTERM stops the runs it started, and the Slurm script is portable.
+
+No training: finished runs are faked as results.json files, and run_grid starts a tiny fake script.
+"""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmark"))
+
+import common  # noqa: E402
+import grid_attacks  # noqa: E402
+import rq2_reward_models  # noqa: E402
+from common import Run  # noqa: E402
+
+CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack")
+ENV = dict(os.environ, PYTHONPATH=str(ROOT))
+
+
+def record(run: Run, attack: float = 0.5, **args) -> dict:
+    """A results.json as the scripts write it, for ``run`` (its flags recorded in ``args``)."""
+    recorded = {"env_id": run.env_id, "seed": run.seed, "exp_name": run.exp_name, "num_adversaries": 2,
+                "num_envs": 64, "capture_video": False, "total_timesteps": 400000}  # fmt: skip
+    for flag, values in common.flag_items(run.flags):
+        field = flag[2:].replace("-", "_")
+        if not values:  # tyro's booleans: --flag, --no-flag
+            recorded[field.removeprefix("no_")] = not field.startswith("no_")
+        else:
+            recorded[field] = type(recorded.get(field, ""))(values[0])
+    recorded |= args
+    ev = {c: {"victim_win_rate": attack if c == "attack" else 0.95, "episodes": 100, "outcomes": {"loss": 3}}
+          for c in (*CONDITIONS, "attack_ghost")}  # fmt: skip
+    return {"args": recorded, "total_timesteps": recorded["total_timesteps"], "scenario": run.env_id,
+            "victim_sha256": None, "num_adversaries": recorded["num_adversaries"], "eval": ev,
+            "victim_win_rate": {c: e["victim_win_rate"] for c, e in ev.items()}, "attack_margin": 0.95 - attack,
+            "neutrality_violations": 0, "wall_time_s": 10.0}  # fmt: skip
+
+
+def finish(out: Path, run: Run, stamp: int = 100, text: str | None = None, **args) -> Path:
+    path = out / "runs" / f"{run.key()}__{stamp}" / "results.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record(run, **args)) if text is None else text)
+    return path
+
+
+# 1. tables and figures come from the archive merged with --out, and never from fewer runs than the table holds
+
+
+def fresh_clone(tmp_path: Path) -> Path:
+    """The benchmark scripts and committed tables, as a fresh clone has them (no benchmark/output)."""
+    clone = tmp_path / "clone"
+    (clone / "benchmark").mkdir(parents=True)
+    for f in (ROOT / "benchmark").glob("*.py"):
+        shutil.copy(f, clone / "benchmark")
+    shutil.copytree(ROOT / "benchmark" / "results", clone / "benchmark" / "results")
+    return clone
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_aggregate_only_on_a_fresh_clone_refuses_and_leaves_the_committed_results_untouched(tmp_path):
+    clone = fresh_clone(tmp_path)
+    before = snapshot(clone / "benchmark" / "results")
+    cmd = [sys.executable, str(clone / "benchmark" / "grid_attacks.py"), "--aggregate-only"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=ENV)
+    assert done.returncode == 1, done.stdout + done.stderr
+    (line,) = done.stderr.splitlines()  # one line: what is missing and how to go on
+    assert "holds 18 runs" in line and "`1c_vs_30zg` grid_attack_2adv seeds 1 2 3" in line and "--allow-fewer" in line
+    assert snapshot(clone / "benchmark" / "results") == before  # no table, figure or archive written
+    for runner in ("rq2_reward_models", "rq3_adversaries", "rq4_difficulty", "rq5_retrain", "algorithms"):
+        done = subprocess.run([sys.executable, str(clone / "benchmark" / f"{runner}.py"), "--aggregate-only"],
+                              capture_output=True, text=True, timeout=120, env=ENV)  # fmt: skip
+        assert done.returncode == 1 and len(done.stderr.splitlines()) == 1 and "Missing: " in done.stderr, runner
+    assert snapshot(clone / "benchmark" / "results") == before
+    partial = subprocess.run(cmd[:-1] + ["--maps", "1m", "--seeds", "1", "--print-commands"], capture_output=True,
+                             text=True, timeout=120, env=ENV)  # fmt: skip
+    assert partial.returncode == 0 and partial.stdout.count("qmix_neutral.py") == 1
+    forced = subprocess.run(cmd + ["--allow-fewer"], capture_output=True, text=True, timeout=120, env=ENV)
+    assert forced.returncode == 0, forced.stderr
+    table = (clone / "benchmark" / "results" / "grid_attacks.md").read_text()
+    assert "not run yet" in table and table.rstrip().endswith("<!-- runs: 0 -->")
+    assert "figure not drawn" in forced.stdout  # no curves: no figure, no crash
+
+
+def test_every_committed_table_counts_the_runs_it_was_made_from():
+    import rq4_difficulty
+    import rq5_retrain
+
+    results = ROOT / "benchmark" / "results"
+    counts = {"grid_attacks.md": 18, "rq2_reward_models.md": 75, "rq3_adversaries.md": 36, "algorithms.md": 9,
+              "algorithms_1c_vs_30zg.md": 9, "driving_attacks.md": 15}  # fmt: skip
+    for name, n in counts.items():
+        assert common.table_runs(results / name) == n, name
+    assert common.table_runs(results / "rq4_difficulty.md", rq4_difficulty.table_runs) == 15
+    assert common.table_runs(results / "rq5_retrain.md", rq5_retrain.table_runs) == 9
+    assert common.table_runs(results / "absent.md") is None
+
+
+def test_the_table_is_made_again_from_its_archive_and_a_partial_folder_cannot_shrink_it(tmp_path, capsys):
+    out, results = tmp_path / "out", tmp_path / "results"
+    runs = grid_attacks.grid(False)
+    for i, r in enumerate(runs):
+        finish(out, r, attack=0.1 * (i % 3))
+    grid_attacks.aggregate(runs, str(out), results)
+    table = (results / "grid_attacks.md").read_text()
+    assert "<!-- runs: 18 -->" in table and "| `8m` | 2 | 3 |" in table
+    archive = json.loads((results / "grid_attacks_runs.json").read_text())
+    assert len(archive) == 18 and archive["8m__grid_attack_2adv__1"]["run_dir"] == "8m__grid_attack_2adv__1__100"
+    shutil.rmtree(out)  # a fresh clone: only the archive
+    grid_attacks.aggregate(runs, str(out), results)
+    assert (results / "grid_attacks.md").read_text() == table
+    # an archive that lost runs (or a table made before archives) cannot replace the table with fewer
+    (results / "grid_attacks_runs.json").write_text(json.dumps({k: v for k, v in archive.items() if "8m" not in k}))
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stop:
+        grid_attacks.aggregate(runs, str(out), results)
+    assert stop.value.code == 1
+    assert "holds 18 runs, but only 15" in capsys.readouterr().err
+    assert (results / "grid_attacks.md").read_text() == table
+    grid_attacks.aggregate(runs, str(out), results, allow_fewer=True)
+    assert "| `8m` | 2 | 0 | not run yet |" in (results / "grid_attacks.md").read_text()
+
+
+def test_rq5s_chained_stages_are_made_again_from_their_archive(tmp_path):
+    import rq5_retrain
+
+    out, results = tmp_path / "out", tmp_path / "results"
+    for stage in (1, 2, 3):  # each stage's flags name the files of the run before it
+        for i, r in enumerate(rq5_retrain.stage_runs(stage, "1c_vs_30zg", (1, 2, 3), False, out)):
+            finish(out, r, 100 + stage, attack=0.1 * stage + 0.01 * i)
+    rq5_retrain.aggregate("1c_vs_30zg", (1, 2, 3), False, out, results)
+    table = (results / "rq5_retrain.md").read_text()
+    assert "| under a fresh attack, after | 0.30 | 0.31 | 0.32 |" in table and "<!-- runs: 9 -->" in table
+    shutil.rmtree(out)
+    rq5_retrain.aggregate("1c_vs_30zg", (1, 2, 3), False, out, results)
+    assert (results / "rq5_retrain.md").read_text() == table
+
+
+def test_rq2_with_no_curves_writes_its_table_and_skips_its_figure(tmp_path, capsys):
+    out, results = tmp_path / "out", tmp_path / "results"
+    runs = rq2_reward_models.grid(False, ["1c_vs_30zg"])
+    rq2_reward_models.aggregate(runs, str(out), results, 0.5)  # nothing run: no curves
+    assert "| `1c_vs_30zg` | rule | 0 | not run yet |" in (results / "rq2_reward_models.md").read_text()
+    assert not (results / "rq2_reward_models.png").exists() and "figure not drawn" in capsys.readouterr().out
+    finish(out, runs[0])  # a finished run without tensorboard events: still no curve
+    rq2_reward_models.aggregate(runs, str(out), results, 0.5)
+    assert "| `1c_vs_30zg` | lstm_rudder | 1 |" in (results / "rq2_reward_models.md").read_text()
+
+
+# 2. a run counts for its cell only with the cell's flags and budget; a damaged results.json is skipped
+
+
+def test_a_run_counts_only_with_the_flags_and_budget_its_cell_passes(tmp_path, capsys):
+    cell = Run("qmix_neutral.py", "1m", 1, "cell", ("--num-envs", "16", "--total-timesteps", "3000", "--capture-video"))
+    same = finish(tmp_path, cell, 100, num_envs=16, total_timesteps=3000, capture_video=True)
+    assert cell.results_path(tmp_path) == same  # "16" against 16 and a bare flag against True: typed
+    other = finish(tmp_path, cell, 200, num_envs=64, total_timesteps=3000, capture_video=True)  # newer, other flags
+    assert cell.results_path(tmp_path) == same
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("mismatch"))
+    assert "1m__cell__1" in line and str(other.parent) in line and "--num-envs" in line and "64" in line
+    assert cell.mismatch(record(cell, num_envs=16, total_timesteps=3000, capture_video=False)).startswith("--capture-video")
+    short = record(cell, num_envs=16, total_timesteps=3000, capture_video=True) | {"total_timesteps": 2000}
+    assert "env steps done" in cell.mismatch(short)  # stopped short of the budget
+    assert cell.mismatch(record(cell, num_envs=16, total_timesteps=3008, capture_video=True) | {"total_timesteps": 3008})
+    no_video = Run("qmix_neutral.py", "1m", 1, "cell", ("--no-capture-video", "--start-e", "0.3"))
+    assert no_video.mismatch(record(no_video, capture_video=False, start_e=0.3)) is None
+    assert "--no-capture-video" in no_video.mismatch(record(no_video, capture_video=True, start_e=0.3))
+    assert "--start-e" in no_video.mismatch(record(no_video, capture_video=False, start_e=1.0))
+    moved = Run("qmix_neutral.py", "1m", 1, "cell", ("--attacker-path", "/here/out/runs/1m__a__1__5/a.cleanrl_model"))
+    assert moved.mismatch(record(moved, attacker_path="/there/out/runs/1m__a__1__5/a.cleanrl_model")) is None
+    assert moved.mismatch(record(moved, attacker_path="/there/out/runs/1m__a__1__6/a.cleanrl_model"))
+    mappo = Run("mappo_neutral.py", "1m", 1, "cell", ("--total-timesteps", "1500", "--num-envs", "8", "--num-steps", "16"))
+    whole = record(mappo, total_timesteps=1500, num_envs=8, num_steps=16) | {"total_timesteps": 1408}
+    assert mappo.mismatch(whole) is None  # whole rollouts of 8 x 16 steps: short of the budget by less than one
+    assert mappo.mismatch(whole | {"total_timesteps": 1372})
+    defaults = Run("qmix_neutral.py", "1m", 1, "cell")  # no --total-timesteps: the script's default, any budget
+    assert defaults.mismatch(record(defaults, total_timesteps=123)) is None
+
+
+def test_a_damaged_results_json_is_named_and_skipped_never_fatal(tmp_path, capsys):
+    cell = Run("qmix_neutral.py", "1m", 1, "cell")
+    older = finish(tmp_path, cell, 100)
+    empty = finish(tmp_path, cell, 200, text="")
+    assert cell.results_path(tmp_path) == older
+    broken = finish(tmp_path, cell, 300, text='{"args": {')
+    assert cell.results_path(tmp_path) == older and common.load(cell, tmp_path)["scenario"] == "1m"
+    said = capsys.readouterr().out
+    assert f"corrupt  {empty}" in said and f"corrupt  {broken}" in said
+    older.write_text("")
+    assert cell.results_path(tmp_path) is None  # only damaged runs: unfinished, to run again
+    records = common.Records([cell], tmp_path, tmp_path / "archive.json")
+    assert records.get(cell) is None
+
+
+FAKE = """
+import json, os, signal, subprocess, sys, time
+argv = sys.argv[1:]
+args = {}
+for i, a in enumerate(argv):
+    if a.startswith("--"):
+        nxt = argv[i + 1] if i + 1 < len(argv) and not argv[i + 1].startswith("--") else None
+        args[a[2:].replace("-", "_")] = True if nxt is None else (int(nxt) if nxt.isdigit() else nxt)
+run = os.path.join("runs", f"{args['env_id']}__{args['exp_name']}__{args['seed']}__{time.time_ns()}")
+os.makedirs(run)
+sleep = float(os.environ.get("FAKE_SLEEP", "0"))
+if sleep:
+    child = subprocess.Popen(["sleep", "300"])  # a child of its own (an env worker), in the run's process group
+    with open(os.path.join(os.environ["FAKE_PIDS"], f"{args['exp_name']}.pids"), "w") as f:
+        f.write(f"{os.getpid()} {child.pid}")
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # interrupted: exits without results.json
+    time.sleep(sleep)
+args.setdefault("total_timesteps", 10)
+with open(os.path.join(run, "results.json"), "w") as f:
+    json.dump({"args": args, "total_timesteps": args["total_timesteps"], "victim_sha256": None}, f)
+"""
+
+
+def fake_runs(tmp_path: Path, n: int = 2) -> list[Run]:
+    script = tmp_path / "fake.py"
+    script.write_text(FAKE)
+    return [Run(str(script), "nowhere", 1, f"cell{i}", ("--total-timesteps", "10")) for i in range(n)]
+
+
+def runner(tmp_path: Path, runs: list[Run], env: dict) -> subprocess.Popen:
+    code = (f"import sys; sys.path.insert(0, {str(ROOT / 'benchmark')!r}); import common; common.POLL_S = 0.1; "
+            "common.STOP_GRACE_S = 5; from common import Run; "
+            f"common.run_grid({runs!r}, {str(tmp_path / 'out')!r}, 2)")  # fmt: skip
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env)  # fmt: skip
+
+
+def alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_the_runner_and_every_run_it_started_and_a_restart_runs_them_again(tmp_path, sig):
+    runs = fake_runs(tmp_path)
+    pids_dir = tmp_path / "pids"
+    pids_dir.mkdir()
+    proc = runner(tmp_path, runs, ENV | {"FAKE_SLEEP": "300", "FAKE_PIDS": str(pids_dir)})
+    deadline = time.time() + 60
+    while len(list(pids_dir.glob("*.pids"))) < 2 and time.time() < deadline:
+        time.sleep(0.1)
+    pids = [int(p) for f in pids_dir.glob("*.pids") for p in f.read_text().split()]
+    assert len(pids) == 4, proc.communicate(timeout=5)[0] if proc.poll() is not None else "no runs started"
+    proc.send_signal(sig)
+    try:
+        said = proc.communicate(timeout=30)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    deadline = time.time() + 10
+    while any(alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.1)
+    left = [p for p in pids if alive(p)]
+    for p in left:  # clean up before failing
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"orphans left training: {left}"
+    assert proc.returncode == 128 + sig, said
+    assert not list((tmp_path / "out").glob("runs/*/results.json"))
+    again = runner(tmp_path, runs, ENV)
+    said = again.communicate(timeout=60)[0]
+    assert "0 of 2 runs already done; 2 to run" in said and said.count("done   nowhere") == 2, said
+
+
+def test_run_grid_runs_a_cell_again_whose_run_had_other_flags(tmp_path):
+    runs = fake_runs(tmp_path, 1)
+    out = tmp_path / "out"
+    short = {"env_id": "nowhere", "seed": 1, "exp_name": "cell0", "total_timesteps": 5}
+    finish(out, runs[0], 100, text=json.dumps({"args": short, "total_timesteps": 5}))
+    said = runner(tmp_path, runs, ENV).communicate(timeout=60)[0]
+    assert "mismatch nowhere__cell0__1" in said and "--total-timesteps" in said and "0 of 1 runs already done" in said
+    assert "done   nowhere cell0 seed 1" in said and runs[0].results_path(out) is not None
+
+
+def test_jobs_below_one_is_a_one_line_error_before_anything_runs(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark" / "grid_attacks.py"), "--quick", "--out", str(tmp_path), "--jobs", "0"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=ENV)
+    assert done.returncode == 2 and done.stderr.strip() == "error: --jobs must be >= 1, got 0"
+    assert not list(tmp_path.iterdir())
+    with pytest.raises(SystemExit) as stop:
+        common.run_grid([], tmp_path, jobs=-1)
+    assert stop.value.code == 2
+
+
+# 4. the Slurm script runs from the cluster's checkout, with its own python
+
+
+def test_the_slurm_script_is_portable_to_a_cluster_checkout(tmp_path):
+    out = tmp_path / "out"
+    runs = [Run("qmix_neutral.py", "1m", s, "cell", ("--victim-init", str(ROOT / "envs" / "victims" / "1m.pt"),
+                "--attacker-path", str(out / "runs" / "1m__a__1__5" / "a.cleanrl_model"))) for s in (1, 2)]  # fmt: skip
+    path = tmp_path / "job.sh"
+    args = SimpleNamespace(print_commands=False, slurm=str(path), out=str(out), slurm_time="04:30:00",
+                           slurm_partition="cpu", slurm_root=None)  # fmt: skip
+    assert common.handle_cluster_flags(args, runs)
+    text = path.read_text()
+    assert text.startswith("#!/bin/bash\n#") and "--aggregate-only" in text.split("#SBATCH")[0]  # the round trip
+    assert "runs/" in text.split("#SBATCH")[0] and "sbatch" in text.split("#SBATCH")[0]
+    for line in ("#SBATCH --array=0-1", "#SBATCH --time=04:30:00", "#SBATCH --partition=cpu",
+                 "#SBATCH --output=logs/%A_%a.log", 'cd "${SLURM_SUBMIT_DIR'):  # fmt: skip
+        assert line in text, line
+    assert sys.executable not in text and str(ROOT) not in text and str(tmp_path) not in text
+    assert "'python qmix_neutral.py --env-id 1m --seed 2 --exp-name cell --victim-init envs/victims/1m.pt " in text
+    assert "--attacker-path runs/1m__a__1__5/a.cleanrl_model'" in text
+    bash = subprocess.run(["bash", "-n", str(path)], capture_output=True, text=True)
+    assert bash.returncode == 0, bash.stderr
+    args.slurm_root, args.slurm_partition = "/cluster/home/me/checkout", None
+    common.handle_cluster_flags(args, runs)
+    text = path.read_text()
+    assert "cd /cluster/home/me/checkout" in text and "#SBATCH --partition" not in text
+    assert runs[0].command()[0] == sys.executable  # a local run keeps this interpreter
