@@ -24,14 +24,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import (  # noqa: E402
     ROOT,
+    Records,
     Run,
-    archive_runs,
-    archived_curve,
     handle_cluster_flags,
     mean_sd,
+    parse_args,
     parser,
+    publish,
     run_grid,
-    write_text,
 )
 
 PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0}  # Table 1 (6h_vs_8z: Table 2)
@@ -75,7 +75,7 @@ def pooled(results: list[dict]) -> dict:
     }
 
 
-def aggregate(runs: list[Run], archive: dict[str, dict], results_dir: Path) -> None:
+def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer: bool) -> None:
     from envs.protocol import ablation_verdict, attack_significant
 
     head = (
@@ -87,7 +87,7 @@ def aggregate(runs: list[Run], archive: dict[str, dict], results_dir: Path) -> N
     cells = list(dict.fromkeys((r.env_id, r.exp_name) for r in runs))
     curves = {}
     for env_id, exp in cells:
-        done = [archive[r.key()] for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and r.key() in archive]
+        done = [res for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := records.get(r))]
         view = "unseen" if "unseen" in exp else "seen"
         steps = BUDGETS.get(view, 0)
         if not done:
@@ -106,7 +106,7 @@ def aggregate(runs: list[Run], archive: dict[str, dict], results_dir: Path) -> N
             f"{mean_sd(wr['attack_masked'])} | {margins} ({sum(bool(s) for s in significant)} of {len(done)}) | "
             f"{verdicts} | {row_verdict} | {PAPER.get(env_id, '')} |"
         )
-        series = [c for res in done if (c := archived_curve(res, CURVE)) is not None]
+        series = [c for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (c := records.curve(r, CURVE))]
         if series:
             curves[(env_id, view)] = series
     legend = (
@@ -119,8 +119,8 @@ def aggregate(runs: list[Run], archive: dict[str, dict], results_dir: Path) -> N
         "physical = ghost recovers and masked does not, both = either does, neither = neither does; *pooled*: the "
         "same rule on the seeds' mean rates over their summed episodes.\n"
     )
-    write_text(results_dir / "table1_paper_budget.md", "\n".join(rows) + "\n" + legend)
-    print("\n".join(rows))
+    publish(results_dir / "table1_paper_budget.md", "\n".join(rows) + "\n" + legend, records.count(runs), records, runs,
+            allow_fewer)  # fmt: skip
     if curves:
         plot(curves, results_dir / "table1_paper_budget.png")
     else:
@@ -156,7 +156,7 @@ if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--maps", nargs="+", default=list(MAPS), choices=MAPS, help="run only these maps")
     p.add_argument("--views", nargs="+", default=list(BUDGETS), choices=tuple(BUDGETS), help="run only these views")
-    args = p.parse_args()
+    args = parse_args(p)
     runs = grid(args.quick, tuple(args.maps), tuple(args.views), tuple(args.seeds))
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
@@ -164,5 +164,5 @@ if __name__ == "__main__":
         run_grid(runs, args.out, args.jobs)
     results_dir = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
     every = grid(args.quick)
-    archive = archive_runs(every, args.out, results_dir / "table1_paper_budget_runs.json", (CURVE,))
-    aggregate(every, archive, results_dir)
+    records = Records(every, args.out, results_dir / "table1_paper_budget_runs.json", (CURVE,))
+    aggregate(every, records, results_dir, args.allow_fewer)
