@@ -94,5 +94,7 @@ def test_no_bare_outside_urls(page):
 
 def test_the_slug_rule():
     assert slug("Shipped victims (`envs/victims/*.pt`)") == "shipped-victims-envsvictimspt"
-    assert slug("RQ5: CAMP, noise-smoothed victims (the paper's Table 3)") == "rq5-camp-noise-smoothed-victims-the-papers-table-3"
+    assert (
+        slug("RQ5: CAMP, noise-smoothed victims (the paper's Table 3)") == "rq5-camp-noise-smoothed-victims-the-papers-table-3"
+    )
     assert slug("Driving victims (`highway_M.pt`, `intersection_S.pt`)") == "driving-victims-highway_mpt-intersection_spt"

@@ -1,5 +1,6 @@
 """docs/tutorial.md cannot drift from the code: every ```bash block of the page runs, in order, in one temporary
-directory. The slow test of the docs: about 2-3 minutes on a 2-core machine (eight tiny training runs).
+directory. The slow test of the docs: eight tiny training runs, a few minutes on a 2-core machine of its own
+(568 s when it shared the cores with long experiments).
 
 How a block is run (the rule; the page's own budgets are a class's, these are a smoke test's):
 
@@ -53,7 +54,11 @@ def tiny(line: str) -> str:
 
 def commands(block: str) -> list[str]:
     joined = re.sub(r"\\\n\s*", " ", block)  # continuation lines
-    return [tiny(line.split("  #")[0].strip()) for line in joined.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    return [
+        tiny(line.split("  #")[0].strip())
+        for line in joined.splitlines()
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
 
 
 def test_the_rule():
