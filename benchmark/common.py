@@ -193,7 +193,11 @@ class Run:
         flags = list(self.flags)
         if "--role" in flags and flags[flags.index("--role") + 1] == "victim":
             return None
-        path = out / flags[flags.index("--victim-path") + 1] if "--victim-path" in flags else shipped_victim_path(self.env_id)
+        view = flags[flags.index("--victim-view") + 1] if "--victim-view" in flags else "seen"
+        if "--victim-path" in flags:
+            path = out / flags[flags.index("--victim-path") + 1]
+        else:  # the shipped victim of the run's view (victims that never see the neutral units: <map>_unseen.pt)
+            path = shipped_victim_path(self.env_id, view)
         return _file_sha256(path) if path.is_file() else None
 
     def mismatch(self, record: dict) -> str | None:
