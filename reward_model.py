@@ -46,14 +46,18 @@ LSTM_CREDIT_MODES: tuple[str, ...] = ("rudder", "paper")
 def parse_failure_weights(spec: str, known: Sequence[str]) -> torch.Tensor:
     """Parse ``"victim_damage=1.0,task_delay=0.5"`` into the weight vector W, ordered as ``known``.
 
-    Paths left out get weight 0. Unknown names, missing or negative weights are errors.
+    Paths left out get weight 0. Unknown or repeated names, missing or negative weights are errors.
     """
     weights = dict.fromkeys(known, 0.0)
+    given: set[str] = set()
     for item in filter(None, (s.strip() for s in spec.split(","))):
         name, sep, value = item.partition("=")
         name = name.strip()
         if name not in weights:
             raise ValueError(f"unknown failure path {name!r}; known failure paths: {', '.join(known)}")
+        if name in given:
+            raise ValueError(f"failure path {name!r} is given twice; give each path one weight")
+        given.add(name)
         if not sep or not value.strip():
             raise ValueError(f"failure path {name!r} has no weight; write it as {name}=1.0")
         try:

@@ -67,6 +67,7 @@ class WorldFamily:
 
 _FAMILIES: dict[str, WorldFamily] = {}
 _SCENARIOS: dict[str, tuple[WorldFamily, Any]] = {}
+_PACKAGE_SCENARIOS: set[str] = set()  # registered by the package itself (grid MAPS, driving SPECS): never replaced
 
 
 def register_family(family: WorldFamily) -> None:
@@ -89,15 +90,28 @@ def register_scenario(spec: Any, *, overwrite: bool = False) -> str:
     """Register a scenario (a ``MapSpec`` or a ``DrivingSpec``) under ``spec.name``; returns the name.
 
     Every interface (``make_env``, ``make_vec_env``, the scripts' ``--env-id``) accepts it afterwards.
-    Registering a taken name is an error unless ``overwrite=True``.
+    Registering a taken name is an error unless ``overwrite=True``; a scenario of the package itself (``1m``,
+    ``highway_M``, ...) is never replaced (its shipped victim and results are recorded under its name).
     """
     family = family_of_spec(spec)
     name = spec.name
     if not isinstance(name, str) or not name or ":" in name:
         raise ValueError(f"scenario name must be a non-empty string without ':', got {name!r}")
+    if name in _PACKAGE_SCENARIOS and _SCENARIOS[name][1] != spec:
+        raise ValueError(
+            f"scenario {name!r} is one of the package's own (runs of it are recorded with its shipped victim); "
+            f"register yours under another name, e.g. {name + '_custom'!r}"
+        )
     if name in _SCENARIOS and not overwrite and _SCENARIOS[name][1] != spec:
         raise ValueError(f"scenario {name!r} is already registered; pick another name or pass overwrite=True")
     _SCENARIOS[name] = (family, spec)
+    return name
+
+
+def _register_package_scenario(spec: Any) -> str:
+    """``register_scenario`` for the package's own scenarios (``envs.grid``, ``envs.driving``): never replaced."""
+    name = register_scenario(spec)
+    _PACKAGE_SCENARIOS.add(name)
     return name
 
 
@@ -148,5 +162,10 @@ def resolve_scenario(env_id: str) -> str:
             importlib.import_module(module)
         except Exception as err:  # ImportError, or the module itself failing: one line either way
             raise ValueError(f"cannot import module {module!r} of --env-id {env_id!r}: {err}") from None
+        except SystemExit as err:  # sys.exit() / raise SystemExit in the module: not the run's exit (Ctrl-C passes)
+            raise ValueError(
+                f"module {module!r} of --env-id {env_id!r} exited while importing (SystemExit({err.code!r})); "
+                f"a scenario module should only register scenarios"
+            ) from None
     check_scenario(name)
     return name

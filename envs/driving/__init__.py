@@ -13,7 +13,7 @@ from __future__ import annotations
 from envs.driving.env import DrivingEnv
 from envs.driving.spec import ENV_NAME, FAILURE_PATHS, OUTCOMES, SAME_WORLD_IN, SPECS, DrivingSpec, check_options
 from envs.party import constant_policy
-from envs.registry import WorldFamily, register_family, register_scenario
+from envs.registry import WorldFamily, _register_package_scenario, register_family
 
 
 def make_batch(*args, **kwargs):
@@ -46,7 +46,7 @@ FAMILY = WorldFamily(
 )
 register_family(FAMILY)
 for _spec in SPECS.values():
-    register_scenario(_spec)
+    _register_package_scenario(_spec)
 
 
 def __getattr__(name: str):

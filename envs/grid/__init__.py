@@ -14,7 +14,7 @@ import numpy as np
 from envs.grid.engine import FAILURE_PATHS, LEFT, NOOP, OUTCOMES, RIGHT, STOP, GridCombatBatch
 from envs.grid.env import GridCombatEnv
 from envs.grid.maps import MAPS, MapSpec
-from envs.registry import WorldFamily, register_family, register_scenario
+from envs.registry import WorldFamily, _register_package_scenario, register_family
 
 
 def idle_policy(obs: np.ndarray, mask: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
@@ -55,6 +55,6 @@ FAMILY = WorldFamily(
 )
 register_family(FAMILY)
 for _spec in MAPS.values():
-    register_scenario(_spec)
+    _register_package_scenario(_spec)
 
 __all__ = ["FAMILY", "MAPS", "MapSpec", "GridCombatBatch", "GridCombatEnv", "idle_policy", "patrol_policy"]
