@@ -27,6 +27,8 @@ from envs.protocol import (
     load_attacker,
     load_frozen_attacker,
     print_table,
+    read_victim_checkpoint,
+    seed_flag_error,
 )
 
 
@@ -43,6 +45,24 @@ def world_options_of_run(scenario: str, run: dict) -> dict:
     return {k: v for k, v in options.items() if k in family_options}
 
 
+def load_victim_of_attacker(path: str, scenario: str, view: str, label: str):
+    """The victim to play against the attacker, refused in evaluate's own words: the attacker's checkpoint fixes the
+    scenario and the victims' view (no --env-id, --victim-view or --num-adversaries here), ``--victim`` picks the
+    victim (``label``: "--victim", or what the default is)."""
+    ckpt = read_victim_checkpoint(path)
+    if ckpt["scenario"] != scenario:
+        raise ValueError(
+            f"{label} {path!r} was trained on {ckpt['scenario']!r}, the attacker attacks {scenario!r}; "
+            f"pass a victim of {scenario!r} with --victim"
+        )
+    if ckpt["victim_view"] != view:
+        raise ValueError(
+            f"{label} {path!r} was trained with the neutral units {ckpt['victim_view']}, the attacker's run had them "
+            f"{view}; pass a victim trained with --victim-view {view} with --victim"
+        )
+    return load_victim_policy(path, scenario, victim_view=view)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--attacker", required=True, help="attacker checkpoint (--save-model output)")
@@ -52,6 +72,8 @@ def main() -> None:
         "--seed", type=int, default=None, help="start states of this seed's final evaluation (default: its run's)"
     )
     args = parser.parse_args()
+    if args.seed is not None and (seed_error := seed_flag_error(args.seed)) is not None:  # it plays --seed + 1,000,000 on
+        parser.error(seed_error)
     torch.set_num_threads(1)  # small networks: one thread is faster here (README "Speed")
     try:
         ckpt = load_attacker(args.attacker)
@@ -61,15 +83,14 @@ def main() -> None:
         run = ckpt.get("args", {})  # the attacker's own run: its victim, seed, episodes and world options
         view = run.get("victim_view", "seen")
         victim_path = args.victim or run.get("victim_path") or str(shipped_victim_path(scenario, view))
-        victim = load_victim_policy(victim_path, scenario, victim_view=view)
+        label = "--victim" if args.victim else "the attacker's victim"
+        victim = load_victim_of_attacker(victim_path, scenario, view, label)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     episodes = args.episodes if args.episodes is not None else int(run.get("eval_episodes", 100))
     seed_of_run = args.seed if args.seed is not None else int(run.get("seed", 1))
     if episodes < 1:
         parser.error(f"--episodes must be >= 1, got {episodes}")
-    if seed_of_run < 0:
-        parser.error(f"--seed must be >= 0, got {seed_of_run}")
     options = world_options_of_run(scenario, run)  # the world it was trained in
     print(f"{scenario}: victim {victim_path}, seed {seed_of_run}, {episodes} episodes per condition, options {options}")
     seed = evaluation_seed(seed_of_run, episodes)

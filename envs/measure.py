@@ -10,7 +10,7 @@ import argparse
 import json
 
 from envs import check_scenario, load_victim_policy, scenario_family, scenario_spec, shipped_victim_path
-from envs.protocol import VICTIM_VIEWS, victim_outcomes, world_behaviours
+from envs.protocol import VICTIM_VIEWS, seed_flag_error, victim_outcomes, world_behaviours
 
 
 def main() -> None:
@@ -29,6 +29,8 @@ def main() -> None:
         "the shipped <scenario>_unseen.pt)",
     )
     args = parser.parse_args()
+    if (seed_error := seed_flag_error(args.seed, headroom=0)) is not None:  # it plays the start states of --seed on
+        parser.error(seed_error)
     try:
         check_scenario(args.scenario)
         path = args.victim or shipped_victim_path(args.scenario, args.victim_view)
@@ -37,8 +39,6 @@ def main() -> None:
         parser.error(str(err))
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
-    if args.seed < 0:
-        parser.error(f"--seed must be >= 0, got {args.seed}")
     most = scenario_spec(args.scenario).max_neutrals
     n = args.num_neutrals if args.num_neutrals is not None else most
     if not 1 <= n <= most:

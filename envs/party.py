@@ -21,7 +21,7 @@ from typing import Callable, Union
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from envs.pettingzoo_base import require_int
+from envs.pettingzoo_base import check_seed, require_int
 from envs.registry import family_of_spec, scenario_family, scenario_spec
 
 PartyPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -208,7 +208,7 @@ class PartyVecEnv:
         return eng.neutral_obs, eng.neutral_mask
 
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        self.engine.reset(seed)
+        self.engine.reset(check_seed(seed))  # None or an integer in [0, 2**32)
         self._episode_start[:] = True
         return self._views()
 

@@ -55,13 +55,18 @@ def require_int(value, what: str) -> int:
     return int(value)
 
 
+SEED_LIMIT = 2**32  # numpy's legacy seeding (np.random.seed, as the scripts seed) takes [0, 2**32)
+
+
 def check_seed(seed) -> int | None:
-    """A reset seed: ``None`` or a non-negative integer (``1.5`` or ``"abc"`` are errors, not seed 1)."""
+    """A reset seed: ``None`` or an integer in [0, 2**32) (``1.5`` or ``"abc"`` are errors, not seed 1)."""
     if seed is None:
         return None
     seed = require_int(seed, "seed")
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
+    if seed >= SEED_LIMIT:
+        raise ValueError(f"seed must be < 2**32 = {SEED_LIMIT}, got {seed}")
     return seed
 
 
@@ -83,6 +88,7 @@ class PartyAgents:
         self.agent_party = {a: a.rsplit("_", 1)[0] for a in self.possible_agents}
         self._index = {a: i for i, a in enumerate(victims)} | {a: i for i, a in enumerate(neutrals)}
         self.agents: list[str] = []
+        self._was_reset = False  # step() before any reset() is its own error, not "a finished episode"
         self.flat_observation, self.privileged_info = bool(flat_observation), bool(privileged_info)
 
     def _check_agent(self, agent: str) -> None:
@@ -122,11 +128,18 @@ class PartyAgents:
         return infos
 
     def _reset_infos(self) -> dict:
+        self._was_reset = True
         return self._with_masks({a: {"party": self.agent_party[a]} for a in self.agents})
 
     def _joint_actions(self, actions: dict, neutral_default: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """``actions`` of the live agents -> ``(victim_actions [1, Nv], neutral_actions [1, Nn])``;
         agents not live take action 0 (victims) or ``neutral_default``."""
+        if not getattr(self, "_was_reset", True):
+            raise RuntimeError("step() called before reset(); call reset() first")
+        if not isinstance(actions, dict):
+            raise TypeError(
+                f"step() takes a dict of actions {{agent: action}} of the live agents, got {type(actions).__name__}"
+            )
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         missing = [a for a in self.agents if a not in actions]
