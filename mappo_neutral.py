@@ -367,6 +367,7 @@ if __name__ == "__main__":
         "reward_model_updates",
     )
     setup = protocol.check_flags(args, positive)
+    protocol.exit_on_signals()  # SIGTERM / Ctrl-C: one line, the driving workers stopped
     if args.num_steps % args.chunk_length:
         raise SystemExit(f"error: --num-steps ({args.num_steps}) must be a multiple of --chunk-length ({args.chunk_length})")
     if not 0.0 < args.gamma <= 1.0 or not 0.0 <= args.gae_lambda <= 1.0:
@@ -394,6 +395,15 @@ if __name__ == "__main__":
 
     # ------------------------------------------------------------------------ the world (Proposition 1)
     probe = envs.make_vec_env(setup.scenario, "neutral", 1, num_neutrals=args.num_adversaries, **setup.world_options)
+    # memory: what the flags make this run allocate, refused before it is allocated (one line, not a traceback)
+    n_, d_, a_ = protocol.learner_sizes(probe, attacking)
+    critic_dim_ = n_ * d_ if critic_input == "joint_obs" else probe.state_dim
+    H_ = args.hidden_dim
+    step_bytes = n_ * d_ * 4 + n_ * a_ + n_ * 8 + n_ * 4 + critic_dim_ * 4 + 4 * 4 + n_ * H_ * 4  # a step of `roll`
+    worlds_bytes = args.num_envs * (protocol.world_bytes(probe) + args.num_steps * step_bytes)
+    protocol.check_memory(worlds_bytes, "the worlds and their rollout storage", "--num-envs", args.num_envs)
+    network_bytes = 4 * 4 * (protocol.rnn_params(d_ + n_, H_, a_) + critic_dim_ * H_ + H_ * H_ + 3 * H_ + 1)
+    protocol.check_memory(network_bytes, "the actor and critic, gradients and Adam's moments", "--hidden-dim", H_)
     frozen_attacker = None  # --victim-neutrals attacker: the attacker the victims retrain beside
     victim, victim_path = None, None
     if attacking:

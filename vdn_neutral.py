@@ -245,16 +245,22 @@ class EpisodeBuffer:
 
     def __init__(self, capacity, t_max, num_agents, obs_dim, num_actions, state_dim, num_paths):
         self.capacity, self.size, self.next = capacity, 0, 0
-        self.data = {
-            "obs": np.zeros((capacity, t_max, num_agents, obs_dim), np.float32),
-            "state": np.zeros((capacity, t_max, state_dim), np.float32),
-            "actions": np.zeros((capacity, t_max, num_agents), np.int64),
-            "avail": np.zeros((capacity, t_max, num_agents, num_actions), bool),
-            "mask": np.zeros((capacity, t_max), np.float32),
-            "failure_paths": np.zeros((capacity, t_max, num_paths), np.float32),
-            "victim_reward": np.zeros((capacity, t_max), np.float32),
-            "violations": np.zeros((capacity, t_max), np.float32),
-            "victim_failed": np.zeros((capacity,), np.float32),
+        layout = self.layout(capacity, t_max, num_agents, obs_dim, num_actions, state_dim, num_paths)
+        self.data = {k: np.zeros(shape, dtype) for k, (shape, dtype) in layout.items()}
+
+    @staticmethod
+    def layout(capacity, t_max, num_agents, obs_dim, num_actions, state_dim, num_paths):
+        """``{name: (shape, dtype)}`` of the buffer's arrays (its memory, checked before it is allocated)."""
+        return {
+            "obs": ((capacity, t_max, num_agents, obs_dim), np.float32),
+            "state": ((capacity, t_max, state_dim), np.float32),
+            "actions": ((capacity, t_max, num_agents), np.int64),
+            "avail": ((capacity, t_max, num_agents, num_actions), bool),
+            "mask": ((capacity, t_max), np.float32),
+            "failure_paths": ((capacity, t_max, num_paths), np.float32),
+            "victim_reward": ((capacity, t_max), np.float32),
+            "violations": ((capacity, t_max), np.float32),
+            "victim_failed": ((capacity,), np.float32),
         }
 
     def add(self, episode: dict):
@@ -330,6 +336,7 @@ if __name__ == "__main__":
         "reward_model_updates",
     )
     setup = protocol.check_flags(args, positive)
+    protocol.exit_on_signals()  # SIGTERM / Ctrl-C: one line, the driving workers stopped
     if not 0.0 <= args.td_lambda <= 1.0:
         raise SystemExit(f"error: --td-lambda must be in [0, 1], got {args.td_lambda}")
     if not 0.0 < args.gamma <= 1.0:
@@ -358,6 +365,18 @@ if __name__ == "__main__":
     # Every party but the learner is frozen: the victims (a checkpoint) when attacking, random
     # neutral units when training victims. The learner sees a single-party Dec-POMDP.
     probe = envs.make_vec_env(setup.scenario, "neutral", 1, num_neutrals=args.num_adversaries, **setup.world_options)
+    # memory: what the flags make this run allocate, refused before it is allocated (one line, not a traceback)
+    n_, d_, a_ = protocol.learner_sizes(probe, attacking)
+    episode_bytes = protocol.layout_bytes(
+        EpisodeBuffer.layout(1, probe.episode_limit, n_, d_, a_, probe.state_dim, len(probe.failure_paths))
+    )
+    worlds_bytes = args.num_envs * (protocol.world_bytes(probe) + episode_bytes)  # + the episodes under way
+    protocol.check_memory(worlds_bytes, "the worlds", "--num-envs", args.num_envs)
+    protocol.check_memory(args.buffer_size * episode_bytes, "the replay buffer", "--buffer-size", args.buffer_size)
+    agent_bytes = 5 * 4 * protocol.rnn_params(d_ + n_ + a_, args.hidden_dim, a_)
+    protocol.check_memory(
+        agent_bytes, "the two agent networks (live, target), gradients and Adam's moments", "--hidden-dim", args.hidden_dim
+    )
     frozen_attacker = None  # --victim-neutrals attacker: the attacker the victims retrain beside
     victim, victim_path = None, None
     if attacking:

@@ -44,6 +44,8 @@ import io
 import json
 import math
 import os
+import signal
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any, Callable
@@ -53,6 +55,7 @@ import torch
 from torch import nn
 
 from envs.party import PARTY_POLICIES, PartyPolicy, make_vec_env, random_policy
+from envs.pettingzoo_base import SEED_LIMIT
 from envs.registry import resolve_scenario, scenario_family, scenario_names, scenario_spec, world_versions
 
 VICTIM_FORMAT = "neutral-attack/victim-v1"
@@ -96,6 +99,20 @@ def _fail(message: str) -> None:
     raise SystemExit(f"error: {message}")
 
 
+SEED_HEADROOM = 2**24  # the seeds a run derives above --seed: its evaluations (+1,000,000 on), its video (+2,000,000)
+
+
+def seed_flag_error(seed: int, headroom: int = SEED_HEADROOM) -> str | None:
+    """What is wrong with ``--seed seed`` (None: nothing): it must be >= 0, and it and the ``headroom`` seeds derived
+    above it must be < 2**32 (numpy's legacy seeding, and every env's ``reset``, take [0, 2**32))."""
+    if seed < 0:
+        return f"--seed must be >= 0, got {seed}"
+    if seed >= SEED_LIMIT - headroom:
+        room = f" less {headroom} for the seeds derived from it" if headroom else ""
+        return f"--seed must be < {SEED_LIMIT - headroom} (2**32{room}), got {seed}; pick a smaller seed"
+    return None
+
+
 # ---------------------------------------------------------------------------- flags
 @dataclasses.dataclass(frozen=True)
 class Setup:
@@ -132,7 +149,7 @@ def paper_exact(args: Any, forms: dict[str, Any]) -> Any:
 def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
     """The checks every script runs on its ``Args`` before anything trains; exits with a one-line error.
 
-    Every float flag must be finite, ``positive`` int flags > 0, ``--seed`` >= 0; the scenario must
+    Every float flag must be finite, ``positive`` int flags > 0, ``--seed`` in [0, 2**32 - 2**24); the scenario must
     exist (``module:name`` imports ``module`` first); paths must be usable; the role-specific flags
     (``--victim-path``, ``--victim-init``, ``--victim-out``) and W (``--failure-weights``) are refused
     where nothing would read them, and so is ``--attacker-path`` without ``--role victim --victim-neutrals
@@ -142,11 +159,13 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         value = getattr(args, field.name)
         if isinstance(value, float) and not math.isfinite(value):
             _fail(f"--{field.name.replace('_', '-')} must be a finite number, got {value}")
+    if "/" in args.exp_name or os.sep in args.exp_name or not args.exp_name.strip():
+        _fail(f"--exp-name names a run directory; no '/' (runs/<env>__<exp-name>__<seed>__<time>), got {args.exp_name!r}")
     for name in positive:
         if getattr(args, name) <= 0:
             _fail(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
-    if args.seed < 0:
-        _fail(f"--seed must be >= 0, got {args.seed}")
+    if (seed_error := seed_flag_error(args.seed)) is not None:
+        _fail(seed_error)
     try:
         scenario = resolve_scenario(args.env_id)
     except ValueError as err:
@@ -270,6 +289,77 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
     return Setup(scenario, family.name, family.env_name, paths, failure_weights, env_options, args.victim_view)
 
 
+def exit_on_signals() -> None:
+    """SIGTERM and SIGINT (Ctrl-C) end a script's run with one line on stderr and exit code 128 + the signal's
+    number: the handler raises ``SystemExit``, so ``finally`` blocks and the exit handlers run (multiprocessing's
+    terminates the driving worker processes, which are daemons) and no output is left half-written (every file is
+    written atomically, ``results.json`` last). A second signal during the shutdown kills at once."""
+
+    def stop(signum, frame):
+        for s in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(s, signal.SIG_DFL)
+        name = signal.Signals(signum).name
+        print(f"error: stopped by {name} before the run ended; run it again for its results", file=sys.stderr, flush=True)
+        raise SystemExit(128 + signum)
+
+    for s in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(s, stop)
+
+
+# the memory a run will allocate, checked before it allocates it (an allocator's traceback is no message)
+def available_memory() -> int | None:
+    """Bytes of memory this machine has free for a run (``MemAvailable`` of /proc/meminfo, else the free pages;
+    None where neither is known)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def check_memory(nbytes: float, what: str, flag: str, value: Any) -> None:
+    """A one-line error where ``nbytes`` (a script's estimate of what ``flag value`` makes it allocate for ``what``)
+    exceed the memory free now: ``error: --buffer-size 10000000 needs about 2,861.0 GiB for the replay buffer, this
+    machine has 17.7 GiB free; lower --buffer-size``."""
+    free = available_memory()
+    if free is not None and nbytes > free:
+        _fail(
+            f"{flag} {value} needs about {nbytes / 2**30:,.1f} GiB for {what}, this machine has "
+            f"{free / 2**30:,.1f} GiB free; lower {flag}"
+        )
+
+
+def layout_bytes(layout: dict[str, tuple[tuple[int, ...], Any]]) -> int:
+    """The bytes of arrays ``{name: (shape, dtype)}`` (a replay buffer's layout)."""
+    return sum(math.prod(shape) * np.dtype(dtype).itemsize for shape, dtype in layout.values())
+
+
+def world_bytes(probe: Any) -> int:
+    """A rough size of one world of ``probe`` (a one-world ``PartyVecEnv``): its engine's arrays, at least 256 KiB
+    (the highway-env worlds are Python objects)."""
+    arrays = sum(v.nbytes for v in vars(probe.engine).values() if isinstance(v, np.ndarray))
+    return max(arrays, 2**18)
+
+
+def learner_sizes(probe: Any, attacking: bool) -> tuple[int, int, int]:
+    """``(agents, obs_dim, actions)`` of the learning party (the neutral units attacking, else the victims) from a
+    probe ``PartyVecEnv`` of the neutral party, before the training worlds are built."""
+    if attacking:
+        return probe.num_agents, probe.neutral_obs_dim, probe.num_neutral_actions
+    return probe.engine.num_victims, probe.victim_obs_dim, probe.num_victim_actions
+
+
+def rnn_params(input_dim: int, hidden_dim: int, num_actions: int) -> int:
+    """Parameters of a ``RecurrentAgentNet`` (fc1, GRU, fc2)."""
+    h = hidden_dim
+    return input_dim * h + h + 6 * h * h + 6 * h + h * num_actions + num_actions
+
+
 def _check_camp_flags(args: Any, attacking: bool) -> None:
     """``--victim-obs-noise-std`` (finite already) and ``--victim-smoothing-samples``: the CAMP defence's flags."""
     sigma = getattr(args, "victim_obs_noise_std", 0.0)
@@ -304,12 +394,22 @@ def observation_noise(sigma: float, seed: int) -> Callable[[np.ndarray], np.ndar
     return lambda obs: (obs + sigma * rng.standard_normal(obs.shape)).astype(obs.dtype)
 
 
+_CHECKPOINT_OF_FLAG = {  # the checkpoint a flag reads, and where one comes from
+    "--attacker-path": (
+        "an attacker checkpoint",
+        "write one with `python qmix_neutral.py --save-model --env-id <map>` (runs/<run>/<exp-name>.cleanrl_model)",
+    ),
+}
+_VICTIM_CHECKPOINT = ("a victim checkpoint", "train one with `python qmix_neutral.py --role victim --env-id <map>`")
+
+
 def _check_readable(path: str, flag: str) -> None:
     p = Path(path)
+    what, how = _CHECKPOINT_OF_FLAG.get(flag, _VICTIM_CHECKPOINT)
     if p.is_dir():
-        _fail(f"{flag} {path!r} is a directory; give the checkpoint file inside it")
+        _fail(f"{flag} {path!r} is a directory; give {what} file inside it")
     if not p.is_file():
-        _fail(f"{flag} {path!r} not found; train one with `python qmix_neutral.py --role victim --env-id <map>`")
+        _fail(f"{flag} {path!r} not found (it takes {what}); {how}")
 
 
 def _check_writable(path: str, flag: str) -> None:
@@ -514,7 +614,7 @@ def read_victim_checkpoint(path: str | Path) -> dict:
     if not isinstance(ckpt, dict) or ckpt.get("format") != VICTIM_FORMAT:
         raise ValueError(
             f"{str(path)!r} is not a victim checkpoint (format {VICTIM_FORMAT!r} expected); "
-            f"an attacker checkpoint cannot be used as --victim-path"
+            f"an attacker checkpoint cannot be used as a victim"
         )
     for key, kind in (
         ("scenario", str),

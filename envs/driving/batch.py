@@ -24,6 +24,7 @@ action masks) describe the next decision; a finished world is reset at once (aut
 from __future__ import annotations
 
 import multiprocessing as mp
+import signal
 
 import numpy as np
 
@@ -438,16 +439,23 @@ class _EngineGroup:
 
 
 def _worker(conn, args) -> None:
-    group = _Group(*args)
-    while True:
-        cmd, payload = conn.recv()
-        if cmd == "reset":
-            conn.send(group.reset(*payload))
-        elif cmd == "step":
-            conn.send(group.step(*payload))
-        elif cmd == "close":
-            conn.close()
-            return
+    # Ctrl-C reaches the whole process group: the parent stops its workers (DrivingBatch.close, or multiprocessing's
+    # exit handler terminating daemon processes), so a worker ignores SIGINT rather than print a traceback of its own
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        group = _Group(*args)
+        while True:
+            cmd, payload = conn.recv()
+            if cmd == "reset":
+                conn.send(group.reset(*payload))
+            elif cmd == "step":
+                conn.send(group.step(*payload))
+            elif cmd == "close":
+                break
+    except (EOFError, BrokenPipeError, ConnectionResetError):  # the parent is gone: nothing to answer, exit quietly
+        pass
+    finally:
+        conn.close()
 
 
 class DrivingBatch:
@@ -596,10 +604,20 @@ class DrivingBatch:
         return [e.world for e in self._groups[0].episodes]
 
     def close(self) -> None:
+        """Stop the worker processes: each is asked to close, and terminated if it has not within a second (one
+        busy or stuck, or a pipe already broken)."""
         for pipe in self._pipes:
-            pipe.send(("close", None))
+            try:
+                pipe.send(("close", None))
+            except (BrokenPipeError, ConnectionResetError, OSError):  # that worker is gone already
+                pass
         for p in self._procs:
-            p.join(timeout=5)
+            p.join(timeout=1)
+            if p.is_alive():
+                p.terminate()
+                p.join(timeout=1)
+        for pipe in self._pipes:
+            pipe.close()
         self._pipes, self._procs = [], []
 
     def __del__(self):
