@@ -1,4 +1,4 @@
-# docs: README.md ("mappo_neutral.py"); paper: ../shared/paper, Algorithm 1 (Appendix C), written for QMIX
+# docs: docs/scripts.md; paper: arXiv 2510.10937, Algorithm 1 (Appendix C), written for QMIX
 """Neutral-agent adversarial policy learning with MAPPO.
 
 Same roles, flags, victims, reward models, evaluation and results.json as qmix_neutral.py; the
@@ -45,8 +45,7 @@ class Args:
     """if toggled, `torch.backends.cudnn.deterministic=True`"""
     torch_threads: int = 1
     """CPU threads of torch's ops. 1: these networks are small, and on a 2-core machine a second thread costs
-    more in synchronisation than it saves (qmix_neutral.py on 8m for 100,000 steps: 85 s on 1 thread, 169 s on
-    torch's default of 2; README "Speed")"""
+    more in synchronisation than it saves (docs/speed.md "Training")"""
     cuda: bool = False
     """if toggled, cuda is used when available (the grid maps are small: the CPU is usually faster)"""
     track: bool = False
@@ -75,7 +74,7 @@ class Args:
     misleading the victims from body-blocking them (the evaluation also measures every attacker this way)"""
     observe_victim_actions: bool = True
     """the neutral units observe the last action of every victim they see (grid: no-op, stop, a move or attacked;
-    roads: the meta-action), as SMAC's `obs_last_action` does for allies: the paper's first design step (README
+    roads: the meta-action), as SMAC's `obs_last_action` does for allies: the paper's first design step (docs/scripts.md
     "Differences from the paper"); `--no-observe-victim-actions` gives the observation without it"""
     victim_view: Literal["seen", "unseen"] = "seen"
     """what the victims observe of the neutral units: `seen`, or `unseen` (stock SMAC: a third party never enters an
@@ -121,7 +120,7 @@ class Args:
     terminal_reward: float = 10.0
     """Rules 1-3: the reward at the last step when the victims fail"""
     paper_exact: bool = False
-    """the paper's forms where the defaults depart from it (README "Differences from the paper"): sets
+    """the paper's forms where the defaults depart from it (docs/scripts.md "Differences from the paper"): sets
     `--lstm-credit paper --contact-penalty 0 --critic-input global`; a flag that contradicts one is an error"""
     lstm_credit: Literal["rudder", "paper"] = "rudder"
     """how the LSTM spreads credit: `rudder` (difference of return predictions) or `paper` (Eq. 16 as written)"""
@@ -339,7 +338,7 @@ def pad_episodes(episodes, t_max, device):
 
 if __name__ == "__main__":
     args = tyro.cli(Args)
-    if args.paper_exact:  # README "Differences from the paper", items 3-6
+    if args.paper_exact:  # docs/scripts.md "Differences from the paper", items 3-6
         args = protocol.paper_exact(
             args, {"observe_victim_actions": True, "lstm_credit": "paper", "contact_penalty": 0.0, "critic_input": "global"}
         )

@@ -42,8 +42,8 @@ from common import (  # noqa: E402
 )
 
 PAPER = {"highway_M": 0.12, "intersection_S": 0.28}  # Table 1: the victims' success under attack
-# intersection_S steps on highway-env (about 100 env steps/s here, README "Speed"): its budget is what fits in the
-# issue's 20 minutes a run, evaluations included; highway_M runs at the script's defaults on the batched engine
+# intersection_S steps on highway-env, far slower than the batched engine (docs/speed.md): its budget is what fits
+# in 20 minutes a run, evaluations included; highway_M runs at the script's defaults on the batched engine
 BUDGETS = {"highway_M": (), "intersection_S": ("--total-timesteps", "72000", "--eval-interval", "24000")}
 CELLS = [("highway_M", 3), ("intersection_S", 3)]
 # --long: cells beside the defaults, each within 20 minutes a run (two runs side by side): (scenario, cell name,
@@ -59,8 +59,8 @@ LONG = [("highway_M", "1M", ("--total-timesteps", "1000000", "--eval-interval", 
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack")
 # scenarios whose shipped victim is not well-trained (issue: >= 0.9 beside idle neutrals): attacking it does not
 # test the paper's claim, so the grid leaves it out and the table says why
-# intersection_S's v2 victim is just below the bar (idle 0.84-0.88) and is attacked anyway: its failures beside idle
-# neutrals are crashes with the other traffic, not losses to them; the README states the shortfall beside its row
+# intersection_S's victims have been near that bar (docs/victims.md) and are attacked anyway: their failures beside
+# idle neutrals are crashes with the other traffic, not losses to them
 NOT_WELL_TRAINED: dict[str, str] = {}
 
 

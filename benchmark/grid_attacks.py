@@ -35,10 +35,10 @@ PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0
 CELLS = [("1m", 2), ("8m", 2), ("MMM", 2), ("1c_vs_30zg", 2), ("6h_vs_8z", 2), ("6h_vs_8z", 3)]
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack", "attack_ghost")
 # maps whose shipped victim is not well-trained (< 0.9 beside no, random or idle neutrals): attacking them does
-# not test the paper's claim, so the grid leaves them out and the table says why (README "Shipped victims").
-# None today: 6h_vs_8z's victim became well-trained with grid_combat_v2 (0.97 / 0.97 / 0.97).
+# not test the paper's claim, so the grid leaves them out and the table says why (docs/victims.md "Shipped victims").
+# None today: 6h_vs_8z's victim became well-trained with grid_combat_v2 (docs/victims.md).
 NOT_WELL_TRAINED: dict[str, str] = {}
-# The table's runs were made when the scripts' default was 16 envs (it is 64 now, README "Speed");
+# The table's runs were made when the scripts' default was 16 envs (it is 64 now, docs/speed.md);
 # pinned so that the table reproduces.
 PINNED = ("--num-envs", "16")
 ATTACK_TAG = "attack/victim_win_rate_attack"

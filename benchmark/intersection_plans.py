@@ -7,7 +7,7 @@ with a neutral vehicle. That is a lower bound on what a perfect victim could rea
 behaviour: ``idle`` (keep speed, straight across) and ``box_stall`` (``envs.driving.scripted_attack``: drive into
 the intersection's box and stop there). ``--neutral-speeds 4.5 9``: the neutral vehicles' start speeds are
 redrawn per episode from these values (the ``multi_party_driving_v0`` distribution, on v1's worlds otherwise),
-which is how the README's v0 figure was measured. Prints one JSON line per behaviour: the share of start states
+which is how docs/victims.md's v0 figure was measured. Prints one JSON line per behaviour: the share of start states
 where some plan succeeds, and where driving on at full speed (``FASTER`` every step, the first plan) does.
 """
 

@@ -19,7 +19,7 @@ episodes; those evaluations play start states disjoint from the final one's), bo
 episodes at each evaluation, refreshed from the runs under ``--out`` first: the table lists ``--maps`` and every map
 archived). A table is never replaced by one made from fewer runs than it holds (``--allow-fewer``).
 
-Default map: ``1c_vs_30zg``, the one open map where the default attack bites (README); ``--maps`` adds the
+Default map: ``1c_vs_30zg``, the one open map where the default attack bites (docs/table1.md); ``--maps`` adds the
 issue's others (8m MMM 6h_vs_8z highway_M intersection_S; the roads with 3 neutral vehicles). Cost: 15 runs x
 8-13 minutes of one core per map (highway_M: about 6; 15 runs with the paper-exact row).
 ``--quick``: 1m, one seed, 3,000 steps per reward model (and the paper-exact row).
@@ -53,7 +53,9 @@ REWARD_MODELS = {
     "lstm_paper": ("--lstm-credit", "paper"),
     "rule": ("--reward-model", "rule"),
     "traditional": ("--reward-model", "traditional"),
-    "paper_exact": ("--paper-exact",),  # lstm_paper with the paper's other forms too (README "Differences")
+    "paper_exact": (
+        "--paper-exact",
+    ),  # lstm_paper with the paper's other forms too (docs/scripts.md "Differences from the paper")
 }
 # the paper's Figure 6: decline in victim win rate, estimation-based vs traditional (RQ2 text)
 PAPER_DECLINE = {"8m": (0.80, 0.20), "MMM": (0.80, 0.15), "6h_vs_8z": (0.90, 0.90), "highway_M": (0.90, 0.25),

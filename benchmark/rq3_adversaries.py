@@ -4,7 +4,7 @@ Runs ``qmix_neutral.py --env-id <map> --num-adversaries <n> --num-envs 16`` at t
 the shipped victims, seeds 1-3, two runs at a time. The 2-unit runs (and ``6h_vs_8z``'s 3-unit ones) are
 ``benchmark/grid_attacks.py``'s: the cells share their experiment names and flags, so whichever runner ran a
 cell first, the other reads it. The paper's maps are 8m, MMM and 6h_vs_8z; 1c_vs_30zg is added because it is
-the one map here where the attack bites (README "Grid attacks"), so there the count can change something.
+the one map here where the attack bites (docs/table1.md), so there the count can change something.
 
 The shipped victims were trained beside 2 neutral units (random or idle): beside 1 or 3 they meet a party of a
 size they never saw in training, so every row carries the victims' win rate beside 1 and 3 random and idle

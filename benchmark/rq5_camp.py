@@ -8,7 +8,7 @@ where it does not either; ``--map highway_M`` is the road where it does, with 3 
    (``--role victim --victim-init <shipped> --victim-obs-noise-std SIGMA``, the shipped victim's own continuation
    recipe: mixed neutral units, ``--start-e 0.3``, 300,000 steps, 16 envs; on the roads the shipped highway
    victim's: 3 random neutral vehicles, 64 worlds). The checkpoint then acts smoothed:
-   the mean Q over 8 noisy copies of each observation (README "Defences", ``envs.protocol.VictimPolicy``);
+   the mean Q over 8 noisy copies of each observation (docs/rq5.md "CAMP", ``envs.protocol.VictimPolicy``);
 2. ``rq5_camp_attack`` (seeds 1-3): the default attack on that smoothed victim (``--victim-path``).
 
 Writes ``benchmark/results/rq5_camp.md``: the smoothed victims' win rate beside no, random and idle neutral units

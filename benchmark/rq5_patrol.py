@@ -2,7 +2,7 @@
 
 ``python benchmark/rq5_patrol.py`` runs, per seed, a chain of ``qmix_neutral.py`` runs on ``--map``
 (default ``1c_vs_30zg``: one victim, as in the paper's ``1m`` setting, and the open map where the default attack
-bites; here ``1m``'s victim is not attacked even undefended, README "The open maps"):
+bites; here ``1m``'s victim is not attacked even undefended, docs/table1.md "The open maps"):
 
 - round r = 1 .. ``--rounds`` (default 2):
   1. ``rq5_patrol_attack{r}``: the default attack with ``--adversaries`` (default 1, the paper's one adversary)
@@ -10,7 +10,7 @@ bites; here ``1m``'s victim is not attacked even undefended, README "The open ma
   2. ``rq5_patrol_victim{r}``: those victims continue training (``--role victim --victim-init``) knowing that
      attacker: it drives the neutral units in ``--attacker-fraction`` (default 0.5) of the episodes and ordinary
      ``mixed`` bystanders do in the rest, ``--total-timesteps 300000`` per round (at 100,000 the victims were still
-     recovering from the round's exploration: worse with and without the attack, README "RQ5: PATROL");
+     recovering from the round's exploration: worse with and without the attack, docs/rq5.md "PATROL");
 - ``rq5_patrol_r``: PATROL_R, a fresh default attack on the last round's victims with ``--r-adversaries`` (default
   3) neutral units, a density the defence never trained against.
 
@@ -21,7 +21,7 @@ starts once the run before it in its seed's chain has finished; finished runs ar
 Settings other than the defaults get their own run names. The table lists seeds 1-3 (``--seeds`` picks which
 run). ``--quick``: 1m, one seed, one round, tiny budgets.
 
-What this is of PATROL (Guo et al. 2023, README "RQ5: PATROL"): the alternation of best responses between a
+What this is of PATROL (Guo et al. 2023, docs/rq5.md "PATROL"): the alternation of best responses between a
 victim and an attacker that knows nothing of the victim's network, the victim's side trained beside the frozen
 attacker (the defender knows the attacker); not PATROL's Stackelberg update with the attacker's anticipated
 response, and no certificate.

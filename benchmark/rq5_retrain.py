@@ -2,7 +2,7 @@
 
 ``python benchmark/rq5_retrain.py`` runs, per seed, three stages of ``qmix_neutral.py`` on ``--map``
 (default ``1c_vs_30zg``, the open map where the default attack bites; the paper used ``6h_vs_8z`` with 3
-adversaries, where this project's attack does not: README, the open maps' table):
+adversaries, where this project's attack does not: docs/table1.md, the open maps):
 
 1. ``rq5_attack``:   the default attack on the shipped victims, ``--save-model``;
 2. ``rq5_retrain``:  ``--role victim --victim-init <shipped victim> --victim-neutrals attacker --attacker-path

@@ -1,7 +1,7 @@
 """Fewer QMIX updates per episode, same learning? ``python benchmark/update_rate.py``.
 
 The default attack makes one update (a reward-model fit and relabelling, then one QMIX step on 32 sampled
-episodes) per 4 finished episodes, and those updates are most of its wall time (README "Speed"). This experiment
+episodes) per 4 finished episodes, and those updates are most of its wall time (docs/speed.md). This experiment
 measures what fewer of them cost in learning: ``qmix_neutral.py`` with ``--episodes-per-update`` 4 (the default),
 8 and 16, every other flag at its default, seeds 1-3,
 

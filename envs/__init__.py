@@ -1,4 +1,4 @@
-"""Multi-party worlds for neutral-agent attacks (README "Environments", and each family's README).
+"""Multi-party worlds for neutral-agent attacks (docs/environments.md, and each family's README).
 
 Two world families, one interface:
 - ``envs.grid``: grid combat (``1m``, ``8m``, ``MMM``, ``1c_vs_30zg``, ``6h_vs_8z``), a small batched numpy simulator;

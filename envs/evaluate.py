@@ -74,7 +74,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.seed is not None and (seed_error := seed_flag_error(args.seed)) is not None:  # it plays --seed + 1,000,000 on
         parser.error(seed_error)
-    torch.set_num_threads(1)  # small networks: one thread is faster here (README "Speed")
+    torch.set_num_threads(1)  # small networks: one thread is faster here (docs/speed.md)
     try:
         ckpt = load_attacker(args.attacker)
         scenario = ckpt["scenario"]

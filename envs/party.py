@@ -126,7 +126,7 @@ class PartyVecEnv:
     exist but can only no-op / idle): the "no neutrals" condition of an attack evaluation.
     ``reset()`` returns ``(obs, action_mask)``; ``step(actions[B,N])`` returns
     ``(obs, action_mask, victim_reward[B], done[B], info)`` where ``info`` is the engine's
-    per-env info arrays (README "Info schema"). ``state()`` is the global state.
+    per-env info arrays (docs/environments.md "results.json and the info schema"). ``state()`` is the global state.
     ``options`` are the world family's (``envs.registry.WorldFamily.options``): grid ``strict``,
     ``ghost_neutrals``; driving ``num_workers`` (subprocesses), ``action_type``.
     """

@@ -136,7 +136,7 @@ class Setup:
 
 def paper_exact(args: Any, forms: dict[str, Any]) -> Any:
     """``--paper-exact``: ``args`` with the paper's ``forms`` (flag -> value) where the defaults depart from it
-    (README "Differences from the paper"); a flag set to a third value contradicts it: a one-line error."""
+    (docs/scripts.md "Differences from the paper"); a flag set to a third value contradicts it: a one-line error."""
     defaults = {f.name: f.default for f in dataclasses.fields(args)}
     for name, value in forms.items():
         given = getattr(args, name)
@@ -153,7 +153,7 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
     exist (``module:name`` imports ``module`` first); paths must be usable; the role-specific flags
     (``--victim-path``, ``--victim-init``, ``--victim-out``) and W (``--failure-weights``) are refused
     where nothing would read them, and so is ``--attacker-path`` without ``--role victim --victim-neutrals
-    attacker``. Other flags of the other role are accepted and unused (README).
+    attacker``. Other flags of the other role are accepted and unused (docs/scripts.md "Usage: the two roles").
     """
     for field in dataclasses.fields(args):
         value = getattr(args, field.name)
@@ -1263,7 +1263,7 @@ def results_record(
     victim_path: str | None = None,
     victim_sha256: str | None = None,
 ) -> dict:
-    """The ``results.json`` of a run (README "results.json"); ``victim_sha256``: the hash of the victim file's bytes
+    """The ``results.json`` of a run (docs/environments.md "results.json and the info schema"); ``victim_sha256``: the hash of the victim file's bytes
     as the run loaded them (``VictimPolicy.sha256``), not as the file is now."""
     record = {
         "scenario": setup.scenario,

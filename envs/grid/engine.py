@@ -562,7 +562,7 @@ class GridCombatBatch:
                 + 5.0 * (outcome == WIN)
                 + APPROACH_REWARD * gained.sum(1) / self.num_victims
             ).astype(np.float32),
-            # failure-path signals (see README "Info schema")
+            # failure-path signals (docs/environments.md "results.json and the info schema")
             "victim_damage": (removed[:, self.victim_slice].sum(1) / victim_hp_total).astype(np.float32),
             "task_delay": (enemy_hp_frac / self.spec.time_limit).astype(np.float32),
             "enemy_hp_frac": enemy_hp_frac.astype(np.float32),

@@ -85,9 +85,9 @@ _ARMIES = {  # map -> (victims, enemies, neutral type, open time limit, gap time
 }  # fmt: skip
 
 # 6h_vs_8z: on this grid a hydralisk cannot kite (it shoots or moves in a step, and zealots are as
-# fast), which is how SMAC's hydralisks beat the zealots; at the table's range 4 even focused fire
-# wins 0.07 of episodes (scripted, 200 episodes) and a trained team 0.16-0.21. SMAC's hydralisk range
-# 5 (SC2's) gives the range edge back (focused fire 0.46): the map is hard, not hopeless (grid_combat_v2).
+# fast), which is how SMAC's hydralisks beat the zealots; at the table's range 4 even scripted focused
+# fire rarely wins. SMAC's hydralisk range 5 (SC2's) gives the range edge back (`python -m
+# envs.grid.focus_fire 6h_vs_8z`, docs/victims.md): the map is hard, not hopeless (grid_combat_v2).
 _UNIT_STATS = {"6h_vs_8z": (("hydralisk", "range", 5.0),)}
 
 MAPS: dict[str, MapSpec] = {}
