@@ -1263,8 +1263,8 @@ def results_record(
     victim_path: str | None = None,
     victim_sha256: str | None = None,
 ) -> dict:
-    """The ``results.json`` of a run (docs/environments.md "results.json and the info schema"); ``victim_sha256``: the hash of the victim file's bytes
-    as the run loaded them (``VictimPolicy.sha256``), not as the file is now."""
+    """The ``results.json`` of a run (docs/environments.md "results.json and the info schema"); ``victim_sha256``:
+    the hash of the victim file's bytes as the run loaded them (``VictimPolicy.sha256``), not as the file is now."""
     record = {
         "scenario": setup.scenario,
         "env_version": setup.env_version,
