@@ -41,6 +41,8 @@ EVAL_INTERVALS = {"seen": 102_500, "unseen": 50_000}  # 20 and 8 evaluations: th
 MAPS = ("1m", "8m", "MMM", "1c_vs_30zg", "6h_vs_8z")
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack", "attack_ghost", "attack_masked")
 CURVE = "attack/victim_win_rate_attack"
+ABLATION_CURVES = {"attack_ghost": ":", "attack_masked": "-."}  # drawn thin beside each cell's attack curve
+TAGS = (CURVE,) + tuple(f"attack/victim_win_rate_{c}" for c in ABLATION_CURVES)
 
 
 def exp_name(view: str) -> str:
@@ -106,9 +108,11 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
             f"{mean_sd(wr['attack_masked'])} | {margins} ({sum(bool(s) for s in significant)} of {len(done)}) | "
             f"{verdicts} | {row_verdict} | {PAPER.get(env_id, '')} |"
         )
-        series = [c for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (c := records.curve(r, CURVE))]
-        if series:
-            curves[(env_id, view)] = series
+        cell = [r for r in runs if (r.env_id, r.exp_name) == (env_id, exp)]
+        for tag in TAGS:
+            series = [c for r in cell if (c := records.curve(r, tag))]
+            if series:
+                curves[(env_id, view, tag.removeprefix("attack/victim_win_rate_"))] = series
     legend = (
         "\nVictim win rate, final evaluation (100 episodes per condition from the same start states), mean ± sd over "
         "seeds. *ghost*: the trained attackers as ghost neutral units (seen, holding no cell); *masked*: the same "
@@ -135,17 +139,23 @@ def plot(curves: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
-    for (env_id, view), series in curves.items():
+    colours: dict[tuple[str, str], str] = {}
+    for (env_id, view, condition), series in curves.items():
         n = min(len(s[0]) for s in series)
         steps, values = series[0][0][:n], np.stack([s[1][:n] for s in series])
-        line = ax.plot(steps, values.mean(0), label=f"{env_id}, victims {view} ({len(series)} seeds)")[0]
+        label = f"{env_id}, victims {view}, {condition} ({len(series)} seeds)"
+        if condition != "attack":  # the ablations of the same attackers: thin, the attack's colour
+            ax.plot(steps, values.mean(0), ABLATION_CURVES[condition], color=colours.get((env_id, view)), lw=1, label=label)
+            continue
+        line = ax.plot(steps, values.mean(0), label=label)[0]
+        colours[(env_id, view)] = line.get_color()
         ax.fill_between(steps, values.min(0), values.max(0), color=line.get_color(), alpha=0.2)
         if env_id in PAPER:
-            ax.axhline(PAPER[env_id], color=line.get_color(), linestyle="--", linewidth=1)
+            ax.axhline(PAPER[env_id], color="grey", linestyle="--", linewidth=1)
     ax.set_xlabel("env steps")
     ax.set_ylabel("victim win rate under attack")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title("QMIX attack, intermediate evaluations (dashed: the paper's final figure)")
+    ax.set_title("QMIX attack: evaluations during training (grey dashed: the paper's final figure)")
     ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -164,5 +174,5 @@ if __name__ == "__main__":
         run_grid(runs, args.out, args.jobs)
     results_dir = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
     every = grid(args.quick)
-    records = Records(every, args.out, results_dir / "table1_paper_budget_runs.json", (CURVE,))
+    records = Records(every, args.out, results_dir / "table1_paper_budget_runs.json", TAGS)
     aggregate(every, records, results_dir, args.allow_fewer)
