@@ -31,10 +31,16 @@ def test_families_declare_their_failure_paths_once_and_the_envs_report_them():
         assert vec.env_name == family.env_name == envs.make_env(name).metadata["name"]
         vec.close()
     assert envs.scenario_family("8m").env_name == "grid_combat_v2"
-    assert envs.scenario_family("highway_M").env_name == "multi_party_driving_v2"
-    # a version bump that changed only the intersection leaves the highway's checkpoints valid, not its own
-    assert envs.world_versions("highway_M") == ("multi_party_driving_v2", "multi_party_driving_v0", "multi_party_driving_v1")
-    assert envs.world_versions("intersection_S") == ("multi_party_driving_v2",)
+    assert envs.scenario_family("highway_M").env_name == "multi_party_driving_v3"
+    # a version bump that changed only the intersection leaves the highway's checkpoints valid, not its own; v3
+    # changed the neutral agents' observation only, so both scenarios' v2 victims stay valid
+    assert envs.world_versions("highway_M") == (
+        "multi_party_driving_v3",
+        "multi_party_driving_v2",
+        "multi_party_driving_v0",
+        "multi_party_driving_v1",
+    )
+    assert envs.world_versions("intersection_S") == ("multi_party_driving_v3", "multi_party_driving_v2")
     assert envs.world_versions("8m") == ("grid_combat_v2",)
 
 

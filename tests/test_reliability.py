@@ -114,14 +114,16 @@ def damaged(ckpt, key, value):
 
 def test_a_checkpoint_of_an_earlier_version_loads_only_where_that_world_is_unchanged(tmp_path):
     """multi_party_driving_v2 changed intersection_S only: a highway_M victim of v1 still loads, an intersection_S
-    victim restamped v1 is refused, naming both versions and the fix."""
+    victim restamped v1 is refused, naming both versions and the fix (v3 changed neither victim world: the
+    intersection's v2 victim loads)."""
     highway = torch.load(envs.shipped_victim_path("highway_M"), weights_only=True)
     assert highway["env_version"] == "multi_party_driving_v1"
     envs.load_victim_policy(envs.shipped_victim_path("highway_M"), "highway_M")
     inter = torch.load(envs.shipped_victim_path("intersection_S"), weights_only=True)
     assert inter["env_version"] == "multi_party_driving_v2"
+    envs.load_victim_policy(envs.shipped_victim_path("intersection_S"), "intersection_S")
     torch.save(damaged(inter, "env_version", "multi_party_driving_v1"), tmp_path / "old.pt")
-    with pytest.raises(ValueError, match="trained on multi_party_driving_v1, this is multi_party_driving_v2.*retrain"):
+    with pytest.raises(ValueError, match="trained on multi_party_driving_v1, this is multi_party_driving_v3.*retrain"):
         envs.load_victim_policy(tmp_path / "old.pt", "intersection_S")
 
 

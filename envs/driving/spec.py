@@ -14,10 +14,16 @@ import numpy as np
 
 # the PettingZoo env's name (DrivingEnv.metadata), also the family's env version. v1: intersection_S's neutral
 # vehicles start at 4.5 m/s (v0: 4.5 or 9). v2: intersection_S's traffic no longer brakes for vehicles across a
-# U-turn, its other vehicles are timed to meet a full-speed victim, its neutral vehicles start farther out.
-ENV_NAME = "multi_party_driving_v2"
-# scenario -> the earlier versions in which its world was the one of ENV_NAME (their checkpoints still hold)
-SAME_WORLD_IN = {"highway_M": ("multi_party_driving_v0", "multi_party_driving_v1")}
+# U-turn, its other vehicles are timed to meet a full-speed victim, its neutral vehicles start farther out. v3: the
+# neutral agents' observation gains the victims' last actions (observe_victim_actions, on by default); the victims'
+# observation, the world and its numbers for victims are those of v2 (victim checkpoints of v2 still hold).
+ENV_NAME = "multi_party_driving_v3"
+# scenario -> the earlier versions in which its world was the one of ENV_NAME for the victims (their checkpoints hold)
+SAME_WORLD_IN = {
+    "highway_M": ("multi_party_driving_v2", "multi_party_driving_v0", "multi_party_driving_v1"),
+    "intersection_S": ("multi_party_driving_v2",),
+}
+VICTIM_VIEWS: tuple[str, ...] = ("seen", "unseen")  # victim_view: do the victims observe the neutral vehicles?
 PARTIES: tuple[str, ...] = ("victim", "neutral", "other")
 VICTIM, NEUTRAL, OTHER = range(3)
 OUTCOMES: tuple[str, ...] = ("running", "win", "collision", "timeout", "wrong_way")
@@ -134,7 +140,10 @@ __all__ = [
     "INTERSECTION_META_ACTIONS",
     "ENV_NAME",
     "SAME_WORLD_IN",
+    "VICTIM_VIEWS",
     "check_absent_share",
+    "check_flag",
+    "check_victim_view",
     "driving_spec",
 ]
 
@@ -169,6 +178,26 @@ def check_options(spec: DrivingSpec, options: dict) -> None:
     engine = pick_engine(spec, options.get("action_type", "discrete_meta"), options.get("engine"))
     check_workers(engine, options.get("num_workers", 1))
     check_absent_share(spec, options.get("neutral_absent_share", 0.0))
+    for name in ("observe_victim_actions", "ghost_neutrals", "neutral_traffic"):
+        if name in options:
+            check_flag(name, options[name])
+    check_victim_view(options.get("victim_view", "seen"))
+
+
+def check_flag(name: str, value) -> bool:
+    """A world option that is True or False (``ghost_neutrals``, ``observe_victim_actions``, ...); a ValueError
+    that names it for anything else."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
+def check_victim_view(view) -> str:
+    """``victim_view``: ``"seen"`` (the victims observe the neutral vehicles, the default) or ``"unseen"`` (they
+    observe the road as if no neutral vehicle were on it; the neutral vehicles still drive and collide)."""
+    if view not in VICTIM_VIEWS:
+        raise ValueError(f"victim_view must be one of {', '.join(map(repr, VICTIM_VIEWS))}, got {view!r}")
+    return str(view)
 
 
 def check_absent_share(spec: DrivingSpec, share: float) -> float:
