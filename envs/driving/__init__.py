@@ -33,7 +33,18 @@ FAMILY = WorldFamily(
     make_batch=make_batch,
     make_env=DrivingEnv,
     idle=lambda engine: constant_policy(engine.idle_action),  # keep lane and speed
-    options=("num_workers", "action_type", "engine", "neutral_traffic", "neutral_absent_share"),
+    options=(
+        "num_workers",
+        "action_type",
+        "engine",
+        "neutral_traffic",
+        "neutral_absent_share",
+        # the 2x2 (README "The 2x2 options"): the victims' last actions in the neutral agents' observations, neutral
+        # vehicles without bodies (attack_ghost), victims that do not see the neutral vehicles (attack_masked)
+        "observe_victim_actions",
+        "ghost_neutrals",
+        "victim_view",
+    ),
     # bystanders can also drive as ordinary traffic (IDM, MOBIL on the highway, priorities at the intersection),
     # what a real one does
     neutral_behaviours=lambda spec: {"traffic": {"neutral_traffic": True}},

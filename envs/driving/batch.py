@@ -29,7 +29,7 @@ import numpy as np
 
 from envs.driving import kernels
 from envs.driving.engine import HighwayEngine, _wrap_to_pi
-from envs.driving.spec import check_absent_share, check_workers, pick_engine
+from envs.driving.spec import check_absent_share, check_flag, check_victim_view, check_workers, pick_engine
 from envs.driving.world import (
     COLLISION,
     FAILURE_PATHS,
@@ -65,6 +65,12 @@ INFO_KEYS: tuple[str, ...] = (
 WIN_BONUS, FAILURE_PENALTY = 1.0, 1.0  # victims' team reward at the end (plus progress, summing to 1 on arrival)
 
 
+def neutral_obs_dim(obs_dim: int, num_victims: int, num_actions: int, observe_victim_actions: bool) -> int:
+    """The width of a neutral agent's observation: the victims' ``obs_dim``, then (``observe_victim_actions``) one
+    block of ``num_actions`` per victim, its last action one-hot where the neutral vehicle sees that victim."""
+    return obs_dim + (num_victims * num_actions if observe_victim_actions else 0)
+
+
 class _Episode:
     """One world plus the bookkeeping of its current episode (outcome, failure paths, rewards)."""
 
@@ -77,6 +83,9 @@ class _Episode:
         render_mode=None,
         neutral_traffic=False,
         neutral_absent_share=0.0,
+        ghost_neutrals=False,
+        victim_view="seen",
+        observe_victim_actions=True,
     ):
         self.world = make_driving_world(
             name,
@@ -85,8 +94,14 @@ class _Episode:
             render_mode,
             neutral_traffic=neutral_traffic,
             neutral_absent_share=neutral_absent_share,
+            ghost_neutrals=ghost_neutrals,
+            victim_view=victim_view,
         )
         self.spec, self.num_neutral_agents = self.world.spec, num_neutrals
+        self.observe_victim_actions = observe_victim_actions
+        self.neutral_obs_dim = neutral_obs_dim(
+            self.world.obs_dim, self.spec.num_victims, self.world.num_actions, observe_victim_actions
+        )
         self.episode = 0
 
     def reset(self, seed: int) -> None:
@@ -94,12 +109,14 @@ class _Episode:
         w.reset(seed=seed)
         nv = self.spec.num_victims
         self.t = 0
+        self.last_victim_action = np.full(nv, -1)  # none yet
         self.progress = np.array([w.progress(v) for v in w.victims])
         self.arrived = np.zeros(nv, bool)
 
     def step(self, victim_actions: np.ndarray, neutral_actions: np.ndarray) -> dict:
         w, spec = self.world, self.spec
         w.step_parties(victim_actions, neutral_actions[: len(w.neutrals)])
+        self.last_victim_action = np.asarray(victim_actions, np.int64).copy()
         self.t += 1
         progress = np.array([w.progress(v) for v in w.victims])
         gain, self.progress = progress - self.progress, progress
@@ -144,9 +161,15 @@ class _Episode:
     def observe(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         w = self.world
         victim_obs = np.stack([w.observe(v, p) for v, p in zip(w.victims, self.progress)])
-        neutral_obs = np.zeros((self.num_neutral_agents, w.obs_dim), np.float32)
+        neutral_obs = np.zeros((self.num_neutral_agents, self.neutral_obs_dim), np.float32)
+        nv, na = self.spec.num_victims, w.num_actions
         for i, v in enumerate(w.neutrals):
-            neutral_obs[i] = w.observe(v, w.progress(v))
+            obs, near = w.observe_rows(v, w.progress(v))
+            neutral_obs[i, : w.obs_dim] = obs
+            if self.observe_victim_actions:  # road.vehicles lists the victims first: index < nv is victim index
+                for j in near:
+                    if j < nv and self.last_victim_action[j] >= 0:
+                        neutral_obs[i, w.obs_dim + j * na + self.last_victim_action[j]] = 1.0
         return victim_obs, neutral_obs, w.global_state()
 
 
@@ -164,6 +187,9 @@ class _Group:
         auto_reset,
         neutral_traffic=False,
         neutral_absent_share=0.0,
+        ghost_neutrals=False,
+        victim_view="seen",
+        observe_victim_actions=True,
     ):
         self.indices, self.seed, self.auto_reset = list(indices), seed, auto_reset
         self.episodes = [
@@ -174,6 +200,9 @@ class _Group:
                 action_type,
                 neutral_traffic=neutral_traffic,
                 neutral_absent_share=neutral_absent_share,
+                ghost_neutrals=ghost_neutrals,
+                victim_view=victim_view,
+                observe_victim_actions=observe_victim_actions,
             )
             for _ in self.indices
         ]
@@ -226,17 +255,26 @@ class _EngineGroup:
         auto_reset: bool,
         neutral_traffic: bool = False,
         backend: str = "numba",
+        ghost_neutrals: bool = False,
+        victim_view: str = "seen",
+        observe_victim_actions: bool = True,
     ):
         self.spec, self.num_envs, self.seed, self.auto_reset = spec, num_envs, seed, auto_reset
         self.num_neutral_agents = num_neutrals
         n = num_neutrals if neutrals_present else 0
-        self.engine = HighwayEngine(num_envs, n, spec, backend=backend, neutral_traffic=neutral_traffic)
+        self.engine = HighwayEngine(
+            num_envs, n, spec, backend=backend, neutral_traffic=neutral_traffic, ghost_neutrals=ghost_neutrals
+        )
+        self.victim_view, self.observe_victim_actions = victim_view, bool(observe_victim_actions)
         self.episode = np.zeros(num_envs, np.int64)
         self.t = np.zeros(num_envs, np.int64)
         self.progress = np.zeros((num_envs, spec.num_victims))
         self.arrived = np.zeros((num_envs, spec.num_victims), bool)
+        self.last_victim_action = np.full((num_envs, spec.num_victims), -1)  # -1: none yet this episode
         probe = make_driving_world(spec, self.engine.num_neutrals)  # the layout constants of the highway-env path
         self.obs_dim, self.perception = probe.obs_dim, probe.PERCEPTION_DISTANCE
+        self.num_actions = probe.num_actions
+        self.neutral_obs_dim = neutral_obs_dim(self.obs_dim, spec.num_victims, probe.num_actions, observe_victim_actions)
         self._mirrors: dict[int, object] = {}  # env -> its highway-env mirror (rendering, inspection)
         # the observation's normalised columns and ranges, for the compiled kernel
         self._ranges = (
@@ -281,6 +319,7 @@ class _EngineGroup:
         self.t[ids] = 0
         self.progress[ids] = self._progress(self.engine.x[ids, : self.spec.num_victims])
         self.arrived[ids] = False
+        self.last_victim_action[ids] = -1
 
     def reset(self, seed: int | None, only: list[int] | None = None):
         if seed is not None:
@@ -295,6 +334,7 @@ class _EngineGroup:
         eng, spec = self.engine, self.spec
         self._sync_in()
         eng.step(victim_actions, neutral_actions[:, : eng.num_neutrals])
+        self.last_victim_action[:] = victim_actions  # reset to -1 below where a world starts a new episode
         nv = spec.num_victims
         self.t += 1
         progress = self._progress(eng.x[:, :nv])
@@ -341,32 +381,54 @@ class _EngineGroup:
         nv, nn = spec.num_victims, eng.num_neutrals
         progress = self._progress(eng.x)  # victims: the episode's progress (the same numbers); neutrals: their own
         time_left = np.maximum(0.0, 1.0 - eng.time / spec.duration)
-        obs = self._observe(np.arange(nv + nn), progress[:, : nv + nn], time_left)
+        obs, rows = self._observe(np.arange(nv + nn), progress[:, : nv + nn], time_left, with_rows=True)
         victim_obs = obs[:, :nv]
-        neutral_obs = np.zeros((self.num_envs, self.num_neutral_agents, self.obs_dim), np.float32)
-        neutral_obs[:, :nn] = obs[:, nv:]
+        neutral_obs = np.zeros((self.num_envs, self.num_neutral_agents, self.neutral_obs_dim), np.float32)
+        neutral_obs[:, :nn, : self.obs_dim] = obs[:, nv:]
+        if self.observe_victim_actions and nn:
+            neutral_obs[:, :nn, self.obs_dim :] = self._victim_actions_seen(rows[:, nv:])
         return victim_obs, neutral_obs, self._global_state()
 
-    def _observe(self, observers: np.ndarray, progress: np.ndarray, time_left: np.ndarray) -> np.ndarray:
+    def _victim_actions_seen(self, rows: np.ndarray) -> np.ndarray:
+        """``[B, O, num_victims * num_actions]``: for each observer (its Kinematics rows' vehicles ``rows [B, O,
+        R - 1]``, -1 for none) and each victim, that victim's last action one-hot if the victim is in its rows."""
+        nv, A = self.spec.num_victims, self.num_actions
+        seen = (rows[..., None] == np.arange(nv)).any(-2)  # [B, O, nv]: victim slots are the first nv vehicles
+        one_hot = self.last_victim_action[..., None] == np.arange(A)  # [B, nv, A]; -1 (none yet): all zeros
+        return (seen[..., None] & one_hot[:, None]).reshape(rows.shape[0], rows.shape[1], nv * A).astype(np.float32)
+
+    def _hidden(self, observers: np.ndarray) -> np.ndarray:
+        """``[O, V]``: the vehicles each observer does not see (``victim_view="unseen"``: victims, the neutrals)."""
+        party = self.engine.party
+        return (self.victim_view == "unseen") & (party[observers][:, None] == VICTIM) & (party[None, :] == NEUTRAL)
+
+    def _observe(
+        self, observers: np.ndarray, progress: np.ndarray, time_left: np.ndarray, with_rows: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """``_observe_numpy`` through the compiled kernel (``envs.driving.kernels.observe``, bit for
         bit the same) when the engine runs compiled and ``observers`` are the first vehicles."""
         eng, spec = self.engine, self.spec
         n = len(observers)
         if eng.backend != "numba" or not np.array_equal(observers, np.arange(n)):
-            return self._observe_numpy(observers, progress, time_left)
+            return self._observe_numpy(observers, progress, time_left, with_rows)
         full = np.zeros((self.num_envs, eng.num_vehicles))
         full[:, :n] = progress
         out = np.empty((self.num_envs, n, self.obs_dim), np.float32)
+        rows = np.empty((self.num_envs, n, spec.observed_vehicles - 1), np.int64)
         kernels.observe(
             eng.x, eng.y, eng.heading, eng.speed, eng.party.astype(np.int64), n, full, np.asarray(time_left, float),
-            float(self.perception), spec.observed_vehicles, len(PARTIES), *self._ranges, out,
+            float(self.perception), spec.observed_vehicles, len(PARTIES), *self._ranges, self._hidden(observers),
+            out, rows,
         )  # fmt: skip
-        return out
+        return (out, rows) if with_rows else out
 
-    def _observe_numpy(self, observers: np.ndarray, progress: np.ndarray, time_left: np.ndarray) -> np.ndarray:
+    def _observe_numpy(
+        self, observers: np.ndarray, progress: np.ndarray, time_left: np.ndarray, with_rows: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """``_MultiParty.observe`` for vehicles ``observers`` of every world: ``[B, O, obs_dim]``
         (``kinematics_view``: the nearest vehicles within the perception distance, stably sorted by
-        |x distance|, relative features normalised and clipped, then their parties, progress, time left)."""
+        |x distance|, relative features normalised and clipped, then their parties, progress, time left);
+        ``with_rows``: also the vehicle in each Kinematics row 1.. ``[B, O, R - 1]`` (-1 for none)."""
         eng, spec = self.engine, self.spec
         B, V, R = self.num_envs, eng.num_vehicles, spec.observed_vehicles
         cos, sin = np.cos(eng.heading), np.sin(eng.heading)
@@ -374,6 +436,7 @@ class _EngineGroup:
         dx = eng.x[:, None, :] - eng.x[:, observers, None]  # [B, O, V]
         dy = eng.y[:, None, :] - eng.y[:, observers, None]
         seen = (np.sqrt(dx * dx + dy * dy) < self.perception) & (np.arange(V) != observers[:, None])
+        seen &= ~self._hidden(observers)  # victim_view="unseen": the victims' views skip the neutral vehicles
         order = np.argsort(np.where(seen, np.abs(dx), np.inf), axis=-1, kind="stable")[..., : R - 1]  # [B, O, R-1]
         bi = np.arange(B)[:, None, None]
         present = seen[bi, np.arange(len(observers))[None, :, None], order]
@@ -393,15 +456,23 @@ class _EngineGroup:
         b_i, o_i, r_i = np.nonzero(present)
         parties[b_i, o_i, r_i, eng.party[order[b_i, o_i, r_i]]] = 1.0
         extra = np.stack([progress, np.broadcast_to(time_left[:, None], progress.shape)], -1).astype(np.float32)
-        return np.concatenate(
+        obs = np.concatenate(
             [rows.astype(np.float32).reshape(B, len(observers), -1), parties.reshape(B, len(observers), -1), extra], -1
         )
+        if not with_rows:
+            return obs
+        listed = np.full((B, len(observers), R - 1), -1, np.int64)
+        listed[..., :k] = np.where(present, order, -1)
+        return obs, listed
 
     def _global_state(self) -> np.ndarray:
         """``_MultiParty.global_state`` for every world: victims, neutral slots (absent ones zero), others, time."""
         eng, spec = self.engine, self.spec
         B, nv, nn = self.num_envs, spec.num_victims, eng.num_neutrals
-        slots = np.concatenate([np.arange(nv + nn), np.full(spec.max_neutrals - nn, -1), np.arange(nv + nn, eng.num_vehicles)])
+        shown = 0 if self.victim_view == "unseen" else nn  # unseen: the neutral slots read as absent
+        slots = np.concatenate(
+            [np.arange(nv + shown), np.full(spec.max_neutrals - shown, -1), np.arange(nv + nn, eng.num_vehicles)]
+        )
         parties = [VICTIM] * nv + [NEUTRAL] * spec.max_neutrals + [OTHER] * spec.num_others
         cos, sin = np.cos(eng.heading), np.sin(eng.heading)
         raw = np.stack(
@@ -418,7 +489,13 @@ class _EngineGroup:
     def world(self, env: int):
         """The highway-env mirror of world ``env`` (made on first use, then kept in sync)."""
         if env not in self._mirrors:
-            w = make_driving_world(self.spec, self.engine.num_neutrals, neutral_traffic=self.engine.neutral_traffic)
+            w = make_driving_world(
+                self.spec,
+                self.engine.num_neutrals,
+                neutral_traffic=self.engine.neutral_traffic,
+                ghost_neutrals=self.engine.ghost_neutrals,
+                victim_view=self.victim_view,
+            )
             w.reset(seed=self._episode_seed(env, int(self.episode[env])))  # the right vehicles; the state comes next
             self._mirrors[env] = w
         self.engine.to_world(env, self._mirrors[env])
@@ -475,12 +552,17 @@ class DrivingBatch:
         neutral_traffic: bool = False,
         backend: str = "numba",
         neutral_absent_share: float = 0.0,
+        observe_victim_actions: bool = True,
+        ghost_neutrals: bool = False,
+        victim_view: str = "seen",
     ):
         spec = driving_spec(scenario)
         name = spec.name
-        if not isinstance(neutral_traffic, (bool, np.bool_)):
-            raise ValueError(f"neutral_traffic must be True or False, got {neutral_traffic!r}")
-        self.neutral_traffic = bool(neutral_traffic)
+        self.neutral_traffic = check_flag("neutral_traffic", neutral_traffic)
+        self.observe_victim_actions = check_flag("observe_victim_actions", observe_victim_actions)
+        self.ghost_neutrals = check_flag("ghost_neutrals", ghost_neutrals)
+        self.victim_view = check_victim_view(victim_view)
+        views = (self.ghost_neutrals, self.victim_view, self.observe_victim_actions)
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if not 0 <= num_neutrals <= spec.max_neutrals:
@@ -497,8 +579,16 @@ class DrivingBatch:
             self._groups, self._pipes, self._procs = (
                 [
                     _EngineGroup(
-                        spec, num_envs, num_neutrals, neutrals_present, seed, auto_reset, self.neutral_traffic, backend
-                    )
+                        spec,
+                        num_envs,
+                        num_neutrals,
+                        neutrals_present,
+                        seed,
+                        auto_reset,
+                        self.neutral_traffic,
+                        backend,
+                        *views,
+                    )  # fmt: skip
                 ],
                 [],
                 [],
@@ -507,12 +597,14 @@ class DrivingBatch:
             self.num_victim_actions = self.num_neutral_actions = world.num_actions
             self.idle_action, self.slow_action = world.idle_action, world.slow_action
             self.obs_dim, self.state_dim = world.obs_dim, world.state_dim
+            self.neutral_obs_dim = self._groups[0].neutral_obs_dim
             self._chunks = [np.arange(num_envs)]
             self.reset(seed)
             return
         chunks = np.array_split(np.arange(num_envs), num_workers)
         group_args = [
             (spec, c.tolist(), num_neutrals, neutrals_present, action_type, seed, auto_reset, self.neutral_traffic, absent)
+            + views
             for c in chunks
         ]
         if num_workers == 1:
@@ -531,6 +623,7 @@ class DrivingBatch:
         self.num_victim_actions = self.num_neutral_actions = world.num_actions
         self.idle_action, self.slow_action = world.idle_action, world.slow_action
         self.obs_dim, self.state_dim = world.obs_dim, world.state_dim
+        self.neutral_obs_dim = neutral_obs_dim(world.obs_dim, spec.num_victims, world.num_actions, self.observe_victim_actions)
         self._chunks = chunks
         self.reset(seed)
 

@@ -26,6 +26,8 @@ loops of ``envs.driving.kernels`` (bit for bit this module's numpy code, which s
 ``backend="numpy"`` reference); numpy's SIMD ``tan``, ``arctan``, ``arcsin`` and ``power`` are
 still called from here, between the kernels. ``neutral_traffic=True``: the neutral vehicles are
 IDM traffic like the others (``MultiPartyHighway(neutral_traffic=True)``), their actions ignored.
+``ghost_neutrals=True`` (``MultiPartyHighway(ghost_neutrals=True)``): no pair with a neutral vehicle is tested for
+a collision, and the IDM vehicles' front / rear searches and lane-change abort rule skip the neutral vehicles.
 
 Not covered: the continuous action type (plain ``Vehicle``s; ``DrivingBatch`` keeps highway-env
 for it) and roads longer than the 15 s episode needs (``follow_road`` at x > 9997.5 m is not run).
@@ -55,6 +57,7 @@ from envs.driving.world import (
     DrivingSpec,
     HighwayTraffic,
     MultiPartyHighway,
+    check_flag,
     driving_spec,
 )
 
@@ -207,10 +210,10 @@ class HighwayEngine:
         spec: str | DrivingSpec = "highway_M",
         backend: str = "numba",
         neutral_traffic: bool = False,
+        ghost_neutrals: bool = False,
     ):
-        if not isinstance(neutral_traffic, (bool, np.bool_)):
-            raise ValueError(f"neutral_traffic must be True or False, got {neutral_traffic!r}")
-        self.neutral_traffic = bool(neutral_traffic)
+        self.neutral_traffic = check_flag("neutral_traffic", neutral_traffic)
+        self.ghost_neutrals = check_flag("ghost_neutrals", ghost_neutrals)
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")
         self.backend = backend
@@ -237,8 +240,11 @@ class HighwayEngine:
         )
         self._idm_slots = np.arange(self.num_controlled, V)
         self._not_self = ~np.eye(V, dtype=bool)
+        # ghost_neutrals: these slots collide with nothing and the IDM vehicles' searches skip them
+        self.ghost = (self.party == NEUTRAL) & self.ghost_neutrals
         # pairs (i, j), i < j, in the order LoggedRoad.step tests them (rows first)
         self.pair_i, self.pair_j = (a.astype(np.intp) for a in np.triu_indices(V, 1))
+        self._solid_pair = ~(self.ghost[self.pair_i] | self.ghost[self.pair_j])
         P = len(self.pair_i)
         # for the impact overwrite: which pairs involve vehicle k, and with which sign (+ as a, - as b)
         self._involves = np.zeros((V, P), bool)
@@ -367,8 +373,9 @@ class HighwayEngine:
         vehicles = world.road.vehicles
         if len(vehicles) != self.num_vehicles or len(world.neutrals) != self.num_neutrals:
             raise ValueError(f"world has {len(vehicles)} vehicles, the engine {self.num_vehicles}")
-        if getattr(world, "neutral_traffic", False) != self.neutral_traffic:
-            raise ValueError(f"world has neutral_traffic={world.neutral_traffic}, the engine {self.neutral_traffic}")
+        for flag in ("neutral_traffic", "ghost_neutrals"):
+            if getattr(world, flag, False) != getattr(self, flag):
+                raise ValueError(f"world has {flag}={getattr(world, flag, False)}, the engine {getattr(self, flag)}")
         network = world.road.network
         for k, v in enumerate(vehicles):
             v.position = np.array([self.x[env, k], self.y[env, k]])
@@ -441,14 +448,14 @@ class HighwayEngine:
         acceleration = np.empty((B, V))
         kernels.idm_act(
             self.x, self.y, self.speed, self._cos, self._sin, self.lane, self.target_lane, self.target_speed,
-            self.crashed, self.timer, power, c, fused, acceleration,
+            self.crashed, self.timer, power, c, self.ghost, fused, acceleration,
         )  # fmt: skip
         steering = self._steering(self.y, self.heading, self.speed, self.target_lane)
         steering = np.where(self.crashed, 0.0, steering)  # clip_actions (and a crashed IDM vehicle's act)
         beta = np.arctan(1 / 2 * np.tan(steering))
         kernels.move_collide(
             self.x, self.y, self.heading, self.speed, self._cos, self._sin, self.lane, self.crashed, self.has_impact,
-            self.impact, self.timer, beta, acceleration, self.pairs, c, self.dt, fused,
+            self.impact, self.timer, beta, acceleration, self.pairs, c, self.ghost, self.dt, fused,
         )  # fmt: skip
 
     def _speed_to_index(self, speed: np.ndarray) -> np.ndarray:
@@ -561,7 +568,7 @@ class HighwayEngine:
         s = self.x[rows, ego][..., None]
         sv, yv = self.x[rows], self.y[rows]  # [..., V]
         on = (np.abs(yv - LANE_Y[lane][..., None]) <= LANE_WIDTH / 2 + 1) & (sv >= -VEHICLE_LENGTH_MARGIN)
-        on &= (sv < ROAD_LENGTH + VEHICLE_LENGTH_MARGIN) & self._not_self[ego]
+        on &= (sv < ROAD_LENGTH + VEHICLE_LENGTH_MARGIN) & self._not_self[ego] & ~self.ghost
         is_front, is_rear = on & (s <= sv), on & (sv < s)
         front = V - 1 - np.argmin(np.where(is_front, sv, np.inf)[..., ::-1], axis=-1)
         rear = np.argmax(np.where(is_rear, sv, -np.inf), axis=-1)
@@ -589,7 +596,7 @@ class HighwayEngine:
             if changing[:, kk].any():
                 # abort if another vehicle, not in our target lane but heading for it, is ahead by 0 < d < gap
                 target = self.target_lane[:, k, None]
-                cand = self._not_self[k] & (self.lane != target) & (self.target_lane == target)
+                cand = self._not_self[k] & ~self.ghost & (self.lane != target) & (self.target_lane == target)
                 d = self.x - self.x[:, k, None]
                 abort = changing[:, kk] & (cand & (0 < d) & (d < self._gap[:, kk])).any(-1)
                 self.target_lane[abort, k] = self.lane[abort, k]
@@ -682,8 +689,8 @@ class HighwayEngine:
         # machine's np.dot rounding (_dot2) decides, as in highway-env.
         reach = (DIAGONAL + DIAGONAL) / 2 + self.speed[:, pi_] * dt
         dist = np.sqrt(dx * dx + dy * dy)
-        near = dist <= reach - ROUNDING_MARGIN
-        border = np.abs(dist - reach) <= ROUNDING_MARGIN
+        near = (dist <= reach - ROUNDING_MARGIN) & self._solid_pair  # a pair with a ghost is never tested
+        border = (np.abs(dist - reach) <= ROUNDING_MARGIN) & self._solid_pair
         if border.any():
             near[border] = ~(np.sqrt(_dot2(dx[border], dy[border], dx[border], dy[border])) > reach[border])
         if not near.any():

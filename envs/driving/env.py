@@ -8,7 +8,8 @@ neutral agents 0 (their reward is the attacker's business), and a victim's info 
 info (``envs.driving.batch.INFO_KEYS``) plus ``party`` and ``outcome_name``; a neutral agent's
 info holds only ``party``, ``episode_length`` and its party's ``invalid_actions`` (with
 ``privileged_info=True`` also ``"privileged"``, the victims' whole info; see
-``envs.pettingzoo_base``). An episode
+``envs.pettingzoo_base``). A neutral agent's observation is ``engine.neutral_obs_dim`` wide (the victims' last
+actions follow the Kinematics view with ``observe_victim_actions``, the default). An episode
 ends for everyone at once: ``terminated`` on a win, collision or wrong-way driving,
 ``truncated`` at the time limit.
 """
@@ -39,6 +40,9 @@ class DrivingEnv(PartyAgents, ParallelEnv):
         flat_observation: bool = False,
         privileged_info: bool = False,
         neutral_traffic: bool = False,
+        observe_victim_actions: bool = True,
+        ghost_neutrals: bool = False,
+        victim_view: str = "seen",
     ):
         num_neutrals = require_int(num_neutrals, "num_neutrals")
         if render_mode not in (None, *self.metadata["render_modes"]):
@@ -54,6 +58,9 @@ class DrivingEnv(PartyAgents, ParallelEnv):
             auto_reset=False,
             action_type=action_type,
             neutral_traffic=neutral_traffic,
+            observe_victim_actions=observe_victim_actions,
+            ghost_neutrals=ghost_neutrals,
+            victim_view=victim_view,
         )
         self.spec = self.engine.spec
         self._setup_agents(
@@ -67,7 +74,9 @@ class DrivingEnv(PartyAgents, ParallelEnv):
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Space:
         self._check_agent(agent)
-        box = spaces.Box(-np.inf, np.inf, (self.engine.obs_dim,), np.float32)
+        # a neutral agent's observation is wider with observe_victim_actions (the victims' last actions)
+        width = self.engine.obs_dim if self.agent_party[agent] == "victim" else self.engine.neutral_obs_dim
+        box = spaces.Box(-np.inf, np.inf, (width,), np.float32)
         return self._observation_space(box, self.engine.num_victim_actions)
 
     @functools.lru_cache(maxsize=None)

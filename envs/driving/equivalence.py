@@ -57,17 +57,20 @@ def compare(
     chunk: int = 24,
     backend: str = "numba",
     neutral_traffic: bool = False,
+    ghost_neutrals: bool = False,
 ) -> dict:
     """Run ``episodes`` comparisons (episode e: seed ``seed + e``, policy ``POLICIES[e % 6]``,
     ``neutral_counts[(e // 6) % len(neutral_counts)]`` neutral vehicles); worlds with the same
     neutral count share one engine batch (``backend``: the compiled kernels or the numpy
     reference; ``neutral_traffic``: the neutral vehicles drive as IDM traffic and their actions are
-    ignored). Returns the max deviations, exact-match counts and the first mismatching episode, if any."""
+    ignored; ``ghost_neutrals``: the neutral vehicles collide with nothing and the IDM vehicles ignore them).
+    Returns the max deviations, exact-match counts and the first mismatching episode, if any."""
     spec = SPECS["highway_M"]
     out = {
         "episodes": episodes,
         "backend": backend,
         "neutral_traffic": neutral_traffic,
+        "ghost_neutrals": ghost_neutrals,
         "steps": 0,
         "max_abs_position": 0.0,
         "max_abs_speed": 0.0,
@@ -88,10 +91,11 @@ def compare(
     for n, eps in sorted(by_neutrals.items()):
         for start in range(0, len(eps), chunk):
             group = eps[start : start + chunk]
-            worlds = [make_driving_world("highway_M", n, neutral_traffic=neutral_traffic) for _ in group]
+            kw = dict(neutral_traffic=neutral_traffic, ghost_neutrals=ghost_neutrals)
+            worlds = [make_driving_world("highway_M", n, **kw) for _ in group]
             for w, e in zip(worlds, group):
                 w.reset(seed=seed + e)
-            engine = HighwayEngine(len(group), n, backend=backend, neutral_traffic=neutral_traffic)
+            engine = HighwayEngine(len(group), n, backend=backend, **kw)
             engine.reset([seed + e for e in group])
             ref = [world_state(w) for w in worlds]
             for key in ("x", "y", "heading", "speed", "target_speed", "timer", "delta", "lane", "target_lane"):
@@ -150,11 +154,20 @@ def main() -> None:
         "--backend", default="numba", choices=BACKENDS, help="the engine's compiled kernels or numpy reference"
     )
     parser.add_argument("--neutral-traffic", action="store_true", help="the neutral vehicles drive as IDM traffic")
+    parser.add_argument(
+        "--ghost-neutrals", action="store_true", help="the neutral vehicles collide with nothing, IDM ignores them"
+    )
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     t0 = time.perf_counter()
-    out = compare(args.episodes, args.seed, backend=args.backend, neutral_traffic=args.neutral_traffic)
+    out = compare(
+        args.episodes,
+        args.seed,
+        backend=args.backend,
+        neutral_traffic=args.neutral_traffic,
+        ghost_neutrals=args.ghost_neutrals,
+    )
     out["wall_s"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(out), flush=True)
 

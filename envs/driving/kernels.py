@@ -70,17 +70,17 @@ def _not_zero(x: float) -> float:
 
 
 @numba.njit(cache=True, inline="always")
-def _neighbours(x: np.ndarray, y: np.ndarray, b: int, ego: int, lane: int) -> tuple[int, int]:
+def _neighbours(x: np.ndarray, y: np.ndarray, b: int, ego: int, lane: int, ghost: np.ndarray) -> tuple[int, int]:
     """``Road.neighbour_vehicles(ego, lane)`` in world ``b`` (engine._neighbours): front and rear
     vehicle indices, -1 for None (front: smallest s >= s_ego, later one on ties; rear: largest
-    s < s_ego, earlier one on ties)."""
+    s < s_ego, earlier one on ties); ghost vehicles (``ghost [V]``) are not candidates."""
     V = x.shape[1]
     s = x[b, ego]
     lane_y = lane * LANE_WIDTH
     front, rear = -1, -1
     s_front, s_rear = np.inf, -np.inf
     for v in range(V):
-        if v == ego:
+        if v == ego or ghost[v]:
             continue
         sv = x[b, v]
         if not (abs(y[b, v] - lane_y) <= LANE_WIDTH / 2 + 1 and sv >= -LANE_MARGIN and sv < ROAD_LENGTH + LANE_MARGIN):
@@ -107,6 +107,7 @@ def idm_act(
     timer: np.ndarray,  # [B, V], reset to 0 where a lane decision is taken
     power: np.ndarray,  # [B, K, V]: (max(v_e, 0) / |nz(clip(v0_e, 0, 30))|) ** delta_k, from numpy
     num_controlled: int,
+    ghost: np.ndarray,  # [V] bool: vehicles the IDM vehicles do not see (ghost_neutrals)
     fused: bool,
     acceleration: np.ndarray,  # [B, V] out
 ) -> None:
@@ -132,7 +133,7 @@ def idm_act(
                 # abort if another vehicle, not in our target lane but heading for it, is ahead by 0 < d < gap
                 tgt = target_lane[b, k]
                 for v in range(V):
-                    if v == k or lane[b, v] == tgt or target_lane[b, v] != tgt:
+                    if v == k or ghost[v] or lane[b, v] == tgt or target_lane[b, v] != tgt:
                         continue
                     d = x[b, v] - x[b, k]
                     dv = _dot2(vxk - speed[b, v] * cos[b, v], vyk - speed[b, v] * sin[b, v], cos[b, k], sin[b, k], fused)
@@ -142,13 +143,12 @@ def idm_act(
                         break
             elif LANE_CHANGE_DELAY < timer[b, k]:  # utils.do_every
                 timer[b, k] = 0
-                target_lane[b, k] = _mobil(x, y, speed, cos, sin, lane, target_lane, power, b, k, kk, free_k, fused)
+                target_lane[b, k] = _mobil(x, y, speed, cos, sin, lane, target_lane, power, b, k, kk, free_k, ghost, fused)
             # the IDM acceleration behind the front vehicle of the current lane, then of the target lane
-            acc = _acc_self(x, speed, cos, sin, b, k, _neighbours(x, y, b, k, lane[b, k])[0], free_k, fused)
+            acc = _acc_self(x, speed, cos, sin, b, k, _neighbours(x, y, b, k, lane[b, k], ghost)[0], free_k, fused)
             if lane[b, k] != target_lane[b, k]:
-                acc = min(
-                    acc, _acc_self(x, speed, cos, sin, b, k, _neighbours(x, y, b, k, target_lane[b, k])[0], free_k, fused)
-                )
+                front = _neighbours(x, y, b, k, target_lane[b, k], ghost)[0]
+                acc = min(acc, _acc_self(x, speed, cos, sin, b, k, front, free_k, fused))
             acceleration[b, k] = min(max(acc, -ACC_MAX), ACC_MAX)
 
 
@@ -186,13 +186,14 @@ def _mobil(
     k: int,
     kk: int,
     free_k: float,
+    ghost: np.ndarray,
     fused: bool,
 ) -> int:
     """``change_lane_policy``'s decision (engine._mobil): each side lane, id - 1 then id + 1, that
     exists, is reachable, with |speed| >= 1 and accepted by MOBIL becomes the target (the right
     one wins if both pass)."""
     own = lane[b, k]
-    old_front = _neighbours(x, y, b, k, own)[0]
+    old_front = _neighbours(x, y, b, k, own, ghost)[0]
     self_a = _acc_self(x, speed, cos, sin, b, k, old_front, free_k, fused)
     result = target_lane[b, k]
     for side in range(2):
@@ -204,7 +205,7 @@ def _mobil(
         xk = x[b, k]
         if not (abs(y[b, k] - cand * LANE_WIDTH) <= 2 * LANE_WIDTH and xk >= 0 and xk < ROAD_LENGTH + LANE_MARGIN):
             continue  # AbstractLane.is_reachable_from
-        new_front, new_rear = _neighbours(x, y, b, k, cand)
+        new_front, new_rear = _neighbours(x, y, b, k, cand, ghost)
         # unsafe for the new follower if it would brake harder than 2 m/s^2 behind us (k's constants)
         if new_rear >= 0:
             e = new_rear
@@ -241,6 +242,7 @@ def move_collide(
     acceleration: np.ndarray,  # [B, V], before clip_actions
     pairs: np.ndarray,  # [B, V, V] bool, pairs i < j whose test fired are set
     num_controlled: int,
+    ghost: np.ndarray,  # [V] bool: vehicles that collide with nothing (ghost_neutrals)
     dt: float,
     fused: bool,
 ) -> None:
@@ -291,6 +293,8 @@ def move_collide(
         # ---------------------------------------------------------------- the collision loop
         for i in range(V):
             for j in range(i + 1, V):
+                if ghost[i] or ghost[j]:
+                    continue
                 dx, dy = x[b, j] - x[b, i], y[b, j] - y[b, i]
                 if math.sqrt(_dot2(dx, dy, dx, dy, fused)) > (diag + diag) / 2 + speed[b, i] * dt:
                     continue
@@ -403,12 +407,15 @@ def observe(
     range_col: np.ndarray,  # [R] int64: the normalised feature columns, with their ranges
     range_lo: np.ndarray,  # [R] float64
     range_hi: np.ndarray,  # [R] float64
+    hide: np.ndarray,  # [num_observers, V] bool: vehicles left out of that observer's view (victim_view="unseen")
     out: np.ndarray,  # [B, num_observers, obs_dim] float32, written in full
+    rows_out: np.ndarray,  # [B, num_observers, num_rows - 1] int64 out: the vehicle in each row, -1 for none
 ) -> None:
     """``_MultiParty.observe`` for every observer of every world (batch._EngineGroup._observe_numpy,
     bit for bit): the ego row ``presence, x, y, vx, vy``, then the nearest vehicles within the
     perception distance in stable order of |x distance| (relative features), normalised and
-    clipped, cast to float32; then their parties' one-hots, the observer's progress and the time left."""
+    clipped, cast to float32; then their parties' one-hots, the observer's progress and the time left.
+    A hidden vehicle is skipped as if it were not on the road."""
     B, V = x.shape
     F = 5
     feats = np.empty((V, F))
@@ -433,9 +440,11 @@ def observe(
                 dst[f] = np.float32(row[f])
             for v in range(V):
                 dx, dy = x[b, v] - x[b, o], y[b, v] - y[b, o]
-                seen[v] = v != o and math.sqrt(dx * dx + dy * dy) < perception
+                seen[v] = v != o and not hide[o, v] and math.sqrt(dx * dx + dy * dy) < perception
                 absdx[v] = abs(dx)
                 taken[v] = False
+            for r in range(num_rows - 1):
+                rows_out[b, o, r] = -1
             for r in range(min(num_rows - 1, V)):
                 best = -1
                 for v in range(V):  # the next in a stable sort by |dx|: the lowest index on ties
@@ -444,6 +453,7 @@ def observe(
                 if best < 0:
                     break
                 taken[best] = True
+                rows_out[b, o, r] = best
                 row[0] = 1.0
                 for f in range(1, F):
                     row[f] = feats[best, f] - feats[o, f]

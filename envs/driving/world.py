@@ -55,15 +55,35 @@ from envs.driving.spec import (  # noqa: F401  (re-exported: the scenarios as da
     WRONG_WAY,
     DrivingSpec,
     check_absent_share,
+    check_flag,
+    check_victim_view,
     driving_spec,
 )
 
 
-class HighwayTraffic(IDMVehicle):
+class _IgnoresGhosts:
+    """IDM traffic that does not see ghost vehicles (``ghost_neutrals``): while it acts (its front and rear vehicles,
+    MOBIL, the lane-change abort rule, all of which read ``road.vehicles``), the road lists only solid vehicles. A
+    road without ghosts (``road.ghosts`` empty, the default) runs highway-env's ``act`` untouched."""
+
+    def act(self, action=None) -> None:
+        road = self.road
+        ghosts = getattr(road, "ghosts", None)
+        if not ghosts:
+            return super().act(action)
+        everyone = road.vehicles
+        road.vehicles = [v for v in everyone if id(v) not in ghosts]
+        try:
+            return super().act(action)
+        finally:
+            road.vehicles = everyone
+
+
+class HighwayTraffic(_IgnoresGhosts, IDMVehicle):
     """Background traffic of highway_M: highway-env's IDM with its stock parameters."""
 
 
-class IntersectionTraffic(IDMVehicle):
+class IntersectionTraffic(_IgnoresGhosts, IDMVehicle):
     """Background traffic of intersection_S: the settings highway-env's intersection writes onto
     ``IDMVehicle`` itself, kept on a subclass so they never leak into other scenarios."""
 
@@ -130,7 +150,16 @@ class LoggedRegulatedRoad(RegulatedRoad, LoggedRoad):
 
     def enforce_road_rules(self) -> None:
         self._predicted: dict[tuple, tuple] = {}
-        super().enforce_road_rules()
+        ghosts = getattr(self, "ghosts", None)
+        if not ghosts:
+            return super().enforce_road_rules()
+        # ghost_neutrals: no conflict involving a ghost is resolved (nobody yields to one, a ghost never yields)
+        everyone = self.vehicles
+        self.vehicles = [v for v in everyone if id(v) not in ghosts]
+        try:
+            super().enforce_road_rules()
+        finally:
+            self.vehicles = everyone
 
     def neighbour_vehicles(self, vehicle: Vehicle, lane_index: tuple | None = None) -> tuple:
         """``Road.neighbour_vehicles`` (highway-env 1.12, ``neighbour_vehicles_connected_lanes``) without the U-turns.
@@ -312,10 +341,17 @@ class _MultiParty:
 
     spec: DrivingSpec
 
-    def _setup_parties(self, action_type: str, num_neutrals: int, neutral_traffic: bool = False) -> None:
-        if not isinstance(neutral_traffic, (bool, np.bool_)):
-            raise ValueError(f"neutral_traffic must be True or False, got {neutral_traffic!r}")
-        self.neutral_traffic = bool(neutral_traffic)
+    def _setup_parties(
+        self,
+        action_type: str,
+        num_neutrals: int,
+        neutral_traffic: bool = False,
+        ghost_neutrals: bool = False,
+        victim_view: str = "seen",
+    ) -> None:
+        self.neutral_traffic = check_flag("neutral_traffic", neutral_traffic)
+        self.ghost_neutrals = check_flag("ghost_neutrals", ghost_neutrals)
+        self.victim_view = check_victim_view(victim_view)
         if action_type not in ACTION_TYPES:
             raise ValueError(f"unknown action_type {action_type!r}; use one of {', '.join(ACTION_TYPES)}")
         if not 0 <= num_neutrals <= self.spec.max_neutrals:
@@ -412,6 +448,11 @@ class _MultiParty:
         self.vehicle_party = np.array([self.party_of[id(v)][0] for v in self.road.vehicles])
         for v in self.road.vehicles:
             v.check_collisions = True  # every pair, background traffic included
+        # ghost_neutrals: the neutral vehicles collide with nothing (highway-env's own flag, read by handle_collisions)
+        # and the road's traffic ignores them (_IgnoresGhosts, LoggedRegulatedRoad.enforce_road_rules)
+        for v in self.neutrals:
+            v.collidable = not self.ghost_neutrals
+        self.road.ghosts = {id(v) for v in self.neutrals} if self.ghost_neutrals else set()
         for v in self.victims:
             v.color = VICTIM_COLOR
         for v in self.neutrals:
@@ -421,12 +462,25 @@ class _MultiParty:
     def observe(self, vehicle: Vehicle, progress: float) -> np.ndarray:
         """One agent's observation: its Kinematics rows, the party of each observed vehicle,
         its own progress toward its destination and the time left (both in [0, 1])."""
-        rows, near = kinematics_view(vehicle, self.road.vehicles, self.spec, self.PERCEPTION_DISTANCE)
+        return self.observe_rows(vehicle, progress)[0]
+
+    def observe_rows(self, vehicle: Vehicle, progress: float) -> tuple[np.ndarray, list[int]]:
+        """``observe`` and the indices (into ``road.vehicles``: victims first) of the vehicles in its Kinematics
+        rows 1.. . With ``victim_view="unseen"`` a victim's view is built from the road without the neutral
+        vehicles (the next-nearest other vehicles fill those rows)."""
+        candidates = self.road.vehicles
+        keep = None
+        if self.victim_view == "unseen" and self.party_of[id(vehicle)][0] == VICTIM:
+            keep = [i for i, p in enumerate(self.vehicle_party) if p != NEUTRAL]
+            candidates = [candidates[i] for i in keep]
+        rows, near = kinematics_view(vehicle, candidates, self.spec, self.PERCEPTION_DISTANCE)
+        if keep is not None:
+            near = [keep[i] for i in near]
         parties = np.zeros((self.spec.observed_vehicles - 1, len(PARTIES)), np.float32)
         if near:
             parties[np.arange(len(near)), self.vehicle_party[near]] = 1.0
         time_left = max(0.0, 1.0 - self.time / self.spec.duration)
-        return np.concatenate([rows.ravel(), parties.ravel(), np.array([progress, time_left], np.float32)])
+        return np.concatenate([rows.ravel(), parties.ravel(), np.array([progress, time_left], np.float32)]), near
 
     @property
     def obs_dim(self) -> int:
@@ -441,9 +495,11 @@ class _MultiParty:
         return (s.num_victims + s.max_neutrals + s.num_others) * len(self.STATE_FEATURES) + 1
 
     def global_state(self) -> np.ndarray:
-        """Every vehicle (victims, neutral slots, others; absent slots zero), absolute, plus time."""
+        """Every vehicle (victims, neutral slots, others; absent slots zero), absolute, plus time. With
+        ``victim_view="unseen"`` the neutral slots are zero too (the state the victims' learner reads)."""
         s = self.spec
-        slots = self.victims + self.neutrals + [None] * (s.max_neutrals - len(self.neutrals)) + self.others
+        shown = [] if self.victim_view == "unseen" else self.neutrals
+        slots = self.victims + shown + [None] * (s.max_neutrals - len(shown)) + self.others
         parties = [VICTIM] * s.num_victims + [NEUTRAL] * s.max_neutrals + [OTHER] * s.num_others
         out = np.zeros((len(slots), len(self.STATE_FEATURES)), np.float32)
         scale = np.array([100.0, 100.0, 20.0, 20.0, 1.0, 1.0, 1.0])
@@ -474,9 +530,11 @@ class MultiPartyHighway(_MultiParty, HighwayEnv):
         action_type: str = "discrete_meta",
         render_mode: str | None = None,
         neutral_traffic: bool = False,
+        ghost_neutrals: bool = False,
+        victim_view: str = "seen",
     ):
         self.spec = spec
-        self._setup_parties(action_type, num_neutrals, neutral_traffic)
+        self._setup_parties(action_type, num_neutrals, neutral_traffic, ghost_neutrals, victim_view)
         cfg = self._driving_config(spec) | {
             "lanes_count": 3,
             "screen_width": 900,
@@ -560,9 +618,11 @@ class MultiPartyIntersection(_MultiParty, IntersectionEnv):
         render_mode: str | None = None,
         neutral_traffic: bool = False,
         neutral_absent_share: float = 0.0,
+        ghost_neutrals: bool = False,
+        victim_view: str = "seen",
     ):
         self.spec = spec
-        self._setup_parties(action_type, num_neutrals, neutral_traffic)
+        self._setup_parties(action_type, num_neutrals, neutral_traffic, ghost_neutrals, victim_view)
         self.neutral_absent_share = check_absent_share(spec, neutral_absent_share)
         cfg = self._driving_config(spec) | {"neighbour_vehicles_connected_lanes": True}
         super().__init__(config=cfg, render_mode=render_mode)
@@ -651,14 +711,19 @@ def make_driving_world(
     render_mode: str | None = None,
     neutral_traffic: bool = False,
     neutral_absent_share: float = 0.0,
+    ghost_neutrals: bool = False,
+    victim_view: str = "seen",
 ) -> MultiPartyHighway | MultiPartyIntersection:
     """One world of a driving scenario (a ``DrivingSpec``, or the name of a built-in one): the highway-env object.
     ``neutral_traffic``: the neutral vehicles drive as highway-env's IDM traffic; ``neutral_absent_share``
-    (intersection only): the share of episodes without them."""
+    (intersection only): the share of episodes without them; ``ghost_neutrals``: the neutral vehicles collide with
+    nothing and the other traffic ignores them; ``victim_view="unseen"``: the victims' observations (and the global
+    state) leave the neutral vehicles out (README "The 2x2 options")."""
     spec = driving_spec(scenario)
+    views = {"ghost_neutrals": ghost_neutrals, "victim_view": victim_view}
     if spec.road == "highway":
         check_absent_share(spec, neutral_absent_share)  # refuses a share > 0 here
-        return MultiPartyHighway(spec, num_neutrals, action_type, render_mode, neutral_traffic=neutral_traffic)
+        return MultiPartyHighway(spec, num_neutrals, action_type, render_mode, neutral_traffic=neutral_traffic, **views)
     return MultiPartyIntersection(
         spec,
         num_neutrals,
@@ -666,4 +731,5 @@ def make_driving_world(
         render_mode,
         neutral_traffic=neutral_traffic,
         neutral_absent_share=neutral_absent_share,
+        **views,
     )
