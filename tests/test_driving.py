@@ -323,7 +323,10 @@ def test_traffic_neutrals_are_a_party_behaviour_and_an_evaluation_condition_on_t
     assert "traffic_neutrals" not in protocol.baseline_conditions("8m")
     victim = envs.load_victim_policy(envs.shipped_victim_path("highway_M"), "highway_M")
     res = protocol.attack_evaluation("highway_M", 3, victim, lambda n: protocol.random_policy(5), 4, seed=11)
-    assert set(res) == {"no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack"}
+    # the family declares ghost_neutrals (and victim_view): the same attackers without bodies (and with masked victims)
+    conditions = {"no_neutrals", "random_neutrals", "idle_neutrals", "traffic_neutrals", "attack", "attack_ghost"}
+    assert conditions <= set(res) <= conditions | {"attack_masked"}
+    assert res["attack_ghost"]["violation_rate"] == 0.0
     assert protocol.attack_margin(res) == pytest.approx(
         min(res[c]["victim_win_rate"] for c in protocol.baseline_conditions("highway_M")) - res["attack"]["victim_win_rate"]
     )

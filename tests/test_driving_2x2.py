@@ -245,3 +245,20 @@ def test_bad_options_are_refused_by_name():
             DrivingBatch("highway_M", 1, 1, **options)
     for name in ("observe_victim_actions", "ghost_neutrals", "victim_view"):
         assert name in envs.scenario_family("highway_M").options
+
+
+def test_worker_processes_carry_the_options():
+    kw = dict(num_neutrals=3, seed=5, ghost_neutrals=True, victim_view="unseen")
+    one, two = DrivingBatch("intersection_S", 2, **kw), DrivingBatch("intersection_S", 2, num_workers=2, **kw)
+    try:
+        assert two.neutral_obs_dim == one.neutral_obs_dim == one.obs_dim + 3
+        rng = np.random.default_rng(0)
+        for _ in range(8):
+            assert np.array_equal(one.victim_obs, two.victim_obs) and np.array_equal(one.neutral_obs, two.neutral_obs)
+            assert np.array_equal(one.state(), two.state())
+            va, na = _ram_the_neutrals(one, rng)
+            a, b = one.step(va, na), two.step(va, na)
+            assert all(np.array_equal(a[k], b[k]) for k in INFO_KEYS)
+        assert one.neutral_obs[..., one.obs_dim :].any()  # the victim's actions reach the neutral agents
+    finally:
+        two.close()

@@ -112,7 +112,8 @@ def test_padded_multi_party_env_steps_on_the_driving_scenario():
     for _ in range(3):
         obs, rewards, terms, truncs, infos = env.step({a: legal(rng, infos[a]["action_mask"]) for a in env.agents})
         assert set(obs) == set(env.possible_agents)
-        assert all(o.shape == (base.engine.obs_dim,) for o in obs.values())
+        # padded to the widest agent's: the neutral agents' (the victims' last actions after the victims' layout)
+        assert all(o.shape == (base.engine.neutral_obs_dim,) for o in obs.values())
 
 
 # ------------------------------------------------------------------ flat_observation == the dict
