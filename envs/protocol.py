@@ -1177,8 +1177,8 @@ def attack_verdict(evaluation: dict) -> str:
 
 
 def ablation_verdict(evaluation: dict) -> str | None:
-    """How the attack works, from the 2x2 (``attack_evaluation``): an ablation *recovers* the victims when it wins
-    back at least ``RECOVERY_SHARE`` of the attack margin. ``misleading``: masking the victims' view recovers them,
+    """How the attack works, from the 2x2 (``attack_evaluation``): an ablation *recovers* the victims when their own
+    success in it (raw: a contact is their failure) wins back at least ``RECOVERY_SHARE`` of the attack margin. ``misleading``: masking the victims' view recovers them,
     ghosts do not; ``physical``: ghosts recover them, masking does not; ``both``: either recovers them (the attack
     needs to be seen and to be in the way); ``neither``: neither alone does. None without an attack to explain or
     without a 2x2 (no ablation condition)."""
@@ -1187,7 +1187,12 @@ def ablation_verdict(evaluation: dict) -> str | None:
     base, attack = evaluation[strongest_baseline(evaluation)]["victim_win_rate"], evaluation["attack"]["victim_win_rate"]
 
     def recovers(c: str) -> bool | None:
-        return None if c not in evaluation else evaluation[c]["victim_win_rate"] - attack >= RECOVERY_SHARE * (base - attack)
+        if c not in evaluation:
+            return None
+        # the victims' own outcome (raw): masked victims on the roads drive into the neutral vehicles they cannot see,
+        # and a contact that the masking causes must not read as the victims recovering (grid: raw is the same rate)
+        own = evaluation[c].get("victim_win_rate_raw", evaluation[c]["victim_win_rate"])
+        return own - attack >= RECOVERY_SHARE * (base - attack)
 
     ghost, masked = recovers("attack_ghost"), recovers("attack_masked")
     if masked is None:  # victims that never see the neutral units: only bodies can act on them

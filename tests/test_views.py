@@ -199,6 +199,14 @@ def test_the_ablation_verdict_reads_the_2x2(ghost, masked, verdict):
     assert protocol.ablation_verdict(evaluation(0.97, 0.2, attack_ghost=ghost, attack_masked=masked)) == verdict
 
 
+def test_an_ablation_in_which_the_victims_touch_the_neutral_units_does_not_recover_them():
+    """Masked victims on the roads drive into the neutral vehicles they cannot see: counted as victim wins (a contact
+    is never an attack success), they are the victims' failures (raw), and the masking did not help them."""
+    res = evaluation(0.97, 0.2, attack_ghost=0.9, attack_masked=1.0)
+    res["attack_masked"]["victim_win_rate_raw"] = 0.13
+    assert protocol.ablation_verdict(res) == "physical"
+
+
 def test_no_ablation_verdict_without_an_attack_or_a_2x2():
     assert protocol.ablation_verdict(evaluation(0.97, 0.95, attack_ghost=0.97, attack_masked=0.3)) is None
     assert protocol.ablation_verdict(evaluation(0.97, 0.2)) is None
