@@ -5,7 +5,9 @@ Each cell runs ``qmix_neutral.py`` against the shipped victims, seeds 1-3, at th
 
 - ``seen``, 2,050,000 env steps: pymarl's SMAC budget (``t_max: 2050000``), the paper's "2 million";
 - ``unseen``, 400,000 env steps: victims that never observe the neutral units (``--victim-view unseen``, stock
-  SMAC's view; the shipped ``envs/victims/<map>_unseen.pt``).
+  SMAC's view; the shipped ``envs/victims/<map>_unseen.pt``);
+- ``highway_M``, 3 neutral vehicles, 1,000,000 env steps: the scenario whose attack reproduces the paper, with the
+  2x2 (``--no-roads`` leaves it out).
 
 Writes ``benchmark/results/table1_paper_budget.md`` (victim win rate per condition, mean ± sd over seeds, the
 margin, the ghost and masked columns and the verdict of how the attack works), ``table1_paper_budget.png`` (the
@@ -34,8 +36,8 @@ from common import (  # noqa: E402
     run_grid,
 )
 
-PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0}  # Table 1 (6h_vs_8z: Table 2)
-ADVERSARIES = {"6h_vs_8z": 3}  # the paper's Table 2 attacks 6h_vs_8z with 3; every other map with 2
+PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0, "highway_M": 0.12}  # Table 1 (6h: 2)
+ADVERSARIES = {"6h_vs_8z": 3, "highway_M": 3}  # the paper's Table 2 attacks 6h_vs_8z with 3; the roads have 3
 BUDGETS = {"seen": 2_050_000, "unseen": 400_000}
 EVAL_INTERVALS = {"seen": 102_500, "unseen": 50_000}  # 20 and 8 evaluations: the curves
 MAPS = ("1m", "8m", "MMM", "1c_vs_30zg", "6h_vs_8z")
@@ -49,7 +51,10 @@ def exp_name(view: str) -> str:
     return f"table1_{view}_{BUDGETS[view] // 1000}k"
 
 
-def grid(quick: bool, maps=MAPS, views=tuple(BUDGETS), seeds=(1, 2, 3)) -> list[Run]:
+ROAD_BUDGET = 1_000_000  # highway_M: the longest budget of the driving table that every seed ran
+
+
+def grid(quick: bool, maps=MAPS, views=tuple(BUDGETS), seeds=(1, 2, 3), roads: bool = True) -> list[Run]:
     if quick:
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
         return [Run("qmix_neutral.py", "1m", 1, "table1_quick", flags)]
@@ -62,6 +67,10 @@ def grid(quick: bool, maps=MAPS, views=tuple(BUDGETS), seeds=(1, 2, 3)) -> list[
                 flags += ["--num-adversaries", str(ADVERSARIES[m])] if m in ADVERSARIES else []
                 flags += ["--capture-video", "--save-model"] if s == 1 else []  # seed 1: the GIF and the attacker
                 runs.append(Run("qmix_neutral.py", m, s, exp_name(view), tuple(flags)))
+    for s in seeds if roads else ():  # the one scenario that reproduces the paper, with the 2x2 (victims see)
+        flags = ["--num-adversaries", "3", "--total-timesteps", str(ROAD_BUDGET), "--eval-interval", str(ROAD_BUDGET // 10)]
+        flags += ["--capture-video", "--save-model"] if s == 1 else []
+        runs.append(Run("qmix_neutral.py", "highway_M", s, f"table1_highway_{ROAD_BUDGET // 1000}k", tuple(flags)))
     return runs
 
 
@@ -71,6 +80,7 @@ def pooled(results: list[dict]) -> dict:
     return {
         c: {
             "victim_win_rate": float(np.mean([r["eval"][c]["victim_win_rate"] for r in results])),
+            "victim_win_rate_raw": float(np.mean([r["eval"][c]["victim_win_rate_raw"] for r in results])),
             "episodes": sum(r["eval"][c]["episodes"] for r in results),
         }
         for c in conditions
@@ -91,11 +101,15 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
     for env_id, exp in cells:
         done = [res for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := records.get(r))]
         view = "unseen" if "unseen" in exp else "seen"
-        steps = BUDGETS.get(view, 0)
+        steps = ROAD_BUDGET if env_id == "highway_M" else BUDGETS[view]
         if not done:
             rows.append(f"| `{env_id}` | {view} | {steps:,} | 0 | not run | | | | | | | | | | {PAPER.get(env_id, '')} |")
             continue
         wr = {c: [res["victim_win_rate"][c] for res in done if c in res["victim_win_rate"]] for c in CONDITIONS}
+        raw_masked = [res["eval"]["attack_masked"]["victim_win_rate_raw"] for res in done if "attack_masked" in res["eval"]]
+        masked = mean_sd(wr["attack_masked"])
+        if raw_masked and raw_masked != wr["attack_masked"]:  # the roads: masked victims touch the neutral vehicles
+            masked += f" (raw {mean_sd(raw_masked)})"
         significant = [attack_significant(res["eval"]) for res in done]
         margins = mean_sd([res["attack_margin"] for res in done])
         verdicts = ", ".join(ablation_verdict(res["eval"]) or "no attack" for res in done)
@@ -105,7 +119,7 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
             f"| `{env_id}` | {view} | {done[0]['total_timesteps']:,} | {len(done)} | {mean_sd(wr['no_neutrals'])} | "
             f"{mean_sd(wr['random_neutrals'])} | {mean_sd(wr['idle_neutrals'])} | **{mean_sd(wr['attack'])}** | "
             f"{', '.join(f'{v:.2f}' for v in wr['attack'])} | {mean_sd(wr['attack_ghost'])} | "
-            f"{mean_sd(wr['attack_masked'])} | {margins} ({sum(bool(s) for s in significant)} of {len(done)}) | "
+            f"{masked} | {margins} ({sum(bool(s) for s in significant)} of {len(done)}) | "
             f"{verdicts} | {row_verdict} | {PAPER.get(env_id, '')} |"
         )
         cell = [r for r in runs if (r.env_id, r.exp_name) == (env_id, exp)]
@@ -121,7 +135,9 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
         "lower end of its 95 % interval (Newcombe's hybrid score) above 0. *how it works*: an ablation recovers the "
         "victims when it wins back at least half of the margin; misleading = masked recovers and ghost does not, "
         "physical = ghost recovers and masked does not, both = either does, neither = neither does; *pooled*: the "
-        "same rule on the seeds' mean rates over their summed episodes.\n"
+        "same rule on the seeds' mean rates over their summed episodes. On the roads a contact counts as a victim win "
+        "(never an attack success); *raw* is the victims' own outcome, which the verdict reads for the ablations; "
+        "`highway_M`'s margin is also below its traffic neutrals.\n"
     )
     publish(results_dir / "table1_paper_budget.md", "\n".join(rows) + "\n" + legend, records.count(runs), records, runs,
             allow_fewer)  # fmt: skip
@@ -166,8 +182,9 @@ if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--maps", nargs="+", default=list(MAPS), choices=MAPS, help="run only these maps")
     p.add_argument("--views", nargs="+", default=list(BUDGETS), choices=tuple(BUDGETS), help="run only these views")
+    p.add_argument("--no-roads", action="store_true", help="leave out the highway_M cell")
     args = parse_args(p)
-    runs = grid(args.quick, tuple(args.maps), tuple(args.views), tuple(args.seeds))
+    runs = grid(args.quick, tuple(args.maps), tuple(args.views), tuple(args.seeds), roads=not args.no_roads)
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
     if not args.aggregate_only:
