@@ -24,7 +24,9 @@ action masks) describe the next decision; a finished world is reset at once (aut
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import signal
+import tempfile
 
 import numpy as np
 
@@ -682,6 +684,9 @@ class DrivingBatch:
     def render_rgb(self, env: int = 0) -> np.ndarray:
         if self._pipes:
             raise ValueError("render_rgb needs num_workers=1 (the worlds live in subprocesses)")
+        # highway-env draws with pygame: off screen, and without SDL's complaint about a missing runtime directory
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.gettempdir())
         group = self._groups[0]  # the batched engine renders through a highway-env mirror of that world
         w = group.world(env) if isinstance(group, _EngineGroup) else group.episodes[env].world
         if w.render_mode != "rgb_array":
