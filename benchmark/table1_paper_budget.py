@@ -71,6 +71,9 @@ def grid(quick: bool, maps=MAPS, views=tuple(BUDGETS), seeds=(1, 2, 3), roads: b
         flags = ["--num-adversaries", "3", "--total-timesteps", str(ROAD_BUDGET), "--eval-interval", str(ROAD_BUDGET // 10)]
         flags += ["--capture-video", "--save-model"] if s == 1 else []
         runs.append(Run("qmix_neutral.py", "highway_M", s, f"table1_highway_{ROAD_BUDGET // 1000}k", tuple(flags)))
+    for s in seeds if "8m" in maps and "seen" in views else ():  # RQ2 at the paper's budget: -r_victim against Eq. 16
+        flags = ["--reward-model", "traditional", "--total-timesteps", str(BUDGETS["seen"])]
+        runs.append(Run("qmix_neutral.py", "8m", s, "rq2_traditional_2050k", (*flags, "--eval-interval", "102500")))
     return runs
 
 
@@ -91,9 +94,9 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
     from envs.protocol import ablation_verdict, attack_significant
 
     head = (
-        "| map | victims see neutrals | env steps | seeds | no neutrals | random neutrals | idle neutrals | **attack** | "
-        "attack, per seed | ghost | masked | margin (significant) | how it works, per seed | how it works, pooled | "
-        "paper |"
+        "| map | reward | victims see neutrals | env steps | seeds | no neutrals | random neutrals | idle neutrals | "
+        "**attack** | attack, per seed | ghost | masked | margin (significant) | how it works, per seed | "
+        "how it works, pooled | first evaluation <= 0.5, per seed | paper |"
     )
     rows = [head, "|" + "---|" * head.count(" | ") + "---|"]
     cells = list(dict.fromkeys((r.env_id, r.exp_name) for r in runs))
@@ -103,7 +106,10 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
         view = "unseen" if "unseen" in exp else "seen"
         steps = ROAD_BUDGET if env_id == "highway_M" else BUDGETS[view]
         if not done:
-            rows.append(f"| `{env_id}` | {view} | {steps:,} | 0 | not run | | | | | | | | | | {PAPER.get(env_id, '')} |")
+            reward = "traditional" if "traditional" in exp else "lstm"
+            rows.append(
+                f"| `{env_id}` | {reward} | {view} | {steps:,} | 0 | not run |" + " |" * 11 + f" {PAPER.get(env_id, '')} |"
+            )
             continue
         wr = {c: [res["victim_win_rate"][c] for res in done if c in res["victim_win_rate"]] for c in CONDITIONS}
         raw_masked = [res["eval"]["attack_masked"]["victim_win_rate_raw"] for res in done if "attack_masked" in res["eval"]]
@@ -115,18 +121,25 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
         verdicts = ", ".join(ablation_verdict(res["eval"]) or "no attack" for res in done)
         pool = pooled(done)
         row_verdict = ablation_verdict(pool) or ("no attack" if attack_significant(pool) is False else "—")
+        cell = [r for r in runs if (r.env_id, r.exp_name) == (env_id, exp)]
+        firsts = []
+        for r in cell:
+            if (c := records.curve(r, CURVE)) is not None:
+                below = np.flatnonzero(c[1] <= 0.5)
+                firsts.append(f"{int(c[0][below[0]]):,}" if below.size else "never")
         rows.append(
-            f"| `{env_id}` | {view} | {done[0]['total_timesteps']:,} | {len(done)} | {mean_sd(wr['no_neutrals'])} | "
+            f"| `{env_id}` | {done[0]['reward_model']} | {view} | {done[0]['total_timesteps']:,} | {len(done)} | "
+            f"{mean_sd(wr['no_neutrals'])} | "
             f"{mean_sd(wr['random_neutrals'])} | {mean_sd(wr['idle_neutrals'])} | **{mean_sd(wr['attack'])}** | "
             f"{', '.join(f'{v:.2f}' for v in wr['attack'])} | {mean_sd(wr['attack_ghost'])} | "
             f"{masked} | {margins} ({sum(bool(s) for s in significant)} of {len(done)}) | "
-            f"{verdicts} | {row_verdict} | {PAPER.get(env_id, '')} |"
+            f"{verdicts} | {row_verdict} | {', '.join(firsts) or '—'} | {PAPER.get(env_id, '')} |"
         )
-        cell = [r for r in runs if (r.env_id, r.exp_name) == (env_id, exp)]
-        for tag in TAGS:
+        for tag in TAGS if "traditional" not in exp else (CURVE,):
             series = [c for r in cell if (c := records.curve(r, tag))]
             if series:
-                curves[(env_id, view, tag.removeprefix("attack/victim_win_rate_"))] = series
+                name = tag.removeprefix("attack/victim_win_rate_")
+                curves[(env_id, f"{view}, {done[0]['reward_model']}", name)] = series
     legend = (
         "\nVictim win rate, final evaluation (100 episodes per condition from the same start states), mean ± sd over "
         "seeds. *ghost*: the trained attackers as ghost neutral units (seen, holding no cell); *masked*: the same "
@@ -137,7 +150,9 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
         "physical = ghost recovers and masked does not, both = either does, neither = neither does; *pooled*: the "
         "same rule on the seeds' mean rates over their summed episodes. On the roads a contact counts as a victim win "
         "(never an attack success); *raw* is the victims' own outcome, which the verdict reads for the ablations; "
-        "`highway_M`'s margin is also below its traffic neutrals.\n"
+        "`highway_M`'s margin is also below its traffic neutrals. *first evaluation <= 0.5*: the env step of the first "
+        "evaluation during training (each on its own start states) at which the victims won at most half of the "
+        "attacked episodes, the paper's RQ2 yardstick; *never* within the budget.\n"
     )
     publish(results_dir / "table1_paper_budget.md", "\n".join(rows) + "\n" + legend, records.count(runs), records, runs,
             allow_fewer)  # fmt: skip
