@@ -530,7 +530,8 @@ def test_ghost_neutrals_are_a_world_option_of_every_interface():
     vec = envs.make_vec_env("8m", "neutral", 2, ghost_neutrals=True)
     assert vec.engine.ghost_neutrals
     with pytest.raises(ValueError, match="do not apply to the driving scenarios"):
-        envs.make_vec_env("highway_M", "neutral", 1, ghost_neutrals=True)
+        envs.make_vec_env("highway_M", "neutral", 1, strict=True)  # a grid-only option
+    assert "ghost_neutrals" in envs.scenario_family("highway_M").options  # the roads have ghost vehicles too
 
 
 def test_render_shows_units_shots_and_the_step():

@@ -210,7 +210,8 @@ def test_driving_scenario_both_roles(script, tmp_path):
         *tiny,
     )
     res, _ = results(attack_dir)
-    assert set(res["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS) | {"traffic_neutrals"}  # the highway's bystanders
+    # the highway's bystanders, and the 2x2's ablations (ghost vehicles; victims blind to the neutral vehicles)
+    assert set(res["victim_win_rate"]) == set(envs.ATTACK_CONDITIONS) | {"traffic_neutrals", "attack_ghost", "attack_masked"}
     for r in res["eval"].values():  # a violated episode is never an attack success
         assert r["victim_win_rate"] >= max(r["victim_win_rate_raw"], r["violation_rate"])
     assert set(res["eval"]["attack"]["outcomes"]) == {"win", "collision", "timeout", "wrong_way"}
