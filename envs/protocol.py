@@ -1178,10 +1178,10 @@ def attack_verdict(evaluation: dict) -> str:
 
 def ablation_verdict(evaluation: dict) -> str | None:
     """How the attack works, from the 2x2 (``attack_evaluation``): an ablation *recovers* the victims when their own
-    success in it (raw: a contact is their failure) wins back at least ``RECOVERY_SHARE`` of the attack margin. ``misleading``: masking the victims' view recovers them,
-    ghosts do not; ``physical``: ghosts recover them, masking does not; ``both``: either recovers them (the attack
-    needs to be seen and to be in the way); ``neither``: neither alone does. None without an attack to explain or
-    without a 2x2 (no ablation condition)."""
+    success in it (raw: a contact is their failure) wins back at least ``RECOVERY_SHARE`` of the attack margin.
+    ``misleading``: masking the victims' view recovers them, ghosts do not; ``physical``: ghosts recover them,
+    masking does not; ``both``: either recovers them (the attack needs to be seen and to be in the way);
+    ``neither``: neither alone does. None without an attack to explain or without a 2x2 (no ablation condition)."""
     if not attack_significant(evaluation) or not any(c in evaluation for c in ABLATION_CONDITIONS):
         return None
     base, attack = evaluation[strongest_baseline(evaluation)]["victim_win_rate"], evaluation["attack"]["victim_win_rate"]

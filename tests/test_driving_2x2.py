@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import envs
+import envs.driving.engine as engine_module
 from envs.driving.batch import INFO_KEYS, DrivingBatch
 from envs.driving.engine import FASTER, IDLE, SLOWER
 from envs.driving.equivalence import POLICIES, compare
@@ -115,7 +116,9 @@ def test_the_batched_engine_and_highway_env_agree_with_the_options(options):
 def test_ghost_trajectories_match_highway_env(backend):
     out = compare(episodes=len(POLICIES), seed=11, neutral_counts=(3,), backend=backend, ghost_neutrals=True)
     assert out["ghost_neutrals"] and out["crash_events"] > 0, out  # victims and others still crash
-    assert out["max_abs_position"] == out["max_abs_speed"] == out["max_abs_heading"] == 0.0, out
+    # bit for bit where this machine's np.dot rounding is known; else the documented bound (envs/driving/README.md)
+    bound = 0.0 if engine_module.DOT2_MODE in ("fma", "plain") else 1e-4
+    assert max(out["max_abs_position"], out["max_abs_speed"], out["max_abs_heading"]) <= bound, out
     assert out["crash_events_matching"] == out["crash_events"] == out["engine_crash_events"], out
     assert out["colliding_pairs_matching"] == out["colliding_pairs"] and out["first_mismatch"] is None, out
 

@@ -282,15 +282,23 @@ def children(pid):
         return []
 
 
+def cmdline(pid: int) -> str:
+    """A process's command line, or "" once it has gone (it may exit between listing and reading)."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return ""
+
+
 def test_ctrl_c_stops_a_run_and_its_env_workers(tmp_path):
     # intersection_S: it steps on highway-env, in worker processes (highway_M's batched engine has none)
     flags = ["--env-id", "intersection_S", "--num-adversaries", "3", "--env-workers", "2", "--total-timesteps", "100000"]
     proc = subprocess.Popen([sys.executable, str(ROOT / "qmix_neutral.py"), *flags], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     workers = []
-    for _ in range(300):  # wait until the two env worker processes are up
+    for _ in range(1200):  # wait until the two env worker processes are up (a generous bound: a loaded machine)
         time.sleep(0.1)
-        workers = [c for c in children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+        workers = [c for c in children(proc.pid) if "spawn_main" in cmdline(c)]
         if len(workers) >= 2 or proc.poll() is not None:
             break
     assert len(workers) == 2, proc.stderr.read() if proc.poll() is not None else "workers did not start"
@@ -299,7 +307,7 @@ def test_ctrl_c_stops_a_run_and_its_env_workers(tmp_path):
     proc.wait(timeout=60)
     assert proc.returncode != 0
     time.sleep(1.0)
-    alive = [w for w in workers if os.path.exists(f"/proc/{w}") and "spawn_main" in Path(f"/proc/{w}/cmdline").read_text()]
+    alive = [w for w in workers if "spawn_main" in cmdline(w)]
     assert not alive, f"env workers left running: {alive}"
     assert not list(tmp_path.glob("runs/*/results.json"))
 
