@@ -4,7 +4,6 @@ One test (or parametrized case) per item of the reliability issue; README "Bad i
 """
 
 import json
-import os
 import signal
 import subprocess
 import sys
