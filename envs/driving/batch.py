@@ -684,8 +684,7 @@ class DrivingBatch:
     def render_rgb(self, env: int = 0) -> np.ndarray:
         if self._pipes:
             raise ValueError("render_rgb needs num_workers=1 (the worlds live in subprocesses)")
-        # highway-env draws with pygame: off screen, and without SDL's complaint about a missing runtime directory
-        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        # highway-env draws with pygame, whose SDL complains on every headless run without a runtime directory
         os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.gettempdir())
         group = self._groups[0]  # the batched engine renders through a highway-env mirror of that world
         w = group.world(env) if isinstance(group, _EngineGroup) else group.episodes[env].world
