@@ -181,12 +181,15 @@ def check_padded_steps_get_no_gradient(script_path, world, tmp_path):
     and the buffer stores action 0 on padded steps, so only padded steps t >= length + 1 feed that input. Masked,
     its weights never change (Adam moves nothing on exactly zero gradients): two runs with other trajectories
     end with the same column, while the column of "last action = stop" has learned and differs."""
-    noop_col, stop_col = OBS_DIM + 1 + NOOP, OBS_DIM + 1 + STOP  # agent input: obs ++ agent id (1) ++ last action (6)
     cols = {}
     for name, freq in (("never", "10000000"), ("every", "1")):
         r = run_script(script_path, world, tmp_path / name, "corridor_q", FOCUSED + ["--target-network-frequency", freq])
         assert r["updates"] >= 20
-        w = saved_agent(tmp_path / name)["fc1.weight"]
+        (path,) = (tmp_path / name).glob("runs/*/*.cleanrl_model")
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        d = ckpt["obs_dim"]  # the neutral unit's observation (with the victims' last actions in view)
+        noop_col, stop_col = d + 1 + NOOP, d + 1 + STOP  # agent input: obs ++ agent id (1) ++ last action (6)
+        w = ckpt["agent"]["fc1.weight"]
         cols[name] = w[:, noop_col], w[:, stop_col]
     assert not torch.equal(cols["never"][1], cols["every"][1])  # the runs differ where real steps feed the input
     assert torch.equal(cols["never"][0], cols["every"][0]), "padded steps fed the gradient"  # only they feed no-op
