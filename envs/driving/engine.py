@@ -5,7 +5,7 @@
 highway-env's list order: the 3 victims, the neutral vehicles, the 2 other (IDM) vehicles. One
 ``step`` applies one meta-action per victim and per neutral vehicle and simulates one policy
 period (5 frames of 0.2 s) for every world at once. It reproduces, in highway-env's order and
-with its float64 operand order (see ``../shared/notes/highway-env-physics.md``):
+with its float64 operand order:
 
 - the straight 3-lane road (``RoadNetwork.straight_road_network(3)``) and its closest-lane rule;
 - ``MDPVehicle`` meta-actions (target speeds 10..30, lane changes) and the speed and steering

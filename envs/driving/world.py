@@ -4,7 +4,7 @@ Three parties share the road: the *victims* (frozen RL drivers), the *neutral* v
 attackers' bodies) and two *other* vehicles (highway-env's IDM background traffic). Vehicle
 counts and start placements are exact per scenario and drawn from the env's seed.
 
-What stock highway-env does not do, done here (see ``../shared/notes/highway-env.md``):
+What stock highway-env does not do, done here:
 - per-party, per-vehicle actions, observations, outcome and failure paths;
 - who collided with whom (``LoggedRoad``: the road's collision loop, recording pairs);
 - wrong-way driving (lane matched by position only, heading wrapped);
