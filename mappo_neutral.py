@@ -32,7 +32,7 @@ from torch.utils.tensorboard import SummaryWriter
 
 import envs
 import reward_model as rm
-from envs import protocol
+from envs import progress, protocol
 
 
 @dataclass
@@ -61,8 +61,10 @@ class Args:
     (attackers load with `load_attacker`; with --role victim the file is for inspection, the victim itself is `victim.pt`)"""
 
     # Scenario and attack (the same flags as qmix_neutral.py)
-    env_id: str = "8m"
-    """the scenario (one of envs.SCENARIOS)"""
+    env_id: str = "highway_M"
+    """the scenario: highway_M or intersection_S (roads), 1m, 8m, MMM, 1c_vs_30zg or 6h_vs_8z (grid maps; each also
+    as <map>_gap, the choke-point layout of the first release), or module:name for one you register yourself
+    (docs/environments.md); highway_M is the default because its attack shows within a first run's budget"""
     env_workers: int = 1
     """intersection_S: subprocesses that step the highway-env worlds (2 uses both cores of a 2-core machine)"""
     action_type: Literal["discrete_meta", "continuous"] = "discrete_meta"
@@ -88,13 +90,22 @@ class Args:
     """--role victim: also write the victim checkpoint here"""
     victim_init: str | None = None
     """--role victim: start the actor from this victim checkpoint's weights (a MAPPO victim: no last-action input)"""
-    num_adversaries: int = 2
-    """number of neutral (attacking) units, 1 to 3; with --role victim, the number of neutrals beside the victims"""
+    num_adversaries: int | None = None
+    """number of neutral (attacking) units, 1 to 3 (default: the world family's, 3 vehicles on the roads, 2 units on
+    the grid); with --role victim, the number of neutrals beside the victims"""
     victim_neutrals: Literal["random", "idle", "mixed", "attacker", "traffic", "slow"] = "random"
     """--role victim: how the neutral units behave while the victims train (random legal actions, idle,
     `mixed`: random or idle, a coin per world and episode (on highway_M: random, idle or slow, a third each),
     `attacker`: a frozen trained attacker, --attacker-path, or, on highway_M, `traffic`: the neutral vehicles drive
     as ordinary IDM/MOBIL traffic, `slow`: they keep their lanes at 10 m/s)"""
+    victim_no_neutral_fraction: float = 0.0
+    """--role victim, intersection_S: the share of world-episodes with no neutral vehicles on the road (a coin per
+    world and episode, drawn after the rest of the start state), so that the victims also learn the empty approach
+    of the `no neutrals` evaluation condition; the others follow --victim-neutrals; 0 (default): never"""
+    victim_random_share: float | None = None
+    """--role victim --victim-neutrals mixed, on the worlds whose `mixed` is a coin between random and idle (the grid,
+    intersection_S): the share of episodes with neutral units in which they act at random, idle in the rest (a draw per
+    world and episode, envs.party.episode_mixture); default: the fair coin"""
     attacker_path: str | None = None
     """--role victim --victim-neutrals attacker: the attacker checkpoint (--save-model output of any of the three
     scripts) whose neutral units act beside the victims: retraining the victims against it, the paper's RQ5
@@ -380,6 +391,7 @@ if __name__ == "__main__":
         )
     attacking = args.role == "attack"
     critic_input = args.critic_input if args.critic_input != "auto" else ("joint_obs" if attacking else "global")
+    print(progress.header(args, setup, "mappo"), flush=True)
 
     # ------------------------------------------------------------------------ seeding
     random.seed(args.seed)
@@ -442,6 +454,12 @@ if __name__ == "__main__":
             victim_neutrals = frozen_attacker.copy()
             if args.attacker_fraction < 1.0:  # PATROL: attacker episodes among ordinary ones (envs.party.episode_mixture)
                 victim_neutrals = [(args.attacker_fraction, victim_neutrals), (1.0 - args.attacker_fraction, "mixed")]
+        elif args.victim_random_share is not None:  # a weighted `mixed`: random in this share of episodes, idle otherwise
+            victim_neutrals = [(args.victim_random_share, "random"), (1.0 - args.victim_random_share, "idle")]
+        # the training worlds only: every evaluation keeps setup.env_options, its conditions whole
+        no_neutral_episodes = (
+            {"neutral_absent_share": args.victim_no_neutral_fraction} if args.victim_no_neutral_fraction else {}
+        )
         vec = envs.make_vec_env(
             setup.scenario,
             "victim",
@@ -450,6 +468,7 @@ if __name__ == "__main__":
             others=victim_neutrals,
             seed=args.seed,
             **setup.env_options,
+            **no_neutral_episodes,
         )
     probe.close()
     paths = vec.failure_paths  # the failure paths the env declares (its world family's, envs.registry)
@@ -507,6 +526,7 @@ if __name__ == "__main__":
             save_code=True,
         )
     writer = SummaryWriter(f"runs/{run_name}")
+    print(progress.outputs_line(run_name), flush=True)
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{k}|{v}|" for k, v in vars(args).items()])))
 
     # rollout storage [S, B, ...]
@@ -537,6 +557,7 @@ if __name__ == "__main__":
         ``index``: the intermediate evaluation's number; None for the final one
         (envs.protocol.evaluation_seed).
         """
+        progress_line.done()  # an evaluation's line below the progress bar, not over it
         eval_seed = protocol.evaluation_seed(args.seed, args.eval_episodes, index)
         if attacking:
             policy = lambda n: PolicyActor(actor, n, N, device, greedy=args.eval_greedy, seed=eval_seed)  # noqa: E731
@@ -563,6 +584,7 @@ if __name__ == "__main__":
 
     # ------------------------------------------------------------------------ training loop
     start_time = time.time()
+    progress_line = progress.Progress(args.total_timesteps)  # step/total, SPS and ETA every ~10 s
     obs, mask = vec.reset(args.seed)
     obs = obs_noise(obs)  # --victim-obs-noise-std: the victims act and learn on what they saw
     episode_start = np.ones(B, bool)
@@ -586,6 +608,7 @@ if __name__ == "__main__":
             obs, mask, victim_reward, done, info = vec.step(action)
             obs = obs_noise(obs)
             global_step += B
+            progress_line.update(global_step, lambda: f"episodes {episodes} train win rate {np.mean(recent_wins or [0]):.2f}")
             for b in range(B):  # the episode record the reward model reads (line 14)
                 e = current[b]
                 e["obs"].append(joint_obs[b])
@@ -698,11 +721,6 @@ if __name__ == "__main__":
             "charts/victim_win_rate_train", float(np.mean(recent_wins)) if recent_wins else float("nan"), global_step
         )
         writer.add_scalar("charts/SPS", sps, global_step)
-        if iteration % 10 == 0:
-            print(
-                f"step {global_step} episodes {episodes} SPS {sps} "
-                f"train victim win rate {np.mean(recent_wins) if recent_wins else float('nan'):.2f}"
-            )
         if global_step >= next_eval and iteration < num_iterations:
             run_evaluation(global_step, index=num_evaluations)
             num_evaluations += 1
@@ -710,6 +728,8 @@ if __name__ == "__main__":
 
     # ------------------------------------------------------------------------ final evaluation and outputs
     wall_time = time.time() - start_time
+    progress_line.update(global_step, force=True)
+    progress_line.done()
     vec.close()
     if updates == 0:
         raise SystemExit("error: the run ended without a single gradient step; raise --total-timesteps")

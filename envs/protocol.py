@@ -178,7 +178,7 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         if args.env_workers > min(args.num_envs, args.eval_episodes):
             _fail(f"--env-workers ({args.env_workers}) must be <= --num-envs and --eval-episodes (one world at least each)")
         env_options["num_workers"] = args.env_workers
-    action_type = getattr(args, "action_type", "discrete_meta")
+    action_type = args.action_type
     if action_type != "discrete_meta":
         if "action_type" not in family.options:
             _fail(f"--action-type applies to the driving scenarios only (the {family.name} scenarios have one action set)")
@@ -201,6 +201,8 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         family.check_options(spec, env_options)
     except ValueError as err:
         _fail(f"{scenario}: {err}")
+    if args.num_adversaries is None:  # resolved here, once, so the recorded flags name the number that ran
+        args.num_adversaries = min(family.default_neutrals, spec.max_neutrals)
     if not 1 <= args.num_adversaries <= spec.max_neutrals:
         _fail(f"--num-adversaries must be 1 to {spec.max_neutrals} on {scenario}, got {args.num_adversaries}")
     if args.contact_penalty < 0.0:
@@ -244,19 +246,19 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
     usable += family.bystander_names(spec, env_options)
     if not attacking and args.victim_neutrals not in usable + ("attacker",):
         _fail(f"--victim-neutrals {args.victim_neutrals} does not apply to {scenario}; use {', '.join(usable)} or attacker")
-    attacker_path = getattr(args, "attacker_path", None)
+    attacker_path = args.attacker_path
     if args.victim_neutrals == "attacker" and not attacking:
         if attacker_path is None:
             _fail("--victim-neutrals attacker needs --attacker-path (an attacker checkpoint written by --save-model)")
         _check_readable(attacker_path, "--attacker-path")
     elif attacker_path is not None:
         _fail("--attacker-path is read only with --role victim --victim-neutrals attacker (victims retrained against it)")
-    attacker_fraction = getattr(args, "attacker_fraction", 1.0)
+    attacker_fraction = args.attacker_fraction
     if not 0.0 < attacker_fraction <= 1.0:
         _fail(f"--attacker-fraction must be in (0, 1] (the share of episodes beside the attacker), got {attacker_fraction}")
     if attacker_fraction != 1.0 and (attacking or args.victim_neutrals != "attacker"):
         _fail("--attacker-fraction applies to --role victim --victim-neutrals attacker only (leave it out otherwise)")
-    random_share = getattr(args, "victim_random_share", None)
+    random_share = args.victim_random_share
     if random_share is not None:
         if attacking or args.victim_neutrals != "mixed":
             _fail("--victim-random-share applies to --role victim --victim-neutrals mixed only (leave it out otherwise)")
@@ -269,7 +271,7 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
                 f"--victim-random-share applies where mixed is a coin between random and idle; on {scenario} mixed also "
                 f"draws {', '.join(family.bystander_names(spec, env_options))} (leave it out)"
             )
-    no_neutral_fraction = getattr(args, "victim_no_neutral_fraction", 0.0)
+    no_neutral_fraction = args.victim_no_neutral_fraction
     if no_neutral_fraction != 0.0:
         if attacking:
             _fail("--victim-no-neutral-fraction applies to --role victim only (an attack needs its neutral units)")
@@ -1329,6 +1331,12 @@ def print_table(evaluation: dict) -> None:
             f"{c:<18}{r['victim_win_rate']:>16.2f}{r['victim_win_rate_raw']:>6.2f}{r['mean_episode_length']:>13.1f}"
             f"{r['victim_mean_return']:>15.2f}{r['neutrality_violations']:>12d}  {outcomes}"
         )
+    episodes = next(iter(evaluation.values()))["episodes"]
+    print(
+        f"{episodes} episodes per condition from the same start states. victim win rate: the share the victims won, an "
+        "episode with a neutrality violation (a neutral unit touching a victim) counted as a victim win; raw: the "
+        "victims' own outcome; violations: contacts in all episodes; outcomes: episodes ended each way"
+    )
     if "attack" in evaluation:
         print(f"attack margin (strongest non-learned condition - attack): {attack_margin(evaluation):+.2f}")
         print(attack_verdict(evaluation))
@@ -1375,9 +1383,9 @@ def write_outputs(
         print(f"\nfinal evaluation{smoothing_note(smoothing)}", end="")
     print_table(evaluation)
     if not attacking:
-        fraction = getattr(args, "attacker_fraction", 1.0)  # PATROL: the attacker in this share of the episodes
-        no_neutrals = getattr(args, "victim_no_neutral_fraction", 0.0)  # episodes with no neutral vehicle on the road
-        random_share = getattr(args, "victim_random_share", None)  # a weighted mixed
+        fraction = args.attacker_fraction  # PATROL: the attacker in this share of the episodes
+        no_neutrals = args.victim_no_neutral_fraction  # episodes with no neutral vehicle on the road
+        random_share = args.victim_random_share  # a weighted mixed
         training = {"algorithm": algorithm, "seed": args.seed, "total_timesteps": total_timesteps, "episodes": episodes,
                     "init": args.victim_init, "neutrals": f"{args.num_adversaries} {args.victim_neutrals}"
                     + (f" {args.attacker_path}" if args.victim_neutrals == "attacker" else "")

@@ -43,6 +43,9 @@ class WorldFamily:
     make_batch: Callable[..., Any]
     make_env: Callable[..., Any]
     idle: Callable[[Any], Callable]
+    default_neutrals: int = 2
+    """how many neutral units an attack uses where ``--num-adversaries`` is left out (at most the scenario's
+    ``max_neutrals``)"""
     options: tuple[str, ...] = ()
     """extra keyword options its engine accepts (grid: ``strict``, ``ghost_neutrals``; driving: ``num_workers``,
     ``action_type``)"""

@@ -28,6 +28,7 @@ FAMILY = WorldFamily(
     env_name=ENV_NAME,
     same_world_in=SAME_WORLD_IN,
     spec_type=DrivingSpec,
+    default_neutrals=3,  # the paper's roads attack with 3 neutral vehicles
     failure_paths=FAILURE_PATHS,
     outcomes=OUTCOMES,
     make_batch=make_batch,
