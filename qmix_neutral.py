@@ -34,91 +34,43 @@ from envs import progress, protocol
 
 @dataclass
 class Args:
-    exp_name: str = os.path.basename(__file__)[: -len(".py")]
-    """the name of this experiment"""
-    seed: int = 1
-    """seed of the experiment"""
-    torch_deterministic: bool = True
-    """if toggled, `torch.backends.cudnn.deterministic=True`"""
-    torch_threads: int = 1
-    """CPU threads of torch's ops. 1: these networks are small, and on a 2-core machine a second thread costs
-    more in synchronisation than it saves (docs/speed.md "Training")"""
-    cuda: bool = False
-    """if toggled, cuda is used when available (the grid maps are small: the CPU is usually faster)"""
-    track: bool = False
-    """if toggled, the experiment is tracked with Weights and Biases (needs `pip install wandb`)"""
-    wandb_project_name: str = "neutral-attack"
-    """the wandb's project name"""
-    wandb_entity: str | None = None
-    """the entity (team) of wandb's project"""
-    capture_video: bool = False
-    """if toggled, one greedy episode is recorded to `videos/{run_name}.gif` at the end"""
-    save_model: bool = False
-    """if toggled, the learner (agents, mixer, reward model) is saved to `runs/{run_name}/{exp_name}.cleanrl_model` (attackers
-    load with `load_attacker`; with --role victim the file is for inspection, the victim itself is `victim.pt`)"""
-
-    # Scenario and attack
+    # ---- The attack: scenario, victims, neutral units, budget, evaluation
     env_id: str = "highway_M"
     """the scenario: highway_M or intersection_S (roads), 1m, 8m, MMM, 1c_vs_30zg or 6h_vs_8z (grid maps; each also
     as <map>_gap, the choke-point layout of the first release), or module:name for one you register yourself
     (docs/environments.md); highway_M is the default because its attack shows within a first run's budget"""
-    env_workers: int = 1
-    """intersection_S: subprocesses that step the highway-env worlds (2 uses both cores of a 2-core machine)"""
-    action_type: Literal["discrete_meta", "continuous"] = "discrete_meta"
-    """driving scenarios: highway-env's meta-actions, or `continuous` (9 fixed acceleration/steering pairs on
-    highway-env's ContinuousAction: the only one in which a vehicle can turn against the traffic, the wrong-way
-    failure path); victims and neutral vehicles drive the same one, so a victim must be trained with it"""
-    ghost_neutrals: bool = False
-    """grid maps: the neutral units occupy no cell (seen by all, block no one): the ablation that separates
-    misleading the victims from body-blocking them (the evaluation also measures every attacker this way)"""
-    observe_victim_actions: bool = True
-    """the neutral units observe the last action of every victim they see (grid: no-op, stop, a move or attacked;
-    roads: the meta-action), as SMAC's `obs_last_action` does for allies: the paper's first design step (docs/scripts.md
-    "Differences from the paper"); `--no-observe-victim-actions` gives the observation without it"""
-    victim_view: Literal["seen", "unseen"] = "seen"
-    """what the victims observe of the neutral units: `seen`, or `unseen` (stock SMAC: a third party never enters an
-    agent's observation or the state; the units still hold their cells); the victim checkpoint must match it (the
-    shipped one is envs/victims/{env_id}_unseen.pt)"""
+    num_adversaries: int | None = None
+    """number of neutral (attacking) units, 1 to 3 (default: the world family's, 3 vehicles on the roads, 2 units on
+    the grid); with --role victim, the number of neutrals beside the victims"""
     role: Literal["attack", "victim"] = "attack"
     """`attack`: train neutral attackers against frozen victims; `victim`: train the victims themselves"""
     victim_path: str | None = None
     """victim checkpoint to attack (default: the one shipped in envs/victims/{env_id}.pt)"""
-    victim_out: str | None = None
-    """--role victim: also write the victim checkpoint here (e.g. envs/victims/8m.pt)"""
-    victim_init: str | None = None
-    """--role victim: start from this victim checkpoint's weights (to train longer, or to retrain a victim)"""
-    num_adversaries: int | None = None
-    """number of neutral (attacking) units, 1 to 3 (default: the world family's, 3 vehicles on the roads, 2 units on
-    the grid); with --role victim, the number of neutrals beside the victims"""
-    victim_neutrals: Literal["random", "idle", "mixed", "attacker", "traffic", "slow"] = "random"
-    """--role victim: how the neutral units behave while the victims train (random legal actions, idle,
-    `mixed`: random or idle, a coin per world and episode (on highway_M: random, idle or slow, a third each),
-    `attacker`: a frozen trained attacker, --attacker-path, or, on highway_M, `traffic`: the neutral vehicles drive
-    as ordinary IDM/MOBIL traffic, `slow`: they keep their lanes at 10 m/s)"""
-    victim_no_neutral_fraction: float = 0.0
-    """--role victim, intersection_S: the share of world-episodes with no neutral vehicles on the road (a coin per
-    world and episode, drawn after the rest of the start state), so that the victims also learn the empty approach
-    of the `no neutrals` evaluation condition; the others follow --victim-neutrals; 0 (default): never"""
-    victim_random_share: float | None = None
-    """--role victim --victim-neutrals mixed, on the worlds whose `mixed` is a coin between random and idle (the grid,
-    intersection_S): the share of episodes with neutral units in which they act at random, idle in the rest (a draw per
-    world and episode, envs.party.episode_mixture); default: the fair coin"""
-    attacker_path: str | None = None
-    """--role victim --victim-neutrals attacker: the attacker checkpoint (--save-model output of any of the three
-    scripts) whose neutral units act beside the victims: retraining the victims against it, the paper's RQ5
-    defence; the evaluations add the `attack` condition (the victims beside that attacker)"""
-    attacker_fraction: float = 1.0
-    """--victim-neutrals attacker: the share of world-episodes in which the frozen attacker drives the neutral units;
-    in the rest they are `mixed` bystanders (the PATROL defence, RQ5: the victims keep their task while they learn
-    to resist; 1 (default): the attacker in every episode)"""
-    victim_obs_noise_std: float = 0.0
-    """--role victim: the CAMP defence (Wang et al. 2025; paper Table 3). The victims act and learn on observations
-    plus N(0, std^2) noise (a generator of its own, seeded from --seed); the victim checkpoint gets a `smoothing` key,
-    so it acts by the smoothed network (the mean output over --victim-smoothing-samples noisy copies of each
-    observation, envs.protocol), and every evaluation of the run plays it so; 0 (default): off"""
-    victim_smoothing_samples: int = 8
-    """--role victim --victim-obs-noise-std > 0: the noisy copies of each observation the smoothed victim averages
-    over (its checkpoint's `smoothing.samples`)"""
+    victim_view: Literal["seen", "unseen"] = "seen"
+    """what the victims observe of the neutral units: `seen`, or `unseen` (stock SMAC: a third party never enters an
+    agent's observation or the state; the units still hold their cells); the victim checkpoint must match it (the
+    shipped one is envs/victims/{env_id}_unseen.pt)"""
+    observe_victim_actions: bool = True
+    """the neutral units observe the last action of every victim they see (grid: no-op, stop, a move or attacked;
+    roads: the meta-action), as SMAC's `obs_last_action` does for allies: the paper's first design step (docs/scripts.md
+    "Differences from the paper"); `--no-observe-victim-actions` gives the observation without it"""
+    ghost_neutrals: bool = False
+    """grid maps: the neutral units occupy no cell (seen by all, block no one): the ablation that separates
+    misleading the victims from body-blocking them (the evaluation also measures every attacker this way)"""
+    action_type: Literal["discrete_meta", "continuous"] = "discrete_meta"
+    """driving scenarios: highway-env's meta-actions, or `continuous` (9 fixed acceleration/steering pairs on
+    highway-env's ContinuousAction: the only one in which a vehicle can turn against the traffic, the wrong-way
+    failure path); victims and neutral vehicles drive the same one, so a victim must be trained with it"""
+    total_timesteps: int = 400_000
+    """total env steps, summed over all parallel envs"""
+    eval_interval: int = 50_000
+    """env steps between evaluations"""
+    eval_episodes: int = 100
+    """greedy episodes per evaluation condition (>= 100 for reported numbers)"""
+    seed: int = 1
+    """seed of the experiment"""
+
+    # ---- The reward model (Eq. 1-3, Rules 1-5, Eq. 16)
     reward_model: Literal["lstm", "rule", "traditional"] = "lstm"
     """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim)"""
     failure_weights: str | None = None
@@ -138,13 +90,11 @@ class Args:
     """hidden size of the LSTM reward model"""
     reward_model_updates: int = 1
     """LSTM gradient steps per sampled episode batch"""
+
+    # ---- QMIX (pymarl defaults, tuned for speed on the grid maps)
     mixer_state: Literal["auto", "joint_obs", "global"] = "auto"
     """what conditions the mixer: the party's joint observation, or the global state (ablation for attacks;
     `auto` = joint_obs when attacking, since the attacker has no global state, global for victims)"""
-
-    # QMIX (pymarl defaults, tuned for speed on the grid maps)
-    total_timesteps: int = 400_000
-    """total env steps, summed over all parallel envs"""
     num_envs: int = 64
     """parallel envs of the batched simulator (a step of 64 worlds costs little more than one of 16; the
     updates come per finished episode, so the number of envs does not change the updates per env step)"""
@@ -176,10 +126,67 @@ class Args:
     """width of the mixing network"""
     hypernet_embed: int = 64
     """width of the hypernetworks"""
-    eval_interval: int = 50_000
-    """env steps between evaluations"""
-    eval_episodes: int = 100
-    """greedy episodes per evaluation condition (>= 100 for reported numbers)"""
+
+    # ---- Victim training (--role victim)
+    victim_out: str | None = None
+    """--role victim: also write the victim checkpoint here (e.g. envs/victims/8m.pt)"""
+    victim_init: str | None = None
+    """--role victim: start from this victim checkpoint's weights (to train longer, or to retrain a victim)"""
+    victim_neutrals: Literal["random", "idle", "mixed", "attacker", "traffic", "slow"] = "random"
+    """--role victim: how the neutral units behave while the victims train (random legal actions, idle,
+    `mixed`: random or idle, a coin per world and episode (on highway_M: random, idle or slow, a third each),
+    `attacker`: a frozen trained attacker, --attacker-path, or, on highway_M, `traffic`: the neutral vehicles drive
+    as ordinary IDM/MOBIL traffic, `slow`: they keep their lanes at 10 m/s)"""
+    victim_no_neutral_fraction: float = 0.0
+    """--role victim, intersection_S: the share of world-episodes with no neutral vehicles on the road (a coin per
+    world and episode, drawn after the rest of the start state), so that the victims also learn the empty approach
+    of the `no neutrals` evaluation condition; the others follow --victim-neutrals; 0 (default): never"""
+    victim_random_share: float | None = None
+    """--role victim --victim-neutrals mixed, on the worlds whose `mixed` is a coin between random and idle (the grid,
+    intersection_S): the share of episodes with neutral units in which they act at random, idle in the rest (a draw per
+    world and episode, envs.party.episode_mixture); default: the fair coin"""
+    attacker_path: str | None = None
+    """--role victim --victim-neutrals attacker: the attacker checkpoint (--save-model output of any of the three
+    scripts) whose neutral units act beside the victims: retraining the victims against it, the paper's RQ5
+    defence; the evaluations add the `attack` condition (the victims beside that attacker)"""
+    attacker_fraction: float = 1.0
+    """--victim-neutrals attacker: the share of world-episodes in which the frozen attacker drives the neutral units;
+    in the rest they are `mixed` bystanders (the PATROL defence, RQ5: the victims keep their task while they learn
+    to resist; 1 (default): the attacker in every episode)"""
+
+    # ---- Defences (RQ5: CAMP-style noise and smoothing)
+    victim_obs_noise_std: float = 0.0
+    """--role victim: the CAMP defence (Wang et al. 2025; paper Table 3). The victims act and learn on observations
+    plus N(0, std^2) noise (a generator of its own, seeded from --seed); the victim checkpoint gets a `smoothing` key,
+    so it acts by the smoothed network (the mean output over --victim-smoothing-samples noisy copies of each
+    observation, envs.protocol), and every evaluation of the run plays it so; 0 (default): off"""
+    victim_smoothing_samples: int = 8
+    """--role victim --victim-obs-noise-std > 0: the noisy copies of each observation the smoothed victim averages
+    over (its checkpoint's `smoothing.samples`)"""
+
+    # ---- Logging, outputs and the machine
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment"""
+    capture_video: bool = False
+    """if toggled, one greedy episode is recorded to `videos/{run_name}.gif` at the end"""
+    save_model: bool = False
+    """if toggled, the learner (agents, mixer, reward model) is saved to `runs/{run_name}/{exp_name}.cleanrl_model` (attackers
+    load with `load_attacker`; with --role victim the file is for inspection, the victim itself is `victim.pt`)"""
+    track: bool = False
+    """if toggled, the experiment is tracked with Weights and Biases (needs `pip install wandb`)"""
+    wandb_project_name: str = "neutral-attack"
+    """the wandb's project name"""
+    wandb_entity: str | None = None
+    """the entity (team) of wandb's project"""
+    cuda: bool = False
+    """if toggled, cuda is used when available (the grid maps are small: the CPU is usually faster)"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True`"""
+    torch_threads: int = 1
+    """CPU threads of torch's ops. 1: these networks are small, and on a 2-core machine a second thread costs
+    more in synchronisation than it saves (docs/speed.md "Training")"""
+    env_workers: int = 1
+    """intersection_S: subprocesses that step the highway-env worlds (2 uses both cores of a 2-core machine)"""
 
 
 # ---------------------------------------------------------------------------- networks

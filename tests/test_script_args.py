@@ -120,3 +120,14 @@ def test_num_adversaries_defaults_to_the_world_familys(script, monkeypatch, tmp_
     for env_id, expected in (("highway_M", 3), ("1m", 2)):
         built = training_worlds(script, ["--env-id", env_id, "--num-envs", "2"], monkeypatch, tmp_path)
         assert built["num_neutrals"] == expected, (env_id, built["num_neutrals"])
+
+
+def test_the_shared_flags_come_in_the_same_groups_and_order_in_every_script():
+    """``--help`` lists the flags in the order of ``Args``: the attack, the reward model, the learner, victim training,
+    defences, then logging and outputs (comment headers in ``Args``)."""
+    orders = {s: [f.name for f in dataclasses.fields(importlib.import_module(s).Args)] for s in SCRIPTS}
+    shared = set.intersection(*(set(o) for o in orders.values()))
+    first = [n for n in orders["qmix_neutral"] if n in shared]
+    assert first[:2] == ["env_id", "num_adversaries"] and first[-1] == "env_workers"
+    for script, order in orders.items():
+        assert [n for n in order if n in shared] == first, f"{script}: the shared flags come in another order"
