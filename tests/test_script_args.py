@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 import envs
+from envs import protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -91,6 +92,7 @@ def training_worlds(script: str, argv: list[str], monkeypatch, tmp_path) -> dict
         raise WorldsBuilt
 
     monkeypatch.setattr(envs, "make_vec_env", recorder)
+    monkeypatch.setattr(protocol, "exit_on_signals", lambda: None)  # handlers that would outlive the test
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "argv", [f"{script}.py", *argv])
     with pytest.raises(WorldsBuilt):

@@ -244,9 +244,17 @@ def test_driving_scenario_both_roles(script, tmp_path):
         (["--contact-penalty", "-1"], "--contact-penalty must be >= 0"),
     ],
 )
-def test_bad_flags(tmp_path, script, flags, message):
-    proc = run(script, tmp_path, *flags, check=False)
-    assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
+def test_bad_flags(run_in_process, script, flags, message):
+    end = run_in_process(script, *flags)  # in-process: the exit path is checked once per script below
+    assert end is not None and end.code != 0 and message in str(end.code), end and end.code
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_a_bad_flag_exits_non_zero_with_one_line_and_no_traceback(tmp_path, script):
+    proc = run(script, tmp_path, "--num-adversaries", "4", check=False)
+    assert proc.returncode != 0 and "--num-adversaries must be 1 to 3" in proc.stderr, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr[-2000:]
+    assert not (tmp_path / "runs").exists()
 
 
 def test_wrong_victim_checkpoint_is_refused(trained, tmp_path):
