@@ -22,20 +22,17 @@ filled steps. Every model returns exactly zero reward on padded steps.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Sequence
 
 import torch
 from torch import nn
 
+# W's parser lives beside the failure paths, in envs (check_flags refuses a bad W with it); its names stay reward_model's
+from envs.failure_weights import default_failure_weights, parse_failure_weights
+
 # The failure paths are declared by each world family (``envs.registry``; a batched env's
 # ``vec.failure_paths``); this module receives them, it never lists them.
-
-
-def default_failure_weights(paths: Sequence[str]) -> str:
-    """Weight 1 on every failure path: ``"collision=1.0,timeout=1.0,..."``."""
-    return ",".join(f"{p}=1.0" for p in paths)
 
 
 REWARD_MODELS: tuple[str, ...] = ("lstm", "rule", "traditional")
@@ -43,33 +40,6 @@ LSTM_CREDIT_MODES: tuple[str, ...] = ("rudder", "paper")
 
 
 # ---------------------------------------------------------------- failure paths and weights (Eq. 1-3)
-def parse_failure_weights(spec: str, known: Sequence[str]) -> torch.Tensor:
-    """Parse ``"victim_damage=1.0,task_delay=0.5"`` into the weight vector W, ordered as ``known``.
-
-    Paths left out get weight 0. Unknown or repeated names, missing or negative weights are errors.
-    """
-    weights = dict.fromkeys(known, 0.0)
-    given: set[str] = set()
-    for item in filter(None, (s.strip() for s in spec.split(","))):
-        name, sep, value = item.partition("=")
-        name = name.strip()
-        if name not in weights:
-            raise ValueError(f"unknown failure path {name!r}; known failure paths: {', '.join(known)}")
-        if name in given:
-            raise ValueError(f"failure path {name!r} is given twice; give each path one weight")
-        given.add(name)
-        if not sep or not value.strip():
-            raise ValueError(f"failure path {name!r} has no weight; write it as {name}=1.0")
-        try:
-            w = float(value)
-        except ValueError:
-            raise ValueError(f"weight of failure path {name!r} is not a number: {value!r}") from None
-        if not (math.isfinite(w) and w >= 0.0):  # refuses NaN and inf too
-            raise ValueError(f"weight of failure path {name!r} must be a finite number >= 0, got {w}")
-        weights[name] = w
-    return torch.tensor([weights[k] for k in known], dtype=torch.float32)
-
-
 def weighted_failure_reward(failure_paths: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     """Eq. 3: ``R_alpha = W . R``. ``failure_paths[..., P]``, ``weights[P]`` -> ``[...]``."""
     if failure_paths.shape[-1] != weights.shape[0]:
