@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # part -> (file name, function name) of the functions whose cumulative time it is
 PARTS = {
     "world (engine step)": [("engine.py", "step"), ("batch.py", "step")],
-    "victims' policy (frozen)": [("protocol.py", "__call__")],
+    "victims' policy (frozen)": [("checkpoints.py", "__call__")],  # envs/protocol/checkpoints.py: VictimPolicy
     "learner acting": [("qmix_neutral.py", "__call__"), ("vdn_neutral.py", "__call__")],
     "reward model: fit (Eq. 16)": [("reward_model.py", "update")],
     "reward model: relabel": [("reward_model.py", "rewards")],
