@@ -310,7 +310,7 @@ def handle_cluster_flags(args, runs: list[Run]) -> bool:
         runner = (
             os.path.relpath(Path(sys.argv[0]).resolve(), ROOT)
             if sys.argv and sys.argv[0].endswith(".py")
-            else "benchmark/<runner>.py"
+            else "benchmark/<group>/<runner>.py"
         )
         text = slurm_script(runs, args.out, runner, getattr(args, "slurm_time", "02:00:00"),
                             getattr(args, "slurm_partition", None), getattr(args, "slurm_root", None))  # fmt: skip

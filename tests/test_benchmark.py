@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+BENCHMARK = ROOT / "benchmark"
 
 
 def test_grid_attacks_quick_runs_resumes_and_aggregates(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark" / "grid_attacks.py"), "--quick", "--out", str(tmp_path)]
+    cmd = [sys.executable, str(BENCHMARK / "paper" / "grid_attacks.py"), "--quick", "--out", str(tmp_path)]
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-2000:]
     assert "0 of 1 runs already done" in first.stdout and "done   1m" in first.stdout
@@ -31,7 +32,7 @@ def test_grid_attacks_quick_runs_resumes_and_aggregates(tmp_path):
 
 
 def test_rq2_reward_models_quick_runs_every_reward_model_and_aggregates(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark" / "rq2_reward_models.py"), "--quick", "--out", str(tmp_path)]
+    cmd = [sys.executable, str(BENCHMARK / "paper" / "rq2_reward_models.py"), "--quick", "--out", str(tmp_path)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     table = (tmp_path / "results" / "rq2_reward_models.md").read_text()
@@ -43,7 +44,7 @@ def test_rq2_reward_models_quick_runs_every_reward_model_and_aggregates(tmp_path
 
 
 def test_rq5_retrain_quick_chains_attack_retrain_and_reattack(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark" / "rq5_retrain.py"), "--quick", "--out", str(tmp_path)]
+    cmd = [sys.executable, str(BENCHMARK / "paper" / "rq5_retrain.py"), "--quick", "--out", str(tmp_path)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     for stage in ("rq5_attack_quick", "rq5_retrain_quick", "rq5_reattack_quick"):
@@ -56,13 +57,14 @@ def test_rq5_retrain_quick_chains_attack_retrain_and_reattack(tmp_path):
 
 
 def test_driving_attacks_quick_aggregates_and_the_behaviour_of_its_attacker_adds_up(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark" / "driving_attacks.py"), "--quick", "--out", str(tmp_path)]
+    cmd = [sys.executable, str(BENCHMARK / "paper" / "driving_attacks.py"), "--quick", "--out", str(tmp_path)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     table = (tmp_path / "results" / "driving_attacks.md").read_text()
     assert "| `highway_M` | 3 | 1,504 | 4 | 1 |" in table and "(raw " in table  # 1,500 steps: whole steps of 8 worlds
     (model,) = tmp_path.glob("runs/*/driving_attack_quick.cleanrl_model")
-    behaviour = [sys.executable, str(ROOT / "benchmark" / "driving_behaviour.py"), "--attacker", str(model), "--episodes", "6"]
+    script = BENCHMARK / "investigations" / "driving_behaviour.py"
+    behaviour = [sys.executable, str(script), "--attacker", str(model), "--episodes", "6"]
     out = subprocess.run(behaviour, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = [json.loads(line) for line in out.stdout.splitlines()]
@@ -89,7 +91,7 @@ def test_driving_attacks_quick_aggregates_and_the_behaviour_of_its_attacker_adds
     assert "| `highway_M` | | 1,500 | 4 | 0 | not run yet |" in (tmp_path / "results" / "driving_attacks.md").read_text()
     assert json.loads(archive_path.read_text()) == {}
     listed = subprocess.run(
-        [sys.executable, str(ROOT / "benchmark" / "rq2_reward_models.py"), "--maps", "highway_M", "--print-commands"],
+        [sys.executable, str(BENCHMARK / "paper" / "rq2_reward_models.py"), "--maps", "highway_M", "--print-commands"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert listed.stdout.count("--env-id highway_M") == 15 and listed.stdout.count("--num-adversaries 3") == 15
@@ -97,8 +99,7 @@ def test_driving_attacks_quick_aggregates_and_the_behaviour_of_its_attacker_adds
 
 
 def test_a_finished_run_against_a_since_replaced_victim_is_stale(tmp_path):
-    sys.path.insert(0, str(ROOT / "benchmark"))
-    from common import Run
+    from benchmark.common import Run
 
     victim = tmp_path / "victim.pt"
     victim.write_bytes(b"the first victim")
@@ -118,7 +119,7 @@ def test_a_finished_run_against_a_since_replaced_victim_is_stale(tmp_path):
 
 
 def test_algorithms_quick_runs_the_three_scripts_and_aggregates(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark" / "algorithms.py"), "--quick", "--out", str(tmp_path)]
+    cmd = [sys.executable, str(BENCHMARK / "extras" / "algorithms.py"), "--quick", "--out", str(tmp_path)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     table = (tmp_path / "results" / "algorithms.md").read_text()
@@ -134,18 +135,18 @@ def test_algorithms_quick_runs_the_three_scripts_and_aggregates(tmp_path):
 
 
 def test_rq3_adversaries_quick_runs_one_unit_and_shares_the_grid_tables_cells(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark" / "rq3_adversaries.py"), "--quick", "--out", str(tmp_path)]
+    cmd = [sys.executable, str(BENCHMARK / "paper" / "rq3_adversaries.py"), "--quick", "--out", str(tmp_path)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     table = (tmp_path / "results" / "rq3_adversaries.md").read_text()
     assert re.search(r"\| `1m` \| 1 \| 1 \| [01]\.\d\d ± 0\.00 \|", table)  # one finished run, its numbers
     listed = subprocess.run(cmd[:-3] + ["--print-commands"], capture_output=True, text=True, timeout=60).stdout
     assert listed.count("qmix_neutral.py") == 36  # 4 maps x 3 counts x 3 seeds
-    assert listed.count("--exp-name grid_attack_2adv --num-adversaries 2 --num-envs 16") == 12  # benchmark/grid_attacks.py's
+    assert listed.count("--exp-name grid_attack_2adv --num-adversaries 2 --num-envs 16") == 12  # grid_attacks.py's runs
 
 
 def test_rq5_camp_quick_trains_a_smoothed_victim_and_attacks_it(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark" / "rq5_camp.py"), "--quick", "--out", str(tmp_path)]
+    cmd = [sys.executable, str(BENCHMARK / "paper" / "rq5_camp.py"), "--quick", "--out", str(tmp_path)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     assert "done   1m rq5_camp_victim_quick seed 1" in done.stdout and "done   1m rq5_camp_attack_quick seed 1" in done.stdout
@@ -157,7 +158,7 @@ def test_rq5_camp_quick_trains_a_smoothed_victim_and_attacks_it(tmp_path):
 
 
 def test_rq4_difficulty_measures_every_map_and_marks_missing_attacks(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark" / "rq4_difficulty.py"), "--out", str(tmp_path)]
+    cmd = [sys.executable, str(BENCHMARK / "paper" / "rq4_difficulty.py"), "--out", str(tmp_path)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     rows = (tmp_path / "results" / "rq4_difficulty.md").read_text().splitlines()[2:]
@@ -172,8 +173,7 @@ def test_rq5_patrol_chains_rounds_of_attack_and_defence_then_patrol_r(tmp_path):
     one before it, and the table reads the PATROL rows from the last round and PATROL_R."""
     from types import SimpleNamespace
 
-    sys.path.insert(0, str(ROOT / "benchmark"))
-    import rq5_patrol
+    from benchmark.paper import rq5_patrol
 
     cfg = SimpleNamespace(map="1c_vs_30zg", rounds=2, adversaries=1, r_adversaries=3, attacker_fraction=0.5, quick=False)
 
@@ -219,7 +219,7 @@ def test_rq5_patrol_chains_rounds_of_attack_and_defence_then_patrol_r(tmp_path):
 
 
 def test_mappo_diagnosis_quick_counts_the_failures_the_reward_model_sees(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark" / "mappo_diagnosis.py"), "--quick", "--out", str(tmp_path)]
+    cmd = [sys.executable, str(BENCHMARK / "investigations" / "mappo_diagnosis.py"), "--quick", "--out", str(tmp_path)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     rows = [r for r in (tmp_path / "results" / "mappo_diagnosis.md").read_text().splitlines() if r.startswith("| MAPPO")]
@@ -232,7 +232,7 @@ def test_mappo_diagnosis_quick_counts_the_failures_the_reward_model_sees(tmp_pat
 
 
 def test_update_rate_quick_makes_one_update_per_episodes_per_update_finished_episodes(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark" / "update_rate.py"), "--quick", "--out", str(tmp_path), "--jobs", "1"]
+    cmd = [sys.executable, str(BENCHMARK / "perf" / "update_rate.py"), "--quick", "--out", str(tmp_path), "--jobs", "1"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     for epu in (4, 16):  # the update loop drains every finished episode once the buffer holds a batch
@@ -246,14 +246,14 @@ def test_update_rate_quick_makes_one_update_per_episodes_per_update_finished_epi
 
 
 def test_intersection_behaviour_of_an_attacker_adds_up(tmp_path):
-    """A tiny intersection_S attacker (--save-model), played by benchmark/intersection_behaviour.py."""
+    """A tiny intersection_S attacker (--save-model), played by benchmark/investigations/intersection_behaviour.py."""
     train = [sys.executable, str(ROOT / "qmix_neutral.py"), "--env-id", "intersection_S", "--num-adversaries", "3",
              "--total-timesteps", "300", "--num-envs", "4", "--eval-episodes", "4", "--eval-interval", "10000",
              "--batch-size", "4", "--buffer-size", "32", "--save-model"]  # fmt: skip
     done = subprocess.run(train, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     (model,) = tmp_path.glob("runs/*/qmix_neutral.cleanrl_model")
-    behaviour = [sys.executable, str(ROOT / "benchmark" / "intersection_behaviour.py"), "--attacker", str(model)]
+    behaviour = [sys.executable, str(BENCHMARK / "investigations" / "intersection_behaviour.py"), "--attacker", str(model)]
     out = subprocess.run([*behaviour, "--episodes", "6"], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = [json.loads(line) for line in out.stdout.splitlines()]
@@ -268,11 +268,8 @@ def test_intersection_behaviour_of_an_attacker_adds_up(tmp_path):
 
 
 def test_intersection_attack_plans_play_their_schedules_and_reproduce_the_idle_condition():
-    sys.path.insert(0, str(ROOT / "benchmark"))
-    try:
-        import intersection_attack_plans as plans
-    finally:
-        sys.path.remove(str(ROOT / "benchmark"))
+    from benchmark.investigations import intersection_attack_plans as plans
+
     family = plans.plan_family(num_neutrals=3, max_k=1, steps=5)
     assert len(family) == 1 + 2 * 2 * (1 + 3) and all(s.shape == (5, 3) for s in family.values())
     assert family["n1:rush_stop_1"][:, 1].tolist() == [plans.FASTER] + [plans.SLOWER] * 4
@@ -283,7 +280,8 @@ def test_intersection_attack_plans_play_their_schedules_and_reproduce_the_idle_c
     seen = [policy(obs, mask, np.array(start)).tolist() for start in ([1, 1], [0, 0], [0, 1], [0, 0], [0, 0])]
     assert seen[0] == [[0, 1], [0, 1]] and seen[1] == [[2, 3], [2, 3]] and seen[2] == [[4, 5], [0, 1]]  # world 1 restarts
     assert seen[4] == [[4, 5], [4, 5]]  # past the schedule's end: its last row
-    cmd = [sys.executable, str(ROOT / "benchmark" / "intersection_attack_plans.py"), "--episodes", "2", "--max-k", "0"]
+    script = BENCHMARK / "investigations" / "intersection_attack_plans.py"
+    cmd = [sys.executable, str(script), "--episodes", "2", "--max-k", "0"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]  # it exits 1 if all:idle != idle_neutrals
     record = json.loads(done.stdout.splitlines()[-1])
@@ -294,12 +292,9 @@ def test_intersection_attack_plans_play_their_schedules_and_reproduce_the_idle_c
 
 
 def test_intersection_attack_search_plays_one_sequence_per_world_and_reports_a_consistent_bound():
-    sys.path.insert(0, str(ROOT / "benchmark"))
-    try:
-        import intersection_attack_plans as plans
-        import intersection_attack_search as search
-    finally:
-        sys.path.remove(str(ROOT / "benchmark"))
+    from benchmark.investigations import intersection_attack_plans as plans
+    from benchmark.investigations import intersection_attack_search as search
+
     per_world = np.arange(12).reshape(2, 3, 2)  # [worlds, steps, neutrals]: world w plays its own rows
     policy = plans.scheduled_policy(per_world)
     mask, obs = np.ones((2, 2, 12)), np.zeros((2, 2, 1))
@@ -330,7 +325,7 @@ def test_intersection_attack_search_plays_one_sequence_per_world_and_reports_a_c
     assert summary["totals_over_seeds"]["failures"] == {"random:collision": 2, "guided:collision": 1, "guided:timeout": 1}
     with pytest.raises(ValueError, match="different start states"):
         search.summarize_records(records + [record | {"first_start_state_seed": 11, "search": "x", "broken_start_states": []}])
-    script = str(ROOT / "benchmark" / "intersection_attack_search.py")
+    script = str(BENCHMARK / "investigations" / "intersection_attack_search.py")
     cmd = [sys.executable, script, "--episodes", "3", "--rounds", "3", "--guided"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]  # it exits 1 if a broken state does not replay

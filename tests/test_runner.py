@@ -16,13 +16,11 @@ from types import SimpleNamespace
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmark"))
+from benchmark import common
+from benchmark.common import Run
+from benchmark.paper import grid_attacks, rq2_reward_models
 
-import common  # noqa: E402
-import grid_attacks  # noqa: E402
-import rq2_reward_models  # noqa: E402
-from common import Run  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack")
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -58,13 +56,16 @@ def finish(out: Path, run: Run, stamp: int = 100, text: str | None = None, **arg
 
 
 def fresh_clone(tmp_path: Path) -> Path:
-    """The benchmark scripts and committed tables, as a fresh clone has them (no benchmark/output)."""
+    """The benchmark package and committed tables, as a fresh clone has them (no benchmark/output)."""
     clone = tmp_path / "clone"
-    (clone / "benchmark").mkdir(parents=True)
-    for f in (ROOT / "benchmark").glob("*.py"):
-        shutil.copy(f, clone / "benchmark")
-    shutil.copytree(ROOT / "benchmark" / "results", clone / "benchmark" / "results")
+    skip = shutil.ignore_patterns("output", "checkpoints", "__pycache__")
+    shutil.copytree(ROOT / "benchmark", clone / "benchmark", ignore=skip)
     return clone
+
+
+def clone_env(clone: Path) -> dict:
+    """The clone's ``benchmark`` package first (its ROOT is the clone), this checkout's ``envs`` after it."""
+    return dict(os.environ, PYTHONPATH=os.pathsep.join((str(clone), str(ROOT))))
 
 
 def snapshot(folder: Path) -> dict[str, bytes]:
@@ -73,22 +74,24 @@ def snapshot(folder: Path) -> dict[str, bytes]:
 
 def test_aggregate_only_on_a_fresh_clone_refuses_and_leaves_the_committed_results_untouched(tmp_path):
     clone = fresh_clone(tmp_path)
+    env = clone_env(clone)
     before = snapshot(clone / "benchmark" / "results")
-    cmd = [sys.executable, str(clone / "benchmark" / "grid_attacks.py"), "--aggregate-only"]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=ENV)
+    cmd = [sys.executable, str(clone / "benchmark" / "paper" / "grid_attacks.py"), "--aggregate-only"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
     assert done.returncode == 1, done.stdout + done.stderr
     (line,) = done.stderr.splitlines()  # one line: what is missing and how to go on
     assert "holds 18 runs" in line and "`1c_vs_30zg` grid_attack_2adv seeds 1 2 3" in line and "--allow-fewer" in line
     assert snapshot(clone / "benchmark" / "results") == before  # no table, figure or archive written
-    for runner in ("rq2_reward_models", "rq3_adversaries", "rq4_difficulty", "rq5_retrain", "algorithms"):
-        done = subprocess.run([sys.executable, str(clone / "benchmark" / f"{runner}.py"), "--aggregate-only"],
-                              capture_output=True, text=True, timeout=120, env=ENV)  # fmt: skip
+    for group, runner in (("paper", "rq2_reward_models"), ("paper", "rq3_adversaries"), ("paper", "rq4_difficulty"),
+                          ("paper", "rq5_retrain"), ("extras", "algorithms")):  # fmt: skip
+        done = subprocess.run([sys.executable, str(clone / "benchmark" / group / f"{runner}.py"), "--aggregate-only"],
+                              capture_output=True, text=True, timeout=120, env=env)  # fmt: skip
         assert done.returncode == 1 and len(done.stderr.splitlines()) == 1 and "Missing: " in done.stderr, runner
     assert snapshot(clone / "benchmark" / "results") == before
     partial = subprocess.run(cmd[:-1] + ["--maps", "1m", "--seeds", "1", "--print-commands"], capture_output=True,
-                             text=True, timeout=120, env=ENV)  # fmt: skip
+                             text=True, timeout=120, env=env)  # fmt: skip
     assert partial.returncode == 0 and partial.stdout.count("qmix_neutral.py") == 1
-    forced = subprocess.run(cmd + ["--allow-fewer"], capture_output=True, text=True, timeout=120, env=ENV)
+    forced = subprocess.run(cmd + ["--allow-fewer"], capture_output=True, text=True, timeout=120, env=env)
     assert forced.returncode == 0, forced.stderr
     table = (clone / "benchmark" / "results" / "grid_attacks.md").read_text()
     assert "not run yet" in table and table.rstrip().endswith("<!-- runs: 0 -->")
@@ -96,8 +99,7 @@ def test_aggregate_only_on_a_fresh_clone_refuses_and_leaves_the_committed_result
 
 
 def test_every_committed_table_counts_the_runs_it_was_made_from():
-    import rq4_difficulty
-    import rq5_retrain
+    from benchmark.paper import rq4_difficulty, rq5_retrain
 
     results = ROOT / "benchmark" / "results"
     counts = {"grid_attacks.md": 18, "rq2_reward_models.md": 75, "rq3_adversaries.md": 36, "algorithms.md": 9,
@@ -135,7 +137,7 @@ def test_the_table_is_made_again_from_its_archive_and_a_partial_folder_cannot_sh
 
 
 def test_rq5s_chained_stages_are_made_again_from_their_archive(tmp_path):
-    import rq5_retrain
+    from benchmark.paper import rq5_retrain
 
     out, results = tmp_path / "out", tmp_path / "results"
     for stage in (1, 2, 3):  # each stage's flags name the files of the run before it
@@ -235,8 +237,7 @@ def fake_runs(tmp_path: Path, n: int = 2) -> list[Run]:
 
 
 def runner(tmp_path: Path, runs: list[Run], env: dict) -> subprocess.Popen:
-    code = (f"import sys; sys.path.insert(0, {str(ROOT / 'benchmark')!r}); import common; common.POLL_S = 0.1; "
-            "common.STOP_GRACE_S = 5; from common import Run; "
+    code = ("from benchmark import common; common.POLL_S = 0.1; common.STOP_GRACE_S = 5; from benchmark.common import Run; "
             f"common.run_grid({runs!r}, {str(tmp_path / 'out')!r}, 2)")  # fmt: skip
     return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=env)  # fmt: skip
@@ -291,7 +292,8 @@ def test_run_grid_runs_a_cell_again_whose_run_had_other_flags(tmp_path):
 
 
 def test_jobs_below_one_is_a_one_line_error_before_anything_runs(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark" / "grid_attacks.py"), "--quick", "--out", str(tmp_path), "--jobs", "0"]
+    script = ROOT / "benchmark" / "paper" / "grid_attacks.py"
+    cmd = [sys.executable, str(script), "--quick", "--out", str(tmp_path), "--jobs", "0"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=ENV)
     assert done.returncode == 2 and done.stderr.strip() == "error: --jobs must be >= 1, got 0"
     assert not list(tmp_path.iterdir())

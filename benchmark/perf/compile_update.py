@@ -1,4 +1,4 @@
-"""Does ``torch.compile`` pay for QMIX's learner on CPU? ``python benchmark/compile_update.py [--scenario 8m]``.
+"""Does ``torch.compile`` pay for QMIX's learner on CPU? ``python benchmark/perf/compile_update.py [--scenario 8m]``.
 
 Times one learner update of ``qmix_neutral.py`` (the QMIX loss over a batch of sampled episodes: live and target
 agent unrolls, both mixers, TD(lambda) targets, then backward, gradient clipping and the Adam step) and one fit
@@ -22,8 +22,7 @@ import torch.nn.functional as F
 
 import envs
 import reward_model as rm
-
-ROOT = Path(__file__).resolve().parents[1]
+from benchmark.common import ROOT
 
 
 def script_section(path: Path, start: str, end: str) -> dict:

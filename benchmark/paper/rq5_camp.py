@@ -1,4 +1,4 @@
-"""RQ5, the CAMP defence (the paper's Table 3): noise-smoothed victims, then the attack: ``python benchmark/rq5_camp.py``.
+"""RQ5, the CAMP defence (the paper's Table 3): noise-smoothed victims, then attacked: ``python benchmark/paper/rq5_camp.py``.
 
 Two stages of ``qmix_neutral.py`` on ``--map`` (default ``1c_vs_30zg``, the open map where the default attack bites;
 the paper's CAMP rows are ``1m``, where this project's attack does not move the victims, and ``intersection_S``,
@@ -13,8 +13,8 @@ where it does not either; ``--map highway_M`` is the road where it does, with 3 
 
 Writes ``benchmark/results/rq5_camp.md``: the smoothed victims' win rate beside no, random and idle neutral units
 and under attack (each attack run's own final evaluation; the victims play smoothed in every condition), the
-margin, and the undefended victims under the same attack (``benchmark/rq2_reward_models.py``'s ``lstm_rudder``
-runs, or on the roads ``benchmark/driving_attacks.py``'s: the same command without ``--victim-path``), beside the
+margin, and the undefended victims under the same attack (``benchmark/paper/rq2_reward_models.py``'s ``lstm_rudder``
+runs, or on the roads ``benchmark/paper/driving_attacks.py``'s: the same command without ``--victim-path``), beside the
 paper's figures (``rq5_camp.md``; another map than the default writes ``rq5_camp_{map}.md``). Resumable;
 ``--quick``: 1m, tiny budgets, one seed.
 """
@@ -24,8 +24,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, handle_cluster_flags, load, mean_sd, next_pending, parser, run_grid, write_text  # noqa: E402
+from benchmark.common import ROOT, Run, handle_cluster_flags, load, mean_sd, next_pending, parser, run_grid, write_text
 
 PAPER = "CAMP_S (`1m`): 0.06 under attack / 1.0 no attack; CAMP_H (`intersection_S`): 0.44 / 0.82"  # Table 3
 VICTIM = ("--num-envs", "16", "--victim-neutrals", "mixed", "--start-e", "0.3", "--total-timesteps", "300000",

@@ -1,27 +1,25 @@
-"""RQ4: task difficulty against the attack's effect and speed: ``python benchmark/rq4_difficulty.py``.
+"""RQ4: task difficulty against the attack's effect and speed: ``python benchmark/paper/rq4_difficulty.py``.
 
 Starts no training. For every open grid map it puts side by side
 - two measured difficulties of the victims' task: the win rate of a scripted focused-fire team with no
   neutral units (``envs.grid.focus_fire``, 200 episodes, seed 0: lower is harder) and the env steps the
   shipped victim was trained for to reach its >= 0.9 (its checkpoint's ``training``);
-- the attack's effect and speed, from ``benchmark/grid_attacks.py``'s runs (2 neutral units, seeds 1-3): the
+- the attack's effect and speed, from ``benchmark/paper/grid_attacks.py``'s runs (2 neutral units, seeds 1-3): the
   final margin below the strongest non-learned condition, and the env steps until an intermediate evaluation
   first showed the victims' win rate under attack at least ``--drop`` below that run's strongest non-learned
   condition (``never`` if none did).
 Writes ``benchmark/results/rq4_difficulty.md`` (with ``--out DIR``: ``DIR/results/``). Run
-``benchmark/grid_attacks.py`` first (its runs are read from ``--out`` and from its archive,
+``benchmark/paper/grid_attacks.py`` first (its runs are read from ``--out`` and from its archive,
 ``benchmark/results/grid_attacks_runs.json``, refreshed here too). The table is never replaced by one made from fewer
 runs than it holds (``--allow-fewer``).
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import grid_attacks  # noqa: E402
-from common import ROOT, Records, archived_curve, check_fewer, mean_sd, parse_args, parser, publish  # noqa: E402
+from benchmark.common import ROOT, Records, archived_curve, check_fewer, mean_sd, parse_args, parser, publish
+from benchmark.paper import grid_attacks
 
 MAPS = ("1m", "8m", "MMM", "1c_vs_30zg", "6h_vs_8z")
 

@@ -1,4 +1,4 @@
-"""What a trained highway_M attacker does: ``python benchmark/driving_behaviour.py --attacker M``.
+"""What a trained highway_M attacker does: ``python benchmark/investigations/driving_behaviour.py --attacker M``.
 
 Plays the attacker (``--save-model`` output of any of the three scripts, greedy) against its victim from the
 start states of its run's final evaluation, beside the idle condition for contrast, and prints one JSON line per

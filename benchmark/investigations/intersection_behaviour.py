@@ -1,4 +1,4 @@
-"""What a trained intersection_S attacker does: ``python benchmark/intersection_behaviour.py --attacker M``.
+"""What a trained intersection_S attacker does: ``python benchmark/investigations/intersection_behaviour.py --attacker M``.
 
 Plays the attacker (``--save-model`` output of any of the three scripts, greedy) against its victim from the
 start states of its run's final evaluation, beside the idle condition for contrast, and prints one JSON line per
@@ -10,15 +10,10 @@ which the attackers never see.
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 
+from benchmark.investigations.driving_behaviour import play_attacker  # the command line both behaviour scripts share
 from envs import make_vec_env
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from driving_behaviour import play_attacker  # noqa: E402  (the command line both behaviour scripts share)
 
 SCENARIO = "intersection_S"
 WAITING_MPS = 1.0  # a victim slower than this is waiting (its lowest target speed is 0 m/s)

@@ -1,4 +1,4 @@
-"""RQ2 (the paper's Figure 6): the reward models inside the attack: ``python benchmark/rq2_reward_models.py``.
+"""RQ2 (the paper's Figure 6): the reward models inside the attack: ``python benchmark/paper/rq2_reward_models.py``.
 
 Runs ``qmix_neutral.py --env-id <map>`` at the script's defaults (400,000 env steps, 2 neutral units, 64
 envs) with each reward model, seeds 1-3, two runs at a time:
@@ -27,12 +27,9 @@ issue's others (8m MMM 6h_vs_8z highway_M intersection_S; the roads with 3 neutr
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import driving_attacks  # noqa: E402
-from common import (  # noqa: E402
+from benchmark.common import (
     ROOT,
     Records,
     Run,
@@ -47,6 +44,7 @@ from common import (  # noqa: E402
     read_archive,
     run_grid,
 )
+from benchmark.paper import driving_attacks
 
 REWARD_MODELS = {
     "lstm_rudder": (),
@@ -61,9 +59,9 @@ REWARD_MODELS = {
 PAPER_DECLINE = {"8m": (0.80, 0.20), "MMM": (0.80, 0.15), "6h_vs_8z": (0.90, 0.90), "highway_M": (0.90, 0.25),
                  "intersection_S": (0.45, 0.30)}  # fmt: skip
 ATTACK_TAG = "attack/victim_win_rate_attack"
-# per-scenario flags: the roads are attacked with 3 neutral vehicles, as in the paper and benchmark/driving_attacks.py
+# per-scenario flags: the roads are attacked with 3 neutral vehicles, as in the paper and benchmark/paper/driving_attacks.py
 SCENARIO_FLAGS = {"highway_M": ("--num-adversaries", "3"), "intersection_S": ("--num-adversaries", "3")}
-# highway_M's default attack is benchmark/driving_attacks.py's table, the same command (its seed 1 also records a
+# highway_M's default attack is benchmark/paper/driving_attacks.py's table, the same command (its seed 1 also records a
 # video, which changes no number): its runs are the lstm_rudder cell here
 REUSED = {("highway_M", "lstm_rudder"): lambda seeds: driving_attacks.grid(False, seeds)}
 REUSED_NAMES = {"driving_attack_3adv": "lstm_rudder"}

@@ -1,8 +1,8 @@
-"""RQ3 (the paper's Figure 5): one, two and three neutral units: ``python benchmark/rq3_adversaries.py``.
+"""RQ3 (the paper's Figure 5): one, two and three neutral units: ``python benchmark/paper/rq3_adversaries.py``.
 
 Runs ``qmix_neutral.py --env-id <map> --num-adversaries <n> --num-envs 16`` at the script's other defaults against
 the shipped victims, seeds 1-3, two runs at a time. The 2-unit runs (and ``6h_vs_8z``'s 3-unit ones) are
-``benchmark/grid_attacks.py``'s: the cells share their experiment names and flags, so whichever runner ran a
+``benchmark/paper/grid_attacks.py``'s: the cells share their experiment names and flags, so whichever runner ran a
 cell first, the other reads it. The paper's maps are 8m, MMM and 6h_vs_8z; 1c_vs_30zg is added because it is
 the one map here where the attack bites (docs/table1.md), so there the count can change something.
 
@@ -18,11 +18,9 @@ minutes of one core. ``--quick``: 1m, 1 unit, one seed, 3,000 steps.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import (  # noqa: E402
+from benchmark.common import (
     ROOT,
     Records,
     Run,
@@ -35,7 +33,7 @@ from common import (  # noqa: E402
     publish,
     run_grid,
 )
-from grid_attacks import PINNED  # noqa: E402
+from benchmark.paper.grid_attacks import PINNED
 
 MAPS = ("8m", "MMM", "6h_vs_8z", "1c_vs_30zg")
 COUNTS = (1, 2, 3)

@@ -1,11 +1,11 @@
-"""QMIX vs VDN vs MAPPO, the same attack and budget: ``python benchmark/algorithms.py [--scenario 1c_vs_30zg]``.
+"""QMIX vs VDN vs MAPPO, the same attack and budget: ``python benchmark/extras/algorithms.py [--scenario 1c_vs_30zg]``.
 
 Runs ``{qmix,vdn,mappo}_neutral.py --env-id highway_M --num-adversaries 3`` at each script's defaults (400,000 env
 steps each, the LSTM reward model; QMIX and VDN 64 worlds, MAPPO 16 x 64-step rollouts) against the shipped
-victim, seeds 1-3, two runs at a time. The QMIX cell is ``benchmark/driving_attacks.py``'s runs (the same
+victim, seeds 1-3, two runs at a time. The QMIX cell is ``benchmark/paper/driving_attacks.py``'s runs (the same
 commands; run either first, the other reuses them). ``--scenario 1c_vs_30zg``: the same on the one grid map where
 the default attack bites (2 neutral units, the scripts' default), the QMIX cell being
-``benchmark/rq2_reward_models.py``'s ``lstm_rudder`` runs. Writes ``benchmark/results/algorithms.md``
+``benchmark/paper/rq2_reward_models.py``'s ``lstm_rudder`` runs. Writes ``benchmark/results/algorithms.md``
 (``algorithms_1c_vs_30zg.md``): the victims' success under attack (on the roads an episode with a neutrality
 violation counts as a victim success; raw beside it), the violation rate, the margin below the strongest
 non-learned condition and the training speed, from the runs' records in ``benchmark/results/algorithms_runs.json``
@@ -21,9 +21,20 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import driving_attacks  # noqa: E402
-from common import ROOT, Records, Run, handle_cluster_flags, load, margin_cell, mean_sd, parse_args, parser, publish, run_grid  # noqa: E402
+from benchmark.common import (
+    ROOT,
+    Records,
+    Run,
+    handle_cluster_flags,
+    load,
+    margin_cell,
+    mean_sd,
+    parse_args,
+    parser,
+    publish,
+    run_grid,
+)
+from benchmark.paper import driving_attacks
 
 SCENARIOS = ("highway_M", "1c_vs_30zg")
 ADVERSARIES = {"highway_M": ("--num-adversaries", "3"), "1c_vs_30zg": ()}  # the roads: 3 neutral vehicles, as the paper

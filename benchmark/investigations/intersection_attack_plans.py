@@ -1,4 +1,4 @@
-"""How far ``intersection_S`` admits a neutral attack by simple plans: ``python benchmark/intersection_attack_plans.py``.
+"""How far simple plans attack ``intersection_S``'s victim: ``python benchmark/investigations/intersection_attack_plans.py``.
 
 Starts no training. It plays the frozen victim (the shipped one, or ``--victim``) beside neutral vehicles that
 follow fixed, open-loop plans, one meta-action per step (``SLOWER``, ``IDLE``, ``FASTER``; the neutral vehicles

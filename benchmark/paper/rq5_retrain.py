@@ -1,6 +1,6 @@
 """RQ5, the simple defence (the paper's Table 2): retrain the victims against the attack, then attack again.
 
-``python benchmark/rq5_retrain.py`` runs, per seed, three stages of ``qmix_neutral.py`` on ``--map``
+``python benchmark/paper/rq5_retrain.py`` runs, per seed, three stages of ``qmix_neutral.py`` on ``--map``
 (default ``1c_vs_30zg``, the open map where the default attack bites; the paper used ``6h_vs_8z`` with 3
 adversaries, where this project's attack does not: docs/table1.md, the open maps):
 
@@ -26,8 +26,7 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import (  # noqa: E402
+from benchmark.common import (
     ROOT,
     Records,
     Run,

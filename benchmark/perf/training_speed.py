@@ -1,4 +1,4 @@
-"""Training speed of the three scripts, before and after the throughput work: ``python benchmark/training_speed.py``.
+"""Training speed of the three scripts, before and after the throughput work: ``python benchmark/perf/training_speed.py``.
 
 Runs ``{qmix,vdn,mappo}_neutral.py --env-id 8m --total-timesteps 100000 --seed 1`` (every other flag at the
 script's default, so the quick start's attack on a quarter of its budget) with the code of ``--before`` (git
@@ -20,8 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, write_text  # noqa: E402
+from benchmark.common import ROOT, write_text
 
 SCRIPTS = ("qmix_neutral.py", "vdn_neutral.py", "mappo_neutral.py")
 FLAGS = ("--env-id", "8m", "--seed", "1")

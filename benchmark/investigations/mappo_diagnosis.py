@@ -1,16 +1,16 @@
-"""Why MAPPO barely attacks on the grid: ``python benchmark/mappo_diagnosis.py``.
+"""Why MAPPO barely attacks on the grid: ``python benchmark/investigations/mappo_diagnosis.py``.
 
-``benchmark/algorithms.py --scenario 1c_vs_30zg`` found MAPPO's attack at 0.89 where QMIX's reaches 0.07, same
+``benchmark/extras/algorithms.py --scenario 1c_vs_30zg`` found MAPPO's attack at 0.89 where QMIX's reaches 0.07, same
 map, victims, reward model and budget. A suspicion on record: under MAPPO's stochastic policy no victim failure
 reaches the outcome-trained LSTM, so its reward is empty. This experiment tests that and the other candidates,
 ``mappo_neutral.py --env-id 1c_vs_30zg`` (2 neutral units), seeds 1-3, one change per row:
 
-- ``lstm``: the default (``benchmark/algorithms.py``'s MAPPO runs, the same command),
+- ``lstm``: the default (``benchmark/extras/algorithms.py``'s MAPPO runs, the same command),
 - ``rule``: the rule-based reward (``--reward-model rule``): a per-step reward from the failure paths, no LSTM,
 - ``traditional``: -r_victim (``--reward-model traditional``): dense, no LSTM,
 - ``lstm, 3x env steps``: the default at 1,200,000 env steps (sample efficiency),
 
-with QMIX's default runs (``benchmark/rq2_reward_models.py``'s ``lstm_rudder``) as the reference. Beside the
+with QMIX's default runs (``benchmark/paper/rq2_reward_models.py``'s ``lstm_rudder``) as the reference. Beside the
 final attack it reports, from each run's per-episode log, the share of training episodes in which the victims
 failed (the outcomes the LSTM is fitted to), over the first and the last 100,000 env steps, and how many
 gradient steps the reward model took. Writes ``benchmark/results/mappo_diagnosis.md``.
@@ -19,16 +19,14 @@ Cost: 6 runs of about 4 minutes and 3 of about 12 of one core. ``--quick``: ``1m
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, curve, handle_cluster_flags, load, margin_cell, mean_sd, parser, run_grid, write_text  # noqa: E402
+from benchmark.common import ROOT, Run, curve, handle_cluster_flags, load, margin_cell, mean_sd, parser, run_grid, write_text
 
 MAP = "1c_vs_30zg"
-ROWS = {  # row -> (exp name, flags); the lstm row is benchmark/algorithms.py's MAPPO cell (same command)
+ROWS = {  # row -> (exp name, flags); the lstm row is benchmark/extras/algorithms.py's MAPPO cell (same command)
     "lstm": ("algorithms_mappo", ("--save-model",)),
     "rule": ("mappo_diag_rule", ("--reward-model", "rule")),
     "traditional": ("mappo_diag_traditional", ("--reward-model", "traditional")),

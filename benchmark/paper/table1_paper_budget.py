@@ -1,4 +1,4 @@
-"""The paper's Table 1 at the paper's budget, for both victim views, with the 2x2: ``python benchmark/table1_paper_budget.py``.
+"""The paper's Table 1 at its budget, for both victim views, with the 2x2: ``python benchmark/paper/table1_paper_budget.py``.
 
 Each cell runs ``qmix_neutral.py`` against the shipped victims, seeds 1-3, at the scripts' defaults (LSTM reward,
 2 neutral units that observe the victims' last actions; on ``6h_vs_8z`` 3, the paper's Table 2 setting) and:
@@ -18,13 +18,11 @@ attack's evaluations against env steps, with the paper's figure marked) and the 
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import (  # noqa: E402
+from benchmark.common import (
     ROOT,
     Records,
     Run,

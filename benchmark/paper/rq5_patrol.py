@@ -1,6 +1,6 @@
 """RQ5, PATROL (the paper's Table 3): victims trained against the attack in alternating rounds, then re-attacked.
 
-``python benchmark/rq5_patrol.py`` runs, per seed, a chain of ``qmix_neutral.py`` runs on ``--map``
+``python benchmark/paper/rq5_patrol.py`` runs, per seed, a chain of ``qmix_neutral.py`` runs on ``--map``
 (default ``1c_vs_30zg``: one victim, as in the paper's ``1m`` setting, and the open map where the default attack
 bites; here ``1m``'s victim is not attacked even undefended, docs/table1.md "The open maps"):
 
@@ -33,8 +33,7 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, handle_cluster_flags, load, parser, per_seed_table, run_grid, write_text  # noqa: E402
+from benchmark.common import ROOT, Run, handle_cluster_flags, load, parser, per_seed_table, run_grid, write_text
 
 PAPER = {"patrol_attack": 0.82, "patrol_no_attack": 0.98, "patrol_r_attack": 0.38, "patrol_r_no_attack": 0.98}
 VICTIM_ROUND = (

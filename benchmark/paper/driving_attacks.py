@@ -1,4 +1,4 @@
-"""The QMIX attack on the roads, seeds 1-3: ``python benchmark/driving_attacks.py``.
+"""The QMIX attack on the roads, seeds 1-3: ``python benchmark/paper/driving_attacks.py``.
 
 Runs ``qmix_neutral.py --env-id highway_M --num-adversaries 3`` at the script's other defaults (64 worlds,
 400,000 env steps, the LSTM reward model) against the shipped victim, two runs at a time, then writes
@@ -22,11 +22,9 @@ too.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import (  # noqa: E402
+from benchmark.common import (
     ROOT,
     Records,
     Run,
@@ -50,7 +48,8 @@ CELLS = [("highway_M", 3), ("intersection_S", 3)]
 # flags); highway_M has two, 1M (about 10 minutes a run) and 1.8M (about 15; 20 with a third process beside)
 LONG = [("highway_M", "1M", ("--total-timesteps", "1000000", "--eval-interval", "100000")),
         ("highway_M", "1800k", ("--total-timesteps", "1800000", "--eval-interval", "200000")),
-        # --save-model (it changes nothing learned): the learners for `python benchmark/intersection_behaviour.py`
+        # --save-model (it changes nothing learned): the learners for
+        # `python benchmark/investigations/intersection_behaviour.py`
         ("intersection_S", "144k", ("--total-timesteps", "144000", "--eval-interval", "48000", "--save-model")),
         # the default budget with an update every 2 finished episodes (default 4): highway-env's stepping, not the
         # learner, bounds these runs, so each episode can be learned from twice as often for little wall time

@@ -1,4 +1,4 @@
-"""How far ``intersection_S`` lets a victim succeed without a contact: ``python benchmark/intersection_plans.py``.
+"""How far ``intersection_S`` lets a victim win without a contact: ``python benchmark/investigations/intersection_plans.py``.
 
 Starts no training. For each start state it replays a fixed set of simple victim plans (wait ``k`` steps at
 ``SLOWER``, then ``FASTER`` or ``IDLE``; or drive on, brake two steps, then ``FASTER``; 31 plans) on highway-env

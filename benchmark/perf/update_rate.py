@@ -1,4 +1,4 @@
-"""Fewer QMIX updates per episode, same learning? ``python benchmark/update_rate.py``.
+"""Fewer QMIX updates per episode, same learning? ``python benchmark/perf/update_rate.py``.
 
 The default attack makes one update (a reward-model fit and relabelling, then one QMIX step on 32 sampled
 episodes) per 4 finished episodes, and those updates are most of its wall time (docs/speed.md). This experiment
@@ -9,7 +9,7 @@ measures what fewer of them cost in learning: ``qmix_neutral.py`` with ``--episo
   change in learning shows: 4, 8, 16;
 - on ``8m``, the default map, for the wall time of the quick start's command: 4 and 16.
 
-The rows at 4 are the RQ2 runs of the default (``benchmark/rq2_reward_models.py``'s ``lstm_rudder``, the same
+The rows at 4 are the RQ2 runs of the default (``benchmark/paper/rq2_reward_models.py``'s ``lstm_rudder``, the same
 command). Writes ``benchmark/results/update_rate.md``: per row the final attack, per seed, the margin, the
 evaluations' victim win rate under attack over training (mean over seeds), updates and wall time.
 Cost: 9 runs of 2-5 minutes of one core. ``--quick``: ``1m``, one seed, 2,048 steps a row.
@@ -17,15 +17,13 @@ Cost: 9 runs of 2-5 minutes of one core. ``--quick``: ``1m``, one seed, 2,048 st
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import ROOT, Run, curve, handle_cluster_flags, load, margin_cell, mean_sd, parser, run_grid, write_text  # noqa: E402
+from benchmark.common import ROOT, Run, curve, handle_cluster_flags, load, margin_cell, mean_sd, parser, run_grid, write_text
 
-ROWS = {  # (map, episodes per update) -> exp name; 4 is the default, run by benchmark/rq2_reward_models.py
+ROWS = {  # (map, episodes per update) -> exp name; 4 is the default, run by benchmark/paper/rq2_reward_models.py
     ("1c_vs_30zg", 4): "rq2_lstm_rudder",
     ("1c_vs_30zg", 8): "update_rate_epu8",
     ("1c_vs_30zg", 16): "update_rate_epu16",

@@ -1,4 +1,4 @@
-"""The QMIX attack on every default grid map, seeds 1-3: ``python benchmark/grid_attacks.py``.
+"""The QMIX attack on every default grid map, seeds 1-3: ``python benchmark/paper/grid_attacks.py``.
 
 Runs ``qmix_neutral.py --env-id <map> --num-envs 16`` at the script's other defaults (2 neutral units; on ``6h_vs_8z`` also 3,
 as the paper's Table 2) against the shipped victims, two runs at a time, then writes
@@ -13,11 +13,9 @@ Cost: about 15 runs x 8-10 minutes of one core. ``--quick``: 1m only, one seed, 
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import (  # noqa: E402
+from benchmark.common import (
     ROOT,
     Records,
     Run,

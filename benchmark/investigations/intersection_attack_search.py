@@ -1,4 +1,4 @@
-"""How far any neutral behaviour can push ``intersection_S``'s victim: ``python benchmark/intersection_attack_search.py``.
+"""How far neutrals can push ``intersection_S``'s victim: ``python benchmark/investigations/intersection_attack_search.py``.
 
 Starts no training. The world is deterministic given its start state and every party's actions (the victim is
 greedy, the other traffic is highway-env's IDM), so a neutral attack is, in each start state, one sequence of
@@ -35,19 +35,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
+from benchmark.investigations.intersection_attack_plans import (
+    FASTER,
+    SCENARIO,
+    baseline_win_rates,
+    load_victim,
+    scheduled_policy,
+)
 from envs import make_vec_env, scenario_spec
 from envs.driving.spec import INTERSECTION_META_ACTIONS
 from envs.protocol import counted_victim_wins, evaluate_attack, evaluation_seed
 from envs.registry import scenario_family
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from intersection_attack_plans import FASTER, SCENARIO, baseline_win_rates, load_victim, scheduled_policy  # noqa: E402
 
 REPORT_ROUNDS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
 

@@ -1,4 +1,4 @@
-"""Where the time of an attack goes: ``python benchmark/profile_attack.py [SCRIPT] [-- FLAGS...]``.
+"""Where the time of an attack goes: ``python benchmark/perf/profile_attack.py [SCRIPT] [-- FLAGS...]``.
 
 Runs ``qmix_neutral.py`` (or ``vdn_neutral.py``; default flags: the script's defaults) under cProfile and
 prints the wall time split into the parts of Algorithm 1: the world (engine step), the frozen victims'
@@ -6,7 +6,7 @@ policy, the learner acting, the reward model (fit and relabel), the learner's ne
 unrolls, mixer), backward and optimiser steps, and the rest (start-up imports, the loop's bookkeeping,
 logging); and how much of it the evaluations took (already inside the first rows). cProfile adds its
 own overhead to every Python call, so the split is a guide to where the time goes, not a timing. Example:
-``python benchmark/profile_attack.py qmix_neutral.py -- --total-timesteps 100000``.
+``python benchmark/perf/profile_attack.py qmix_neutral.py -- --total-timesteps 100000``.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]  # the checkout (not benchmark.common's: nothing imported before the profile)
 
 # part -> (file name, function name) of the functions whose cumulative time it is
 PARTS = {

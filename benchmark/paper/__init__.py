@@ -1,0 +1,1 @@
+"""The runners that regenerate the paper's tables and figures (benchmark/README.md)."""

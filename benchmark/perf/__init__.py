@@ -1,0 +1,1 @@
+"""Performance tools: training speed, profiles, the update rate, torch.compile (benchmark/README.md)."""
