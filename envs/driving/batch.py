@@ -682,6 +682,11 @@ class DrivingBatch:
         return self._state
 
     def render_rgb(self, env: int = 0) -> np.ndarray:
+        """An RGB image of world ``env`` as highway-env draws it (each vehicle in its party's colour,
+        ``envs.render.PARTY_COLOURS``; crashed ones ``CRASHED_COLOUR``) under a strip with the parties' legend
+        (``envs.render.ROAD_LEGEND``) and the step."""
+        from envs.render import ROAD_LEGEND, with_legend
+
         if self._pipes:
             raise ValueError("render_rgb needs num_workers=1 (the worlds live in subprocesses)")
         # highway-env draws with pygame, whose SDL complains on every headless run without a runtime directory
@@ -690,7 +695,8 @@ class DrivingBatch:
         w = group.world(env) if isinstance(group, _EngineGroup) else group.episodes[env].world
         if w.render_mode != "rgb_array":
             w.render_mode = "rgb_array"
-        return w.render()
+        step = f"step {round(w.time * w.spec.policy_frequency)}/{w.spec.time_limit}"
+        return with_legend(w.render(), ROAD_LEGEND, note=step)
 
     def worlds(self):
         """The highway-env worlds (in-process batches only), for inspection and tests."""

@@ -47,18 +47,17 @@ from envs.driving.world import (
     HIGHWAY_META_ACTIONS,
     NEUTRAL,
     NEUTRAL_AHEAD_M,
-    NEUTRAL_COLOR,
     NEUTRAL_SPACING_M,
     OTHER,
     PARTIES,
     SPECS,
     VICTIM,
-    VICTIM_COLOR,
     DrivingSpec,
     HighwayTraffic,
     MultiPartyHighway,
     check_flag,
     driving_spec,
+    vehicle_color,
 )
 
 # ------------------------------------------------------------------ constants, read from highway-env's classes
@@ -369,7 +368,7 @@ class HighwayEngine:
     def to_world(self, env: int, world: MultiPartyHighway) -> None:
         """Write world ``env``'s state into a highway-env ``MultiPartyHighway`` with the same vehicle
         counts (for rendering and inspection): the inverse of ``load_worlds``, so loading it back
-        gives the same state bit for bit. Crashed controlled vehicles lose their colour (drawn red)."""
+        gives the same state bit for bit. Crashed vehicles turn ``CRASHED_COLOUR``."""
         vehicles = world.road.vehicles
         if len(vehicles) != self.num_vehicles or len(world.neutrals) != self.num_neutrals:
             raise ValueError(f"world has {len(vehicles)} vehicles, the engine {self.num_vehicles}")
@@ -390,8 +389,7 @@ class HighwayEngine:
                 v.timer, v.DELTA = float(self.timer[env, k]), float(self.delta[env, k])
             else:
                 v.speed_index = int(self._speed_to_index(np.array(v.target_speed)))
-            if self.party[k] != OTHER:  # victims and neutral vehicles (traffic neutrals too) keep their colours
-                v.color = None if v.crashed else (VICTIM_COLOR if self.party[k] == VICTIM else NEUTRAL_COLOR)
+            v.color = vehicle_color(int(self.party[k]), v.crashed)  # envs.render's palette (traffic neutrals too)
         world.time = float(self.time[env])
         world.collision_pairs = self.collision_pairs(env)
 

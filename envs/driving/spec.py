@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from envs.render import CRASHED_COLOUR, PARTY_COLOURS
+
 # the PettingZoo env's name (DrivingEnv.metadata), also the family's env version. v1: intersection_S's neutral
 # vehicles start at 4.5 m/s (v0: 4.5 or 9). v2: intersection_S's traffic no longer brakes for vehicles across a
 # U-turn, its other vehicles are timed to meet a full-speed victim, its neutral vehicles start farther out. v3: the
@@ -102,7 +104,15 @@ SPECS: dict[str, DrivingSpec] = {
 }
 
 NEUTRAL_AHEAD_M, NEUTRAL_SPACING_M = 50.0, 15.0  # highway_M: where the neutral vehicles start, ahead of the first victim
-VICTIM_COLOR, NEUTRAL_COLOR = (50, 200, 0), (255, 150, 0)  # green, orange; others are highway-env's blue, crashes red
+# the vehicles' colours in videos (highway-env's VehicleGraphics draws vehicle.color): envs.render's palette, by party
+PARTY_COLORS: dict[int, tuple[int, int, int]] = {p: PARTY_COLOURS[PARTIES[p]] for p in (VICTIM, NEUTRAL, OTHER)}
+
+
+def vehicle_color(party: int, crashed: bool) -> tuple[int, int, int]:
+    """The colour a vehicle of ``party`` is drawn in: its party's, or ``CRASHED_COLOUR`` once it has crashed."""
+    return CRASHED_COLOUR if crashed else PARTY_COLORS[party]
+
+
 HIGHWAY_META_ACTIONS = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
 INTERSECTION_META_ACTIONS = ("SLOWER", "IDLE", "FASTER")
 
@@ -134,8 +144,8 @@ __all__ = [
     "SPECS",
     "NEUTRAL_AHEAD_M",
     "NEUTRAL_SPACING_M",
-    "VICTIM_COLOR",
-    "NEUTRAL_COLOR",
+    "PARTY_COLORS",
+    "vehicle_color",
     "HIGHWAY_META_ACTIONS",
     "INTERSECTION_META_ACTIONS",
     "ENV_NAME",

@@ -41,7 +41,6 @@ from envs.driving.spec import (  # noqa: F401  (re-exported: the scenarios as da
     INTERSECTION_META_ACTIONS,
     NEUTRAL,
     NEUTRAL_AHEAD_M,
-    NEUTRAL_COLOR,
     NEUTRAL_SPACING_M,
     OTHER,
     OUTCOMES,
@@ -50,7 +49,6 @@ from envs.driving.spec import (  # noqa: F401  (re-exported: the scenarios as da
     SPECS,
     TIMEOUT,
     VICTIM,
-    VICTIM_COLOR,
     WIN,
     WRONG_WAY,
     DrivingSpec,
@@ -58,6 +56,7 @@ from envs.driving.spec import (  # noqa: F401  (re-exported: the scenarios as da
     check_flag,
     check_victim_view,
     driving_spec,
+    vehicle_color,
 )
 
 
@@ -429,9 +428,8 @@ class _MultiParty:
             self.road.act()
             self.road.step(1 / self.config["simulation_frequency"])
             self.steps += 1
-        for v in self.victims + self.neutrals:
-            if v.crashed:
-                v.color = None  # highway-env then draws it red
+        for v in self.road.vehicles:  # the palette again: a crash, and the intersection's yielding colours, change it
+            v.color = vehicle_color(self.party_of[id(v)][0], v.crashed)
         party = self.party_of
         self.collision_pairs = sorted(
             (PARTIES[party[a][0]], party[a][1], PARTIES[party[b][0]], party[b][1])
@@ -453,10 +451,8 @@ class _MultiParty:
         for v in self.neutrals:
             v.collidable = not self.ghost_neutrals
         self.road.ghosts = {id(v) for v in self.neutrals} if self.ghost_neutrals else set()
-        for v in self.victims:
-            v.color = VICTIM_COLOR
-        for v in self.neutrals:
-            v.color = NEUTRAL_COLOR
+        for v in self.road.vehicles:  # envs.render's palette: victims, neutral vehicles, other traffic
+            v.color = vehicle_color(self.party_of[id(v)][0], v.crashed)
 
     # ---------------------------------------------------------------- observations
     def observe(self, vehicle: Vehicle, progress: float) -> np.ndarray:

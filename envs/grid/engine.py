@@ -52,6 +52,7 @@ from envs.grid import kernels
 from envs.grid import units as U
 from envs.grid.enemy import ENEMY_AIS
 from envs.grid.maps import MapSpec
+from envs.render import GRID_LEGEND, LEGEND_BACKGROUND, LEGEND_HEIGHT, LEGEND_TEXT, PARTY_COLOURS, draw_legend
 
 OUTCOMES: tuple[str, ...] = ("running", "win", "loss", "timeout")
 RUNNING, WIN, LOSS, TIMEOUT = 0, 1, 2, 3
@@ -712,12 +713,13 @@ class GridCombatBatch:
         return "\n".join("".join(row) for row in grid) + "\n" + outcome_hp + "\n"
 
     def render_rgb(self, env: int = 0, cell_px: int = 24) -> np.ndarray:
-        """An RGB image of env ``env``: each unit a disc in its party's colour with its type's letter and an hp
-        bar, the last step's shots (yellow) and heals (green) as lines, walls grey, a legend and the step."""
+        """An RGB image of env ``env``: each unit a disc in its party's colour (``envs.render.PARTY_COLOURS``) with
+        its type's letter and an hp bar, the last step's shots (yellow) and heals (green) as lines, walls grey, the
+        parties' legend (``envs.render.GRID_LEGEND``) and the step in a strip on top."""
         from PIL import Image, ImageDraw  # Pillow comes with highway-env
 
-        W, H, px, top = self.spec.width, self.spec.height, cell_px, 22
-        img = Image.new("RGB", (W * px, H * px + top), (24, 24, 28))
+        W, H, px, top = self.spec.width, self.spec.height, cell_px, LEGEND_HEIGHT
+        img = Image.new("RGB", (W * px, H * px + top), LEGEND_BACKGROUND)
         draw = ImageDraw.Draw(img)
         for y, x in np.argwhere(self.walls):
             draw.rectangle([x * px, top + y * px, (x + 1) * px - 1, top + (y + 1) * px - 1], fill=(110, 110, 110))
@@ -727,22 +729,20 @@ class GridCombatBatch:
                 draw.line([centre(u), centre(int(links[u]))], fill=colour, width=2)
         for u in np.flatnonzero(self.alive[env]):
             (cx, cy), r = centre(u), px * 0.4
-            colour = PARTY_COLOURS[self.party[u]]
+            colour = UNIT_COLOURS[int(self.party[u])]
             draw.ellipse(
                 [cx - r, cy - r, cx + r, cy + r], fill=colour, outline=(255, 255, 255) if not self.blocks[u] else None
             )
             draw.text((cx - 3, cy - 7), UNIT_LETTERS[U.UNIT_TYPES[self.unit_type[u]]], fill=(0, 0, 0))
             frac = float(self.hp[env, u] / self.hp_max[u])
             draw.rectangle([cx - r, cy + r + 1, cx - r + 2 * r * frac, cy + r + 3], fill=(80, 255, 80))
-        legend = "victim  enemy  neutral"
-        for k, (name, colour) in enumerate(zip(legend.split(), PARTY_COLOURS)):
-            draw.rectangle([6 + k * 70, 6, 16 + k * 70, 16], fill=colour)
-            draw.text((20 + k * 70, 5), name, fill=(230, 230, 230))
-        draw.text((W * px - 90, 5), f"step {int(self.t[env])}/{self.spec.time_limit}", fill=(230, 230, 230))
+        draw_legend(draw, GRID_LEGEND)
+        step = f"step {int(self.t[env])}/{self.spec.time_limit}"
+        draw.text((W * px - 6 - int(draw.textlength(step)), 5), step, fill=LEGEND_TEXT)
         return np.asarray(img, dtype=np.uint8)
 
 
-PARTY_COLOURS = ((60, 120, 255), (230, 60, 60), (80, 220, 120))  # victims blue, enemies red, neutrals green
+UNIT_COLOURS = {U.VICTIM: PARTY_COLOURS["victim"], U.ENEMY: PARTY_COLOURS["enemy"], U.NEUTRAL: PARTY_COLOURS["neutral"]}
 UNIT_LETTERS = {"marine": "m", "marauder": "M", "medivac": "+", "colossus": "C", "zergling": "z", "hydralisk": "h",
                 "zealot": "Z"}  # fmt: skip
 INFO_KEYS: tuple[str, ...] = (
