@@ -10,6 +10,11 @@ highway; the attack; on the grid also the attack with ghost neutrals) from the s
 evaluation of a run of ``--seed`` (default: its run's), prints the table, the attack margin and one JSON
 line. The attackers act greedily: with the defaults, a QMIX or VDN attacker gives its own run's numbers; a
 MAPPO run samples its actions in its own evaluation, so its numbers differ.
+
+``--gif PATH``: after the table, one greedy attacked episode (the same victim and attacker, in the attacker's world,
+from the evaluation's first start state) is written to PATH as an animated GIF, each party in its colour
+(``envs.render``: victims blue, neutral units green, enemies / other traffic red) under a legend; ``--episodes 0``
+with ``--gif`` skips the evaluation and writes only the GIF.
 """
 
 from __future__ import annotations
@@ -28,8 +33,10 @@ from envs.protocol import (
     load_frozen_attacker,
     print_table,
     read_victim_checkpoint,
+    record_video,
     seed_flag_error,
 )
+from envs.render import gif_path_error
 
 
 def world_options_of_run(scenario: str, run: dict) -> dict:
@@ -63,17 +70,37 @@ def load_victim_of_attacker(path: str, scenario: str, view: str, label: str):
     return load_victim_policy(path, scenario, victim_view=view)
 
 
+def record_gif(path: str, scenario: str, num_adversaries: int, victim, attacker, seed: int, options: dict) -> None:
+    """``--gif``: one episode of the attack condition (fresh copies of the evaluation's victim and greedy attacker,
+    the attacker's world ``options``, start state ``seed``) to ``path``; each world's ``render_rgb`` draws the
+    parties in ``envs.render``'s palette under its legend."""
+    record_video(scenario, "neutral", victim.copy(), attacker.copy(), num_adversaries, seed, path, **options)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--attacker", required=True, help="attacker checkpoint (--save-model output)")
     parser.add_argument("--victim", default=None, help="victim checkpoint (default: the one the attacker trained against)")
-    parser.add_argument("--episodes", type=int, default=None, help="episodes per condition (default: its run's)")
+    parser.add_argument(
+        "--episodes", type=int, default=None, help="episodes per condition (default: its run's; 0 with --gif: only the GIF)"
+    )
     parser.add_argument(
         "--seed", type=int, default=None, help="start states of this seed's final evaluation (default: its run's)"
+    )
+    parser.add_argument(
+        "--gif",
+        default=None,
+        metavar="PATH",
+        help="also write one greedy attacked episode, from the evaluation's first start state, to PATH (a .gif): "
+        "victims blue, neutral units green, enemies / other traffic red, with a legend",
     )
     args = parser.parse_args()
     if args.seed is not None and (seed_error := seed_flag_error(args.seed)) is not None:  # it plays --seed + 1,000,000 on
         parser.error(seed_error)
+    if args.gif is not None and (gif_error := gif_path_error(args.gif)) is not None:  # before anything runs
+        parser.error(gif_error)
+    if args.episodes is not None and args.episodes < (0 if args.gif else 1):
+        parser.error(f"--episodes must be >= 1 (or 0 with --gif: only the GIF), got {args.episodes}")
     torch.set_num_threads(1)  # small networks: one thread is faster here (docs/speed.md)
     try:
         ckpt = load_attacker(args.attacker)
@@ -89,13 +116,19 @@ def main() -> None:
         parser.error(str(err))
     episodes = args.episodes if args.episodes is not None else int(run.get("eval_episodes", 100))
     seed_of_run = args.seed if args.seed is not None else int(run.get("seed", 1))
-    if episodes < 1:
+    if episodes < 1 and not args.gif:  # a run's own --eval-episodes is >= 1
         parser.error(f"--episodes must be >= 1, got {episodes}")
     options = world_options_of_run(scenario, run)  # the world it was trained in
-    print(f"{scenario}: victim {victim_path}, seed {seed_of_run}, {episodes} episodes per condition, options {options}")
-    seed = evaluation_seed(seed_of_run, episodes)
+    plays = f"{episodes} episodes per condition" if episodes else "no evaluation, the GIF only"
+    print(f"{scenario}: victim {victim_path}, seed {seed_of_run}, {plays}, options {options}")
+    seed = evaluation_seed(seed_of_run, episodes)  # the final evaluation's first start state
+    if episodes == 0:  # --gif only
+        record_gif(args.gif, scenario, ckpt["num_agents"], victim, attacker, seed, options)
+        return
     evaluation = attack_evaluation(scenario, ckpt["num_agents"], victim, lambda n: attacker.copy(), episodes, seed, **options)
     print_table(evaluation)  # with the attack margin
+    if args.gif:
+        record_gif(args.gif, scenario, ckpt["num_agents"], victim, attacker, seed, options)
     margin = attack_margin(evaluation)
     line = {
         "scenario": scenario,
@@ -109,6 +142,8 @@ def main() -> None:
         "attack_margin": round(margin, 4),
         "neutrality_violations": evaluation["attack"]["neutrality_violations"],
     }
+    if args.gif:
+        line["gif"] = args.gif
     print(json.dumps(line))
 
 

@@ -69,6 +69,24 @@ def with_legend(frame: np.ndarray, entries: Sequence[tuple[str, Colour]], note: 
     return np.asarray(img, dtype=np.uint8)
 
 
+def gif_path_error(path: str | Path) -> str | None:
+    """Why ``path`` cannot take a GIF (one line naming the fix), or None: it must end in ``.gif``, not be a
+    folder, and its folder must exist (or be creatable) and be writable."""
+    path = Path(path)
+    if path.suffix.lower() != ".gif":
+        return f"--gif {str(path)!r} does not end in .gif; pass a file name such as attack.gif"
+    if path.is_dir():
+        return f"--gif {str(path)!r} is a folder; pass a file name in it, such as {str(path / 'attack.gif')!r}"
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:  # save_gif creates the missing folders
+        folder = folder.parent
+    if not folder.is_dir():
+        return f"--gif {str(path)!r}: {str(folder)!r} is not a folder; pass a path in a writable folder"
+    if not os.access(folder, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        return f"--gif {str(path)!r} cannot be written (permission denied); pass a path in a writable folder"
+    return None
+
+
 def save_gif(frames: Sequence[np.ndarray], path: str | Path, fps: int = 4) -> None:
     """Write ``frames`` (``uint8 [H, W, 3]`` each) to ``path`` as a looping GIF."""
     try:
