@@ -10,6 +10,7 @@ the legends the two renderers draw (``draw_legend``, ``with_legend``).
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 from typing import Sequence
 
@@ -70,20 +71,25 @@ def with_legend(frame: np.ndarray, entries: Sequence[tuple[str, Colour]], note: 
 
 
 def gif_path_error(path: str | Path) -> str | None:
-    """Why ``path`` cannot take a GIF (one line naming the fix), or None: it must end in ``.gif``, not be a
-    folder, and its folder must exist (or be creatable) and be writable."""
+    """Why ``path`` cannot take a GIF (one line naming the fix), or None: not a folder, a name ending in ``.gif``,
+    in a folder that exists (or can be created: ``save_gif`` creates it) and takes a new file (a probe file is
+    created and removed there)."""
     path = Path(path)
-    if path.suffix.lower() != ".gif":
-        return f"--gif {str(path)!r} does not end in .gif; pass a file name such as attack.gif"
     if path.is_dir():
         return f"--gif {str(path)!r} is a folder; pass a file name in it, such as {str(path / 'attack.gif')!r}"
+    if path.suffix.lower() != ".gif":
+        return f"--gif {str(path)!r} does not end in .gif; pass a file name such as attack.gif"
     folder = path.parent
-    while not folder.exists() and folder != folder.parent:  # save_gif creates the missing folders
+    while not folder.exists() and folder != folder.parent:
         folder = folder.parent
     if not folder.is_dir():
         return f"--gif {str(path)!r}: {str(folder)!r} is not a folder; pass a path in a writable folder"
-    if not os.access(folder, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        return f"--gif {str(path)!r} cannot be written (permission denied); pass a path in a writable folder"
+    try:
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError as err:
+        return f"--gif {str(path)!r} cannot be written in {str(folder)!r} ({err.strerror}); pass a path in a writable folder"
+    if path.exists() and not os.access(path, os.W_OK):
+        return f"--gif {str(path)!r} cannot be overwritten (permission denied); pass another path"
     return None
 
 
