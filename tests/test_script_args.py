@@ -69,7 +69,8 @@ def test_env_id_help_lists_every_package_scenario():
         at = next(i for i, n in enumerate(args.body) if isinstance(n, ast.AnnAssign) and n.target.id == "env_id")
         text = args.body[at + 1].value.value
         words = set(text.replace("\n", " ").replace(",", " ").replace(")", " ").replace(";", " ").split())
-        missing = [name for name in envs.SCENARIOS if name not in words and name.removesuffix("_gap") not in words]
+        shipped = set(envs.grid.MAPS) | set(envs.driving.SPECS)  # the package's own, not what other tests register
+        missing = [name for name in shipped if name not in words and name.removesuffix("_gap") not in words]
         assert "<map>_gap" in text and not missing, f"{script}: --env-id's help does not list {missing}"
 
 
