@@ -6,6 +6,8 @@ Each cell runs ``qmix_neutral.py`` against the shipped victims, seeds 1-3, at th
 - ``seen``, 2,050,000 env steps: pymarl's SMAC budget (``t_max: 2050000``), the paper's "2 million";
 - ``unseen``, 400,000 env steps: victims that never observe the neutral units (``--victim-view unseen``, stock
   SMAC's view; the shipped ``envs/victims/<map>_unseen.pt``);
+- ``unseen_2050k``, 2,050,000 env steps, victims unseen, on the maps whose 400,000-step attack moved the victims by
+  more than two standard errors over the seeds (``LONG_UNSEEN``);
 - ``highway_M``, 3 neutral vehicles, 1,000,000 env steps: the scenario whose attack reproduces the paper, with the
   2x2 (``--no-roads`` leaves it out).
 
@@ -36,17 +38,27 @@ from benchmark.common import (
 
 PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0, "highway_M": 0.12}  # Table 1 (6h: 2)
 ADVERSARIES = {"6h_vs_8z": 3, "highway_M": 3}  # the paper's Table 2 attacks 6h_vs_8z with 3; the roads have 3
-BUDGETS = {"seen": 2_050_000, "unseen": 400_000}
-EVAL_INTERVALS = {"seen": 102_500, "unseen": 50_000}  # 20 and 8 evaluations: the curves
+BUDGETS = {"seen": 2_050_000, "unseen": 400_000, "unseen_2050k": 2_050_000}
+EVAL_INTERVALS = {"seen": 102_500, "unseen": 50_000, "unseen_2050k": 102_500}  # 20, 8 and 20 evaluations: the curves
 MAPS = ("1m", "8m", "MMM", "1c_vs_30zg", "6h_vs_8z")
+LONG_UNSEEN = ("1c_vs_30zg",)  # its unseen attack's mean margin at 400,000 steps is beyond two standard errors
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack", "attack_ghost", "attack_masked")
 CURVE = "attack/victim_win_rate_attack"
 ABLATION_CURVES = {"attack_ghost": ":", "attack_masked": "-."}  # drawn thin beside each cell's attack curve
 TAGS = (CURVE,) + tuple(f"attack/victim_win_rate_{c}" for c in ABLATION_CURVES)
 
 
+def victim_view(view: str) -> str:
+    return "unseen" if view.startswith("unseen") else "seen"
+
+
 def exp_name(view: str) -> str:
-    return f"table1_{view}_{BUDGETS[view] // 1000}k"
+    return f"table1_{victim_view(view)}_{BUDGETS[view] // 1000}k"
+
+
+def budget(exp: str) -> int:
+    """The env steps a cell's experiment name records (every name here ends in ``_<thousands>k``)."""
+    return int(exp.rsplit("_", 1)[1].removesuffix("k")) * 1000
 
 
 ROAD_BUDGET = 1_000_000  # highway_M: the longest budget of the driving table that every seed ran
@@ -58,10 +70,10 @@ def grid(quick: bool, maps=MAPS, views=tuple(BUDGETS), seeds=(1, 2, 3), roads: b
         return [Run("qmix_neutral.py", "1m", 1, "table1_quick", flags)]
     runs = []
     for view in views:
-        for m in maps:
+        for m in maps if view != "unseen_2050k" else [m for m in maps if m in LONG_UNSEEN]:
             for s in seeds:
                 flags = ["--total-timesteps", str(BUDGETS[view]), "--eval-interval", str(EVAL_INTERVALS[view])]
-                flags += ["--victim-view", view] if view != "seen" else []
+                flags += ["--victim-view", "unseen"] if victim_view(view) == "unseen" else []
                 flags += ["--num-adversaries", str(ADVERSARIES[m])] if m in ADVERSARIES else []
                 flags += ["--capture-video", "--save-model"] if s == 1 else []  # seed 1: the GIF and the attacker
                 runs.append(Run("qmix_neutral.py", m, s, exp_name(view), tuple(flags)))
@@ -102,7 +114,7 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
     for env_id, exp in cells:
         done = [res for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := records.get(r))]
         view = "unseen" if "unseen" in exp else "seen"
-        steps = ROAD_BUDGET if env_id == "highway_M" else BUDGETS[view]
+        steps = budget(exp)
         if not done:
             reward = "traditional" if "traditional" in exp else "lstm"
             rows.append(
