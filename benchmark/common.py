@@ -579,13 +579,15 @@ def mean_sd(values: list[float]) -> str:
 
 
 def margin_cell(results: list[dict]) -> str:
-    """``0.86 ± 0.03 (3 of 3 > 2 SE)``: the attack margin over seeds, and in how many seeds it exceeds two standard
-    errors (``envs.protocol.attack_margin_2se``: what the run's own verdict line reads; left out without ``eval``)."""
-    from envs.protocol import attack_margin_2se
+    """``0.86 ± 0.03 (3 of 3 significant)``: the attack margin over seeds, and in how many seeds the lower end of its
+    95 % interval is above 0 (``envs.protocol.attack_significant``, Newcombe's hybrid score interval: what the run's
+    own verdict line reads; a seed with too few episodes to tell counts as not significant; left out without
+    ``eval``)."""
+    from envs.protocol import attack_significant
 
     margins = [res["attack_margin"] for res in results]
-    judged = [res["attack_margin"] > attack_margin_2se(res["eval"]) for res in results if "eval" in res]
-    return mean_sd(margins) + (f" ({sum(judged)} of {len(judged)} > 2 SE)" if judged else "")
+    judged = [bool(attack_significant(res["eval"])) for res in results if "eval" in res]
+    return mean_sd(margins) + (f" ({sum(judged)} of {len(judged)} significant)" if judged else "")
 
 
 def per_seed_table(per_seed: dict[int, dict], rows: list[tuple[str, str]], paper: dict, paper_column: str,
