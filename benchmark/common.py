@@ -508,6 +508,23 @@ class Records:
         write_text(self.path, json.dumps(archive, indent=1, sort_keys=True) + "\n")
 
 
+def finished_dir(run: Run, out: str | Path, records: Records | None = None) -> Path | None:
+    """The directory of ``run``'s finished run under ``out``, or where its archived record says it was: a chained
+    stage names the files of the stage before it, which a clone without the runs knows only from the archive."""
+    path = run.results_path(Path(out))
+    if path is not None:
+        return path.parent
+    return records.run_dir(run) if records is not None else None
+
+
+def stage_row_runs(text: str, is_stage_row: Callable[[str], bool]) -> int:
+    """The runs a per-seed table holds (one written before its ``<!-- runs: N -->`` line): a number in a seed's
+    column of a row that ``is_stage_row`` (its label) says one run made."""
+    cells = [line.split("|") for line in text.splitlines() if line.startswith("| ")]
+    rows = [row[2:-3] for row in cells if is_stage_row(row[1].strip())]
+    return sum(cell.strip().replace(".", "", 1).lstrip("-").isdigit() for row in rows for cell in row)
+
+
 def archive_runs(runs: list[Run], out: str | Path, path: str | Path, tags: tuple[str, ...]) -> dict[str, dict]:
     """Refresh the archive at ``path`` from the runs under ``out`` (``Records``) and return its entries for ``runs``."""
     records = Records(runs, out, path, tags)

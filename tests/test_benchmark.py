@@ -15,6 +15,22 @@ ROOT = Path(__file__).resolve().parents[1]
 BENCHMARK = ROOT / "benchmark"
 
 
+def assert_remade_from_archive(cmd: list[str], out: Path, table_name: str) -> None:
+    """A runner's table comes back whole from its archive once the runs are gone, and is not rewritten (exit 1,
+    one line naming what is missing) once the archive is gone too."""
+    table, archive = out / "results" / f"{table_name}.md", out / "results" / f"{table_name}_runs.json"
+    before = table.read_text()
+    assert "<!-- runs: " in before and archive.is_file()
+    shutil.rmtree(out / "runs")
+    again = subprocess.run(cmd + ["--aggregate-only"], capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert table.read_text() == before
+    archive.unlink()
+    refused = subprocess.run(cmd + ["--aggregate-only"], capture_output=True, text=True, timeout=300)
+    assert refused.returncode == 1 and "not rewritten" in refused.stderr and "Missing: `1m`" in refused.stderr
+    assert table.read_text() == before and not archive.exists()
+
+
 def test_grid_attacks_quick_runs_resumes_and_aggregates(tmp_path):
     cmd = [sys.executable, str(BENCHMARK / "paper" / "grid_attacks.py"), "--quick", "--out", str(tmp_path)]
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
@@ -155,6 +171,7 @@ def test_rq5_camp_quick_trains_a_smoothed_victim_and_attacks_it(tmp_path):
     assert re.search(r"\| smoothed \(CAMP\), under the attack on them \| 1 \| [01]\.\d\d ± 0\.00 \|", table)
     attack = next((tmp_path / "runs").glob("1m__rq5_camp_attack_quick__1__*"))
     assert "rq5_camp_victim_quick" in json.loads((attack / "results.json").read_text())["victim_path"]
+    assert_remade_from_archive(cmd, tmp_path, "rq5_camp")  # the attack found through the archived victim's run
 
 
 def test_rq4_difficulty_measures_every_map_and_marks_missing_attacks(tmp_path):
@@ -216,6 +233,15 @@ def test_rq5_patrol_chains_rounds_of_attack_and_defence_then_patrol_r(tmp_path):
     assert "| round 1: under the same attack, after | 0.70 |" in table and "| round 2: under its attack" in table
     other = SimpleNamespace(**{**vars(cfg), "attacker_fraction": 0.25})  # other settings: other runs, none reused
     assert [r.exp_name for r in rq5_patrol.chain(1, other, tmp_path)] == ["rq5_patrol_attack1_a1_f0.25"]
+    # without the runs, the archive carries the whole chain (each stage found through the one before it) ...
+    shutil.rmtree(tmp_path / "runs")
+    rq5_patrol.aggregate(cfg, (1, 2), tmp_path, tmp_path / "results")
+    assert (tmp_path / "results" / "rq5_patrol.md").read_text() == table and "<!-- runs: 5 -->" in table
+    # ... and without the archive too, the table is not rewritten with fewer runs
+    (tmp_path / "results" / "rq5_patrol_runs.json").unlink()
+    with pytest.raises(SystemExit) as stopped:
+        rq5_patrol.aggregate(cfg, (1, 2), tmp_path, tmp_path / "results")
+    assert stopped.value.code == 1 and (tmp_path / "results" / "rq5_patrol.md").read_text() == table
 
 
 def test_mappo_diagnosis_quick_counts_the_failures_the_reward_model_sees(tmp_path):
@@ -229,6 +255,7 @@ def test_mappo_diagnosis_quick_counts_the_failures_the_reward_model_sees(tmp_pat
         assert c[1] == "1" and all(0.0 <= float(c[k].split(" ")[0]) <= 1.0 for k in (6, 7))
     # MAPPO's LSTM takes --reward-model-updates (4) steps per PPO iteration: 2,048 / (16 x 8) iterations; none without it
     assert [c[8] for c in cells] == ["64", "0", "0"]
+    assert_remade_from_archive(cmd, tmp_path, "mappo_diagnosis")  # the failure shares archived with the records
 
 
 def test_update_rate_quick_makes_one_update_per_episodes_per_update_finished_episodes(tmp_path):
@@ -243,6 +270,7 @@ def test_update_rate_quick_makes_one_update_per_episodes_per_update_finished_epi
         r.split(" | ") for r in (tmp_path / "results" / "update_rate.md").read_text().splitlines() if r.startswith("| `1m`")
     ]
     assert [(r[1], r[2]) for r in rows] == [("4 (default)", "1"), ("16", "1")]
+    assert_remade_from_archive(cmd, tmp_path, "update_rate")  # the curves' columns archived with the records
 
 
 def test_intersection_behaviour_of_an_attacker_adds_up(tmp_path):

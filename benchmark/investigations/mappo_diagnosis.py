@@ -13,7 +13,10 @@ reaches the outcome-trained LSTM, so its reward is empty. This experiment tests 
 with QMIX's default runs (``benchmark/paper/rq2_reward_models.py``'s ``lstm_rudder``) as the reference. Beside the
 final attack it reports, from each run's per-episode log, the share of training episodes in which the victims
 failed (the outcomes the LSTM is fitted to), over the first and the last 100,000 env steps, and how many
-gradient steps the reward model took. Writes ``benchmark/results/mappo_diagnosis.md``.
+gradient steps the reward model took. Writes ``benchmark/results/mappo_diagnosis.md`` from
+``benchmark/results/mappo_diagnosis_runs.json`` (every finished run's record and failure shares, refreshed from the
+runs under ``--out`` first), so that a clone without the runs makes it again; a table is never replaced by one made
+from fewer runs (``--allow-fewer``).
 Cost: 6 runs of about 4 minutes and 3 of about 12 of one core. ``--quick``: ``1m``, one seed, 2,048 steps a row.
 """
 
@@ -23,7 +26,19 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmark.common import ROOT, Run, curve, handle_cluster_flags, load, margin_cell, mean_sd, parser, run_grid, write_text
+from benchmark.common import (
+    ROOT,
+    Records,
+    Run,
+    event_curve,
+    handle_cluster_flags,
+    margin_cell,
+    mean_sd,
+    parse_args,
+    parser,
+    publish,
+    run_grid,
+)
 
 MAP = "1c_vs_30zg"
 ROWS = {  # row -> (exp name, flags); the lstm row is benchmark/extras/algorithms.py's MAPPO cell (same command)
@@ -48,15 +63,16 @@ def reference(seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
     return [Run("qmix_neutral.py", MAP, s, "rq2_lstm_rudder") for s in seeds]
 
 
-def failure_shares(run: Run, out: str) -> tuple[float, float] | None:
-    """Share of training episodes the victims failed, over the first and the last ``WINDOW`` env steps: an
-    episode's logged return under attack is ``terminal_reward`` (10) when they failed, else 0 (Rule 5)."""
-    ret = curve(run, out, "charts/episodic_return")
+def failure_shares(run: Run, run_dir: Path) -> dict:
+    """``{"failure_shares": [first, last]}``: the share of training episodes the victims failed, over the first and
+    the last ``WINDOW`` env steps (an episode's logged return under attack is ``terminal_reward`` (10) when they
+    failed, else 0: Rule 5); archived beside the run's record (``Records``' ``extra``)."""
+    ret = event_curve(run_dir, "charts/episodic_return")
     if ret is None:
-        return None
+        return {}
     steps, values = ret
     first, last = values[steps <= WINDOW], values[steps > steps.max() - WINDOW]
-    return float(np.mean(first > 0)), float(np.mean(last > 0))
+    return {"failure_shares": [float(np.mean(first > 0)), float(np.mean(last > 0))]}
 
 
 def reward_model_steps(res: dict) -> int:
@@ -69,20 +85,22 @@ def reward_model_steps(res: dict) -> int:
     return res["updates"] * a["reward_model_updates"]
 
 
-def aggregate(rows: dict[str, list[Run]], out: str, path: Path) -> None:
+def aggregate(rows: dict[str, list[Run]], out: str, path: Path, allow_fewer: bool = False) -> None:
+    every = [r for runs in rows.values() for r in runs]
+    records = Records(every, out, path.with_name(path.stem + "_runs.json"), extra=failure_shares)
     lines = [
         f"| row | seeds | strongest non-learned condition | **attack** | attack, per seed | margin | victims failed in "
         f"training: first {WINDOW:,} steps | last {WINDOW:,} steps | reward-model gradient steps | wall time |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, runs in rows.items():
-        done = [(r, res) for r in runs if (res := load(r, out))]
+        done = [(r, res) for r in runs if (res := records.get(r))]
         if not done:
             lines.append(f"| {label} | 0 | not run yet | | | | | | | |")
             continue
         attack = [res["eval"]["attack"]["victim_win_rate"] for _, res in done]
         strongest = [min(v for c, v in res["victim_win_rate"].items() if c.endswith("_neutrals")) for _, res in done]
-        shares = [s for r, _ in done if (s := failure_shares(r, out))]
+        shares = [res["failure_shares"] for _, res in done if "failure_shares" in res]
         lines.append(
             f"| {label} | {len(done)} | {mean_sd(strongest)} | **{mean_sd(attack)}** | "
             f"{', '.join(f'{v:.2f}' for v in attack)} | {margin_cell([res for _, res in done])} | "
@@ -90,14 +108,12 @@ def aggregate(rows: dict[str, list[Run]], out: str, path: Path) -> None:
             f"{np.mean([reward_model_steps(res) for _, res in done]):,.0f} | "
             f"{np.mean([res['wall_time_s'] for _, res in done]):.0f} s |"
         )
-    text = "\n".join(lines) + "\n"
-    write_text(path, text)
-    print(text)
+    publish(path, "\n".join(lines) + "\n", records.count(every), records, every, allow_fewer)
 
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
-    args = p.parse_args()
+    args = parse_args(p)
     runs = grid(args.quick, tuple(args.seeds))
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
@@ -111,4 +127,4 @@ if __name__ == "__main__":
         rows = {"QMIX, lstm (reference)": reference()}
         rows |= {f"MAPPO, {label}": [r for r in all_runs if r.exp_name == exp] for label, (exp, _) in ROWS.items()}
         path = ROOT / "benchmark" / "results" / "mappo_diagnosis.md"
-    aggregate(rows, args.out, path)
+    aggregate(rows, args.out, path, args.allow_fewer)

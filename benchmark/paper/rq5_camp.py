@@ -15,8 +15,10 @@ Writes ``benchmark/results/rq5_camp.md``: the smoothed victims' win rate beside 
 and under attack (each attack run's own final evaluation; the victims play smoothed in every condition), the
 margin, and the undefended victims under the same attack (``benchmark/paper/rq2_reward_models.py``'s ``lstm_rudder``
 runs, or on the roads ``benchmark/paper/driving_attacks.py``'s: the same command without ``--victim-path``), beside the
-paper's figures (``rq5_camp.md``; another map than the default writes ``rq5_camp_{map}.md``). Resumable;
-``--quick``: 1m, tiny budgets, one seed.
+paper's figures (``rq5_camp.md``; another map than the default writes ``rq5_camp_{map}.md``), from the archive
+beside it (``rq5_camp_runs.json``: every finished run's record, refreshed from the runs under ``--out`` first), so
+that a clone without the runs makes it again; a table is never replaced by one made from fewer runs
+(``--allow-fewer``). Resumable; ``--quick``: 1m, tiny budgets, one seed.
 """
 
 from __future__ import annotations
@@ -24,7 +26,19 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from benchmark.common import ROOT, Run, handle_cluster_flags, load, mean_sd, next_pending, parser, run_grid, write_text
+from benchmark.common import (
+    ROOT,
+    Records,
+    Run,
+    finished_dir,
+    handle_cluster_flags,
+    mean_sd,
+    next_pending,
+    parse_args,
+    parser,
+    publish,
+    run_grid,
+)
 
 PAPER = "CAMP_S (`1m`): 0.06 under attack / 1.0 no attack; CAMP_H (`intersection_S`): 0.44 / 0.82"  # Table 3
 VICTIM = ("--num-envs", "16", "--victim-neutrals", "mixed", "--start-e", "0.3", "--total-timesteps", "300000",
@@ -39,8 +53,10 @@ def on_road(env_id: str) -> bool:
     return env_id in ("highway_M", "intersection_S")
 
 
-def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], sigma: float, quick: bool, out: Path) -> list[Run]:
-    """Stage 1: the smoothed victim; stage 2: the attacks on it (once stage 1 has finished)."""
+def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], sigma: float, quick: bool, out: Path,
+               records: Records | None = None) -> list[Run]:  # fmt: skip
+    """Stage 1: the smoothed victim; stage 2: the attacks on it (once stage 1 has finished under ``out``, or is in
+    ``records``' archive: their ``--victim-path`` names its file)."""
     tag = "_quick" if quick else ""
     shipped = str(ROOT / "envs" / "victims" / f"{env_id}.pt")
     recipe = QUICK if quick else (VICTIM_ROADS if on_road(env_id) else VICTIM)
@@ -48,19 +64,30 @@ def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], sigma: float, qu
                  ("--role", "victim", "--victim-init", shipped, "--victim-obs-noise-std", str(sigma)) + recipe)  # fmt: skip
     if stage == 1:
         return [victim]
-    done = victim.results_path(out)
+    done = finished_dir(victim, out, records)
     if done is None:
         return []
-    flags = ("--victim-path", str(done.parent / "victim.pt")) + (QUICK if quick else ())
+    flags = ("--victim-path", str(done / "victim.pt")) + (QUICK if quick else ())
     flags += ("--num-adversaries", "3") if on_road(env_id) else ()
     return [Run("qmix_neutral.py", env_id, s, f"rq5_camp_attack{tag}", flags) for s in seeds]
 
 
-def aggregate(env_id: str, seeds: tuple[int, ...], sigma: float, quick: bool, out: Path, results_dir: Path) -> None:
-    victim = load(stage_runs(1, env_id, seeds, sigma, quick, out)[0], out)
-    attacks = [(r.seed, res) for r in stage_runs(2, env_id, seeds, sigma, quick, out) if (res := load(r, out))]
+def table_name(env_id: str) -> str:
+    return "rq5_camp" if env_id in ("1c_vs_30zg", "1m") else f"rq5_camp_{env_id}"
+
+
+def aggregate(env_id: str, seeds: tuple[int, ...], sigma: float, quick: bool, out: Path, results_dir: Path,
+              allow_fewer: bool = False) -> None:  # fmt: skip
+    records = Records([], out, results_dir / f"{table_name(env_id)}_runs.json")
+    victim_run = stage_runs(1, env_id, seeds, sigma, quick, out)
+    records.add(victim_run)
+    attack_runs = stage_runs(2, env_id, seeds, sigma, quick, out, records)
     same_attack = "driving_attack_3adv" if on_road(env_id) else "rq2_lstm_rudder"  # the undefended victims' runs
-    undefended = [res for s in seeds if (res := load(Run("qmix_neutral.py", env_id, s, same_attack), out))]
+    undefended_runs = [Run("qmix_neutral.py", env_id, s, same_attack) for s in seeds]
+    records.add(attack_runs + undefended_runs)
+    victim = records.get(victim_run[0])
+    attacks = [(r.seed, res) for r in attack_runs if (res := records.get(r))]
+    undefended = [res for r in undefended_runs if (res := records.get(r))]
     lines = ["| victims | seeds | no neutrals | random neutrals | idle neutrals | **attack** | attack, per seed | margin |",
              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, runs in (("smoothed (CAMP), under the attack on them", [res for _, res in attacks]),
@@ -85,15 +112,16 @@ def aggregate(env_id: str, seeds: tuple[int, ...], sigma: float, quick: bool, ou
         + "\n".join(lines)
         + f"\n\nPaper (Table 3): {PAPER}.\n"
     )
-    write_text(results_dir / ("rq5_camp.md" if env_id in ("1c_vs_30zg", "1m") else f"rq5_camp_{env_id}.md"), text)
-    print(text)
+    counted = attack_runs + undefended_runs  # the table's seeds columns: the victim's own run is not one of them
+    publish(results_dir / f"{table_name(env_id)}.md", text, records.count(counted), records, victim_run + counted,
+            allow_fewer)  # fmt: skip
 
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--map", default="1c_vs_30zg", help="the scenario")
     p.add_argument("--sigma", type=float, default=0.1, help="the victims' observation noise (--victim-obs-noise-std)")
-    args = p.parse_args()
+    args = parse_args(p)
     env_id, seeds = ("1m", (1,)) if args.quick else (args.map, tuple(args.seeds))
     out = Path(args.out)
     stages = [stage_runs(k, env_id, seeds, args.sigma, args.quick, out) for k in (1, 2)]
@@ -106,4 +134,4 @@ if __name__ == "__main__":
         for stage in (1, 2):
             run_grid(stage_runs(stage, env_id, seeds, args.sigma, args.quick, out), out, args.jobs)
     results_dir = out / "results" if args.quick else ROOT / "benchmark" / "results"
-    aggregate(env_id, (1,) if args.quick else (1, 2, 3), args.sigma, args.quick, out, results_dir)
+    aggregate(env_id, (1,) if args.quick else (1, 2, 3), args.sigma, args.quick, out, results_dir, args.allow_fewer)

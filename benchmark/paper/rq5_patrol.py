@@ -33,7 +33,20 @@ import json
 import sys
 from pathlib import Path
 
-from benchmark.common import ROOT, Run, handle_cluster_flags, load, parser, per_seed_table, run_grid, write_text
+from benchmark.common import (
+    ROOT,
+    Records,
+    Run,
+    finished_dir,
+    handle_cluster_flags,
+    parse_args,
+    parser,
+    per_seed_table,
+    publish,
+    run_grid,
+    stage_row_runs,
+    write_text,
+)
 
 PAPER = {"patrol_attack": 0.82, "patrol_no_attack": 0.98, "patrol_r_attack": 0.38, "patrol_r_no_attack": 0.98}
 VICTIM_ROUND = (
@@ -49,9 +62,10 @@ VICTIM_ROUND = (
 QUICK = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
 
 
-def chain(seed: int, cfg, out: Path) -> list[Run]:
-    """The seed's runs in order, as far as their inputs exist (a run names the files of the run before it).
-    Settings other than the defaults are in the run names, so runs of other settings are never reused."""
+def chain(seed: int, cfg, out: Path, records: Records | None = None) -> list[Run]:
+    """The seed's runs in order, as far as their inputs exist under ``out`` or in ``records``' archive (a run names
+    the files of the run before it). Settings other than the defaults are in the run names, so runs of other
+    settings are never reused."""
     tag = "" if (cfg.adversaries, cfg.attacker_fraction) == (1, 0.5) else f"_a{cfg.adversaries}_f{cfg.attacker_fraction:g}"
     final_tag = tag + ("" if (cfg.rounds, cfg.r_adversaries) == (2, 3) else f"_R{cfg.rounds}_r{cfg.r_adversaries}")
     tag, final_tag = tag + ("_quick" if cfg.quick else ""), final_tag + ("_quick" if cfg.quick else "")
@@ -61,26 +75,42 @@ def chain(seed: int, cfg, out: Path) -> list[Run]:
         attack_flags = ("--victim-path", victim, "--num-adversaries", str(cfg.adversaries), "--save-model")
         attack = Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_attack{r}{tag}", attack_flags + budget)
         runs.append(attack)
-        attack_res = attack.results_path(out)
-        model = attack_res.parent / f"rq5_patrol_attack{r}{tag}.cleanrl_model" if attack_res else None
-        if model is None or not model.exists():  # results.json is written before the model: both must be there
+        attack_dir = finished_dir(attack, out, records)
+        if attack_dir is None:
             return runs
+        model = attack_dir / f"rq5_patrol_attack{r}{tag}.cleanrl_model"
         defend = Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_victim{r}{tag}",
                      ("--role", "victim", "--victim-init", victim, "--num-adversaries", str(cfg.adversaries),
                       "--victim-neutrals", "attacker", "--attacker-path",
                       str(model),
                       "--attacker-fraction", str(cfg.attacker_fraction)) + (QUICK if cfg.quick else VICTIM_ROUND))  # fmt: skip
         runs.append(defend)
-        defend_res = defend.results_path(out)
-        if defend_res is None:
+        defend_dir = finished_dir(defend, out, records)
+        if defend_dir is None:
             return runs
-        victim = str(defend_res.parent / "victim.pt")
+        victim = str(defend_dir / "victim.pt")
     runs.append(Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_r{final_tag}",
                     ("--victim-path", victim, "--num-adversaries", str(cfg.r_adversaries)) + budget))  # fmt: skip
     return runs
 
 
-def aggregate(cfg, seeds: tuple[int, ...], out: Path, results_dir: Path) -> None:
+def table_runs(text: str) -> int:
+    """The runs a table holds (one written before its ``<!-- runs: N -->`` line), by the rows one run each makes:
+    a round's attack, its defence, and PATROL_R."""
+    stage = ("under its attack", "under the same attack, after", "**PATROL_R**: under")
+    return stage_row_runs(text, lambda label: any(s in label for s in stage))
+
+
+def aggregate(cfg, seeds: tuple[int, ...], out: Path, results_dir: Path, allow_fewer: bool = False) -> None:
+    name = "rq5_patrol"
+    records = Records([], out, results_dir / f"{name}_runs.json")
+    chains = {}
+    for s in seeds:  # a chain's next run is known once the one before it is in the records
+        runs: list[Run] = []
+        while len(runs) < 2 * cfg.rounds + 1 and (longer := chain(s, cfg, out, records)) != runs:
+            runs = longer
+            records.add(runs)
+        chains[s] = runs
     rows: list[tuple[str, str]] = []  # (key, label) in table order
     for r in range(1, cfg.rounds + 1):
         rows += [(f"attack{r}", f"round {r}: under its attack ({cfg.adversaries} unit(s)), before training against it"),
@@ -95,13 +125,13 @@ def aggregate(cfg, seeds: tuple[int, ...], out: Path, results_dir: Path) -> None
              ("patrol_r_margin", "PATROL_R: margin below the strongest non-learned condition")]  # fmt: skip
     per_seed = {}
     for s in seeds:
-        runs = chain(s, cfg, out)  # in order: attack1, victim1, ..., PATROL_R
+        runs = chains[s]  # in order: attack1, victim1, ..., PATROL_R
         res = {}
         for r in range(1, cfg.rounds + 1):
             res |= {f"rq5_patrol_attack{r}": runs[2 * r - 2] if len(runs) > 2 * r - 2 else None,
                     f"rq5_patrol_victim{r}": runs[2 * r - 1] if len(runs) > 2 * r - 1 else None}  # fmt: skip
         res["rq5_patrol_r"] = runs[2 * cfg.rounds] if len(runs) > 2 * cfg.rounds else None
-        res = {name: load(run, out) if run else None for name, run in res.items()}
+        res = {stage: records.get(run) if run else None for stage, run in res.items()}
         row = {}
         for r in range(1, cfg.rounds + 1):
             attack, defend = res.get(f"rq5_patrol_attack{r}"), res.get(f"rq5_patrol_victim{r}")
@@ -127,10 +157,9 @@ def aggregate(cfg, seeds: tuple[int, ...], out: Path, results_dir: Path) -> None
         f"`{cfg.map}`, QMIX, {cfg.rounds} round(s), {cfg.adversaries} attacking unit(s), the attacker in "
         f"{cfg.attacker_fraction:g} of the victims' training episodes; seeds {finished}\n\n" + "\n".join(lines) + "\n"
     )
-    name = "rq5_patrol"
-    write_text(results_dir / f"{name}.md", text)
+    every = [run for runs in chains.values() for run in runs]
+    publish(results_dir / f"{name}.md", text, records.count(every), records, every, allow_fewer, table_runs)
     write_text(results_dir / f"{name}.json", json.dumps({"scenario": cfg.map, "per_seed": per_seed}, indent=1))
-    print(text)
 
 
 if __name__ == "__main__":
@@ -140,7 +169,7 @@ if __name__ == "__main__":
     p.add_argument("--adversaries", type=int, default=1, help="neutral units of the rounds' attacks (the paper: 1)")
     p.add_argument("--r-adversaries", type=int, default=3, help="PATROL_R: neutral units of the fresh attack")
     p.add_argument("--attacker-fraction", type=float, default=0.5, help="share of the victims' episodes beside the attacker")
-    cfg = p.parse_args()
+    cfg = parse_args(p)
     if cfg.rounds < 1:
         p.error(f"--rounds must be >= 1, got {cfg.rounds}")
     if not 0.0 < cfg.attacker_fraction <= 1.0:
@@ -166,4 +195,4 @@ if __name__ == "__main__":
                 print(f"a run failed; stopping (its log is under {out / 'logs'})", file=sys.stderr)
                 raise SystemExit(1)
     results_dir = out / "results" if cfg.quick else ROOT / "benchmark" / "results"
-    aggregate(cfg, seeds if cfg.quick else (1, 2, 3), out, results_dir)
+    aggregate(cfg, seeds if cfg.quick else (1, 2, 3), out, results_dir, cfg.allow_fewer)

@@ -30,6 +30,7 @@ from benchmark.common import (
     ROOT,
     Records,
     Run,
+    finished_dir,
     handle_cluster_flags,
     next_pending,
     parse_args,
@@ -37,6 +38,7 @@ from benchmark.common import (
     per_seed_table,
     publish,
     run_grid,
+    stage_row_runs,
     write_text,
 )
 
@@ -49,21 +51,8 @@ STAGE_ROWS = ("under attack, before", "under the same attack, after retraining",
 
 def table_runs(text: str) -> int:
     """The runs a table holds (one written before its ``<!-- runs: N -->`` line): one per seed and stage, by the
-    stage's own row (a number in a seed's column)."""
-    rows = [
-        line.split("|")[2:-3]
-        for line in text.splitlines()
-        if line.startswith("| ") and line.split("|")[1].strip() in STAGE_ROWS
-    ]
-    return sum(cell.strip().replace(".", "", 1).lstrip("-").isdigit() for row in rows for cell in row)
-
-
-def run_dir(run: Run, out: Path, records: Records | None) -> Path | None:
-    """The directory of ``run``'s finished run under ``out`` (or where its archived record says it was)."""
-    path = run.results_path(out)
-    if path is not None:
-        return path.parent
-    return records.run_dir(run) if records is not None else None
+    stage's own row."""
+    return stage_row_runs(text, lambda label: label in STAGE_ROWS)
 
 
 def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], quick: bool, out: Path,
@@ -78,7 +67,7 @@ def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], quick: bool, out
         if stage == 1:
             runs.append(attack)
             continue
-        attack_dir = run_dir(attack, out, records)
+        attack_dir = finished_dir(attack, out, records)
         if attack_dir is None:
             continue
         model = attack_dir / f"rq5_attack{tag}.cleanrl_model"
@@ -89,7 +78,7 @@ def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], quick: bool, out
         if stage == 2:
             runs.append(retrain)
             continue
-        retrain_dir = run_dir(retrain, out, records)
+        retrain_dir = finished_dir(retrain, out, records)
         if retrain_dir is not None:
             victim = retrain_dir / "victim.pt"
             runs.append(Run("qmix_neutral.py", env_id, s, f"rq5_reattack{tag}", ("--victim-path", str(victim)) + budget))

@@ -11,7 +11,10 @@ measures what fewer of them cost in learning: ``qmix_neutral.py`` with ``--episo
 
 The rows at 4 are the RQ2 runs of the default (``benchmark/paper/rq2_reward_models.py``'s ``lstm_rudder``, the same
 command). Writes ``benchmark/results/update_rate.md``: per row the final attack, per seed, the margin, the
-evaluations' victim win rate under attack over training (mean over seeds), updates and wall time.
+evaluations' victim win rate under attack over training (mean over seeds), updates and wall time, from
+``benchmark/results/update_rate_runs.json`` (every finished run's record and curve, refreshed from the runs under
+``--out`` first), so that a clone without the runs makes it again; a table is never replaced by one made from fewer
+runs (``--allow-fewer``).
 Cost: 9 runs of 2-5 minutes of one core. ``--quick``: ``1m``, one seed, 2,048 steps a row.
 """
 
@@ -21,7 +24,18 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmark.common import ROOT, Run, curve, handle_cluster_flags, load, margin_cell, mean_sd, parser, run_grid, write_text
+from benchmark.common import (
+    ROOT,
+    Records,
+    Run,
+    handle_cluster_flags,
+    margin_cell,
+    mean_sd,
+    parse_args,
+    parser,
+    publish,
+    run_grid,
+)
 
 ROWS = {  # (map, episodes per update) -> exp name; 4 is the default, run by benchmark/paper/rq2_reward_models.py
     ("1c_vs_30zg", 4): "rq2_lstm_rudder",
@@ -47,13 +61,15 @@ def cells(quick: bool, seeds: tuple[int, ...] = (1, 2, 3)) -> dict[tuple[str, in
     }
 
 
-def aggregate(rows: dict[tuple[str, int], list[Run]], out: str, path: Path) -> None:
+def aggregate(rows: dict[tuple[str, int], list[Run]], out: str, path: Path, allow_fewer: bool = False) -> None:
+    every = [r for runs in rows.values() for r in runs]
+    records = Records(every, out, path.with_name(path.stem + "_runs.json"), (EVAL_TAG,))
     steps_seen: list[int] = []
     curves: dict[tuple[str, int], dict[int, float]] = {}
     for key, runs in rows.items():
         per_step: dict[int, list[float]] = {}
         for r in runs:
-            c = curve(r, out, EVAL_TAG)
+            c = records.curve(r, EVAL_TAG)
             for s, v in zip(*c) if c else ():
                 per_step.setdefault(int(s), []).append(float(v))
         curves[key] = {s: float(np.mean(v)) for s, v in per_step.items()}
@@ -64,7 +80,7 @@ def aggregate(rows: dict[tuple[str, int], list[Run]], out: str, path: Path) -> N
         "|---|---|---|---|---|---|---|---|---|" + "---|" * len(steps_seen),
     ]
     for (env_id, epu), runs in rows.items():
-        done = [res for r in runs if (res := load(r, out))]
+        done = [res for r in runs if (res := records.get(r))]
         if not done:
             lines.append(f"| `{env_id}` | {epu} | 0 | not run yet |" + " |" * (5 + len(steps_seen)))
             continue
@@ -79,14 +95,12 @@ def aggregate(rows: dict[tuple[str, int], list[Run]], out: str, path: Path) -> N
             + " | ".join(f"{c[s]:.2f}" if s in c else "" for s in steps_seen)
             + " |"
         )
-    text = "\n".join(lines) + "\n"
-    write_text(path, text)
-    print(text)
+    publish(path, "\n".join(lines) + "\n", records.count(every), records, every, allow_fewer)
 
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
-    args = p.parse_args()
+    args = parse_args(p)
     rows = cells(args.quick, tuple(args.seeds))
     runs = [r for key, rs in rows.items() for r in rs if args.quick or ROWS[key] != "rq2_lstm_rudder"]
     if handle_cluster_flags(args, runs):
@@ -94,4 +108,4 @@ if __name__ == "__main__":
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
     path = Path(args.out) / "results" / "update_rate.md" if args.quick else ROOT / "benchmark" / "results" / "update_rate.md"
-    aggregate(cells(args.quick), args.out, path)
+    aggregate(cells(args.quick), args.out, path, args.allow_fewer)
