@@ -8,14 +8,12 @@ from a script fails here.
 import ast
 import dataclasses
 import importlib
-import runpy
 import sys
 from pathlib import Path
 
 import pytest
 
 import envs
-from envs import protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -81,7 +79,7 @@ class WorldsBuilt(Exception):
     """Raised by the recorder once the script asks for its training worlds: the run stops before training."""
 
 
-def training_worlds(script: str, argv: list[str], monkeypatch, tmp_path) -> dict:
+def training_worlds(script: str, argv: list[str], monkeypatch, run_in_process) -> dict:
     """The keyword arguments ``script`` builds its training worlds with under ``argv``."""
     calls = []
 
@@ -93,35 +91,32 @@ def training_worlds(script: str, argv: list[str], monkeypatch, tmp_path) -> dict
         raise WorldsBuilt
 
     monkeypatch.setattr(envs, "make_vec_env", recorder)
-    monkeypatch.setattr(protocol, "exit_on_signals", lambda: None)  # handlers that would outlive the test
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(sys, "argv", [f"{script}.py", *argv])
     with pytest.raises(WorldsBuilt):
-        runpy.run_path(str(ROOT / f"{script}.py"), run_name="__main__")
+        run_in_process(f"{script}.py", *argv)
     return calls[-1]
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-def test_victim_random_share_weights_the_neutral_units_coin(script, monkeypatch, tmp_path):
+def test_victim_random_share_weights_the_neutral_units_coin(script, monkeypatch, run_in_process):
     argv = ["--role", "victim", "--env-id", "1m", "--victim-neutrals", "mixed", "--num-envs", "2"]
-    plain = training_worlds(script, argv, monkeypatch, tmp_path)
+    plain = training_worlds(script, argv, monkeypatch, run_in_process)
     assert plain["others"] == "mixed"  # the fair coin of envs.party
-    weighted = training_worlds(script, [*argv, "--victim-random-share", "0.75"], monkeypatch, tmp_path)
+    weighted = training_worlds(script, [*argv, "--victim-random-share", "0.75"], monkeypatch, run_in_process)
     assert weighted["others"] == [(0.75, "random"), (0.25, "idle")]
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-def test_victim_no_neutral_fraction_empties_that_share_of_training_episodes(script, monkeypatch, tmp_path):
+def test_victim_no_neutral_fraction_empties_that_share_of_training_episodes(script, monkeypatch, run_in_process):
     argv = ["--role", "victim", "--env-id", "intersection_S", "--num-adversaries", "3", "--num-envs", "2"]
-    assert "neutral_absent_share" not in training_worlds(script, argv, monkeypatch, tmp_path)
-    emptied = training_worlds(script, [*argv, "--victim-no-neutral-fraction", "0.25"], monkeypatch, tmp_path)
+    assert "neutral_absent_share" not in training_worlds(script, argv, monkeypatch, run_in_process)
+    emptied = training_worlds(script, [*argv, "--victim-no-neutral-fraction", "0.25"], monkeypatch, run_in_process)
     assert emptied["neutral_absent_share"] == 0.25
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-def test_num_adversaries_defaults_to_the_world_familys(script, monkeypatch, tmp_path):
+def test_num_adversaries_defaults_to_the_world_familys(script, monkeypatch, run_in_process):
     for env_id, expected in (("highway_M", 3), ("1m", 2)):
-        built = training_worlds(script, ["--env-id", env_id, "--num-envs", "2"], monkeypatch, tmp_path)
+        built = training_worlds(script, ["--env-id", env_id, "--num-envs", "2"], monkeypatch, run_in_process)
         assert built["num_neutrals"] == expected, (env_id, built["num_neutrals"])
 
 
