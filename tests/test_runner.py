@@ -83,7 +83,9 @@ def test_aggregate_only_on_a_fresh_clone_refuses_and_leaves_the_committed_result
     assert "holds 18 runs" in line and "`1c_vs_30zg` grid_attack_2adv seeds 1 2 3" in line and "--allow-fewer" in line
     assert snapshot(clone / "benchmark" / "results") == before  # no table, figure or archive written
     for group, runner in (("paper", "rq2_reward_models"), ("paper", "rq3_adversaries"), ("paper", "rq4_difficulty"),
-                          ("paper", "rq5_retrain"), ("extras", "algorithms")):  # fmt: skip
+                          ("paper", "rq5_retrain"), ("paper", "rq5_camp"), ("paper", "rq5_patrol"),
+                          ("extras", "algorithms"), ("investigations", "mappo_diagnosis"),
+                          ("perf", "update_rate")):  # fmt: skip
         done = subprocess.run([sys.executable, str(clone / "benchmark" / group / f"{runner}.py"), "--aggregate-only"],
                               capture_output=True, text=True, timeout=120, env=env)  # fmt: skip
         assert done.returncode == 1 and len(done.stderr.splitlines()) == 1 and "Missing: " in done.stderr, runner
@@ -99,15 +101,17 @@ def test_aggregate_only_on_a_fresh_clone_refuses_and_leaves_the_committed_result
 
 
 def test_every_committed_table_counts_the_runs_it_was_made_from():
-    from benchmark.paper import rq4_difficulty, rq5_retrain
+    from benchmark.paper import rq4_difficulty, rq5_patrol, rq5_retrain
 
     results = ROOT / "benchmark" / "results"
     counts = {"grid_attacks.md": 18, "rq2_reward_models.md": 75, "rq3_adversaries.md": 36, "algorithms.md": 9,
-              "algorithms_1c_vs_30zg.md": 9, "driving_attacks.md": 15}  # fmt: skip
+              "algorithms_1c_vs_30zg.md": 9, "driving_attacks.md": 15, "rq5_camp.md": 6, "rq5_camp_highway_M.md": 6,
+              "mappo_diagnosis.md": 12, "update_rate.md": 15}  # fmt: skip
     for name, n in counts.items():
         assert common.table_runs(results / name) == n, name
     assert common.table_runs(results / "rq4_difficulty.md", rq4_difficulty.table_runs) == 15
     assert common.table_runs(results / "rq5_retrain.md", rq5_retrain.table_runs) == 9
+    assert common.table_runs(results / "rq5_patrol.md", rq5_patrol.table_runs) == 15  # 3 seeds x (2 rounds x 2 + 1)
     assert common.table_runs(results / "absent.md") is None
 
 
