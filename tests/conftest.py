@@ -1,7 +1,13 @@
 """The ``slow`` marker: tests that start a training run, a benchmark runner or a tutorial command in a fresh Python
 process. ``pytest -m "not slow"`` is the quick subset to run while working; CI runs everything (README "Tests")."""
 
+import os
+
 import pytest
+import torch
+
+if os.environ.get("PYTEST_XDIST_WORKER"):  # one pytest-xdist worker per core: its tensors on that core alone
+    torch.set_num_threads(1)
 
 # whole modules of end-to-end runs: each of their tests starts at least one script or runner as a subprocess
 SLOW_MODULES = {
