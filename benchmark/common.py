@@ -400,12 +400,6 @@ def load(run: Run, out: str | Path) -> dict | None:
     return read_results(path) if path else None
 
 
-def curve(run: Run, out: str | Path, tag: str) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(steps, values)`` of a tensorboard scalar of the run's newest finished directory."""
-    path = run.results_path(Path(out))
-    return None if path is None else event_curve(path.parent, tag)
-
-
 def event_curve(run_dir: Path, tag: str) -> tuple[np.ndarray, np.ndarray] | None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

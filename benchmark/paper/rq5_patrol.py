@@ -106,11 +106,9 @@ def aggregate(cfg, seeds: tuple[int, ...], out: Path, results_dir: Path, allow_f
     records = Records([], out, results_dir / f"{name}_runs.json")
     chains = {}
     for s in seeds:  # a chain's next run is known once the one before it is in the records
-        runs: list[Run] = []
-        while len(runs) < 2 * cfg.rounds + 1 and (longer := chain(s, cfg, out, records)) != runs:
-            runs = longer
-            records.add(runs)
-        chains[s] = runs
+        for _ in range(2 * cfg.rounds + 1):
+            chains[s] = chain(s, cfg, out, records)
+            records.add(chains[s])
     rows: list[tuple[str, str]] = []  # (key, label) in table order
     for r in range(1, cfg.rounds + 1):
         rows += [(f"attack{r}", f"round {r}: under its attack ({cfg.adversaries} unit(s)), before training against it"),
