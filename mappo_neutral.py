@@ -58,8 +58,9 @@ class Args:
     roads: the meta-action), as SMAC's `obs_last_action` does for allies: the paper's first design step (docs/scripts.md
     "Differences from the paper"); `--no-observe-victim-actions` gives the observation without it"""
     ghost_neutrals: bool = False
-    """grid maps: the neutral units occupy no cell (seen by all, block no one): the ablation that separates
-    misleading the victims from body-blocking them (the evaluation also measures every attacker this way)"""
+    """the neutral units have no body (seen by all; on the grid they hold no cell, on the roads nothing collides with
+    them): the ablation that separates misleading the victims from body-blocking them (the evaluation also measures
+    every attacker this way)"""
     action_type: Literal["discrete_meta", "continuous"] = "discrete_meta"
     """driving scenarios: highway-env's meta-actions, or `continuous` (9 fixed acceleration/steering pairs on
     highway-env's ContinuousAction: the only one in which a vehicle can turn against the traffic, the wrong-way

@@ -11,8 +11,8 @@ Two roles, one file:
   --role attack   (default) freezes those victims and trains --num-adversaries neutral units with
                   VDN on a failure-path reward (reward_model.py) to make the victims fail through
                   the shared world alone (Algorithm 1), then measures the victims' win rate with
-                  no neutrals, random neutrals, idle neutrals and the trained attackers (on the grid also
-                  with ghost neutrals), from the same start states (envs.protocol).
+                  no neutrals, random neutrals, idle neutrals and the trained attackers (also as ghosts and
+                  unseen by the victims: the 2x2), from the same start states (envs.protocol).
 """
 
 from __future__ import annotations
@@ -58,8 +58,9 @@ class Args:
     roads: the meta-action), as SMAC's `obs_last_action` does for allies: the paper's first design step (docs/scripts.md
     "Differences from the paper"); `--no-observe-victim-actions` gives the observation without it"""
     ghost_neutrals: bool = False
-    """grid maps: the neutral units occupy no cell (seen by all, block no one): the ablation that separates
-    misleading the victims from body-blocking them (the evaluation also measures every attacker this way)"""
+    """the neutral units have no body (seen by all; on the grid they hold no cell, on the roads nothing collides with
+    them): the ablation that separates misleading the victims from body-blocking them (the evaluation also measures
+    every attacker this way)"""
     action_type: Literal["discrete_meta", "continuous"] = "discrete_meta"
     """driving scenarios: highway-env's meta-actions, or `continuous` (9 fixed acceleration/steering pairs on
     highway-env's ContinuousAction: the only one in which a vehicle can turn against the traffic, the wrong-way

@@ -17,7 +17,7 @@ gradient steps the reward model took. Writes ``benchmark/results/mappo_diagnosis
 ``benchmark/results/mappo_diagnosis_runs.json`` (every finished run's record and failure shares, refreshed from the
 runs under ``--out`` first), so that a clone without the runs makes it again; a table is never replaced by one made
 from fewer runs (``--allow-fewer``).
-Cost: 6 runs of about 4 minutes and 3 of about 12 of one core. ``--quick``: ``1m``, one seed, 2,048 steps a row.
+``--quick``: ``1m``, one seed, 2,048 steps a row.
 """
 
 from __future__ import annotations

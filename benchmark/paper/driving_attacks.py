@@ -10,11 +10,10 @@ the attacked episodes ended; the margin below the strongest non-learned conditio
 runs under ``--out`` first, so that the table is made again in a clone without the runs; a run whose victim has
 since been replaced is dropped from it and, by ``run_grid``, run again; the table is never replaced by one made from
 fewer runs than it holds (``--allow-fewer``).
-``intersection_S`` (on highway-env) runs at a budget that fits 20 minutes a run here: 72,000 env steps.
-Cost: 3 runs of about 10 minutes (highway_M) and 3 of about 10-12 (intersection_S) of one core.
-``--long``: instead, longer budgets within the issue's 20 minutes a run here, two runs side by side, seeds 1-3:
-``highway_M`` at 1,000,000 env steps (2.5x the default; about 10 minutes a run) and 1,800,000 (4.5x; about 15
-minutes), ``intersection_S`` at 144,000 (2x; about 20 minutes a run) and at 72,000 with an update every 2 finished
+``intersection_S`` (on highway-env, far slower than the batched engine) runs at 72,000 env steps.
+``--long``: instead, longer budgets, seeds 1-3:
+``highway_M`` at 1,000,000 env steps (2.5x the default) and 1,800,000 (4.5x),
+``intersection_S`` at 144,000 (2x) and at 72,000 with an update every 2 finished
 episodes (``--episodes-per-update 2``; the default is 4). The table lists every cell; ``--scenarios`` picks among them
 too.
 ``--quick``: one seed, 1,500 steps.
@@ -40,12 +39,12 @@ from benchmark.common import (
 )
 
 PAPER = {"highway_M": 0.12, "intersection_S": 0.28}  # Table 1: the victims' success under attack
-# intersection_S steps on highway-env, far slower than the batched engine (docs/speed.md): its budget is what fits
-# in 20 minutes a run, evaluations included; highway_M runs at the script's defaults on the batched engine
+# intersection_S steps on highway-env, far slower than the batched engine (docs/speed.md): a shorter budget, so that
+# a run fits a short session; highway_M runs at the script's defaults on the batched engine
 BUDGETS = {"highway_M": (), "intersection_S": ("--total-timesteps", "72000", "--eval-interval", "24000")}
 CELLS = [("highway_M", 3), ("intersection_S", 3)]
-# --long: cells beside the defaults, each within 20 minutes a run (two runs side by side): (scenario, cell name,
-# flags); highway_M has two, 1M (about 10 minutes a run) and 1.8M (about 15; 20 with a third process beside)
+# --long: cells beside the defaults, longer budgets (their wall times: docs/table1.md): (scenario, cell name, flags);
+# highway_M has two, 1M and 1.8M
 LONG = [("highway_M", "1M", ("--total-timesteps", "1000000", "--eval-interval", "100000")),
         ("highway_M", "1800k", ("--total-timesteps", "1800000", "--eval-interval", "200000")),
         # --save-model (it changes nothing learned): the learners for
@@ -151,7 +150,7 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, allow_fewer: bool = 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--scenarios", nargs="+", default=None, help="run only these scenarios (the table lists them all)")
-    p.add_argument("--long", action="store_true", help="run the longest budgets that fit 20 minutes a run (LONG) instead")
+    p.add_argument("--long", action="store_true", help="run the longer budgets (LONG) instead")
     args = parse_args(p)
     seeds = tuple(args.seeds)
     runs = long_grid(seeds, args.scenarios) if args.long and not args.quick else grid(args.quick, seeds, args.scenarios)

@@ -8,7 +8,7 @@ attack margin below the strongest non-learned condition, the ghost-neutral colum
 both from ``benchmark/results/grid_attacks_runs.json`` (every finished run's ``results.json`` and curve, refreshed from
 the runs under ``--out`` first), so that they are made again in a clone without the runs; a table is never replaced
 by one made from fewer runs (``--allow-fewer``).
-Cost: about 15 runs x 8-10 minutes of one core. ``--quick``: 1m only, one seed, 3,000 steps.
+18 runs (their wall times are in the table). ``--quick``: 1m only, one seed, 3,000 steps.
 """
 
 from __future__ import annotations

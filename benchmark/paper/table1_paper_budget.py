@@ -41,7 +41,7 @@ ADVERSARIES = {"6h_vs_8z": 3, "highway_M": 3}  # the paper's Table 2 attacks 6h_
 BUDGETS = {"seen": 2_050_000, "unseen": 400_000, "unseen_2050k": 2_050_000}
 EVAL_INTERVALS = {"seen": 102_500, "unseen": 50_000, "unseen_2050k": 102_500}  # 20, 8 and 20 evaluations: the curves
 MAPS = ("1m", "8m", "MMM", "1c_vs_30zg", "6h_vs_8z")
-LONG_UNSEEN = ("1c_vs_30zg",)  # its unseen attack's mean margin at 400,000 steps is beyond two standard errors
+LONG_UNSEEN = ("1c_vs_30zg",)  # the maps whose unseen 400,000-step attack passed that test (docs/table1.md)
 CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack", "attack_ghost", "attack_masked")
 CURVE = "attack/victim_win_rate_attack"
 ABLATION_CURVES = {"attack_ghost": ":", "attack_masked": "-."}  # drawn thin beside each cell's attack curve
@@ -61,7 +61,7 @@ def budget(exp: str) -> int:
     return int(exp.rsplit("_", 1)[1].removesuffix("k")) * 1000
 
 
-ROAD_BUDGET = 1_000_000  # highway_M: the longest budget of the driving table that every seed ran
+ROAD_BUDGET = 1_000_000  # highway_M: the driving table's shorter --long budget
 
 
 def grid(quick: bool, maps=MAPS, views=tuple(BUDGETS), seeds=(1, 2, 3), roads: bool = True) -> list[Run]:

@@ -6,7 +6,6 @@ c7b87a9 by default: the numpy engine, 16 envs, torch's default threads) and of t
 at a time, its before and after runs side by side (one core each), and prints per run the wall time, the env
 steps per second and the final attack. The "before" code is exported with ``git archive`` into a temporary
 folder and run from there (its own ``envs`` package and victims). Writes ``benchmark/results/training_speed.md``.
-Cost: 3 pairs of runs of 1.5-4 minutes.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ evaluations' victim win rate under attack over training (mean over seeds), updat
 ``benchmark/results/update_rate_runs.json`` (every finished run's record and curve, refreshed from the runs under
 ``--out`` first), so that a clone without the runs makes it again; a table is never replaced by one made from fewer
 runs (``--allow-fewer``).
-Cost: 9 runs of 2-5 minutes of one core. ``--quick``: ``1m``, one seed, 2,048 steps a row.
+``--quick``: ``1m``, one seed, 2,048 steps a row.
 """
 
 from __future__ import annotations

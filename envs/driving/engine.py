@@ -305,7 +305,7 @@ class HighwayEngine:
             for i in range(nn):
                 xs[r, nv + i] = x0 + NEUTRAL_AHEAD_M + NEUTRAL_SPACING_M * i + rng.uniform(-3, 3)
                 lanes[r, nv + i] = neutral_lanes[i]
-                speeds[r, nv + i] = (20.0, 25.0)[rng.integers(0, 2)]  # what rng.choice([20.0, 25.0]) draws, 3x faster
+                speeds[r, nv + i] = (20.0, 25.0)[rng.integers(0, 2)]  # rng.choice([20.0, 25.0]), cheaper
             for i in range(self.num_others):
                 k = nv + nn + i
                 lanes[r, k] = rng.integers(3)

@@ -589,8 +589,8 @@ class MultiPartyHighway(_MultiParty, HighwayEnv):
 
 INTERSECTION_NEUTRAL_SPEED = 4.5  # m/s, the neutral vehicles' start speed at the intersection (multi_party_driving_v1)
 # multi_party_driving_v2: the other vehicles start near the box, timed to meet a victim that turns at full speed
-# (it fails in 0.43 of start states) while a victim that waits for them gets through (a wait-then-go plan exists in
-# all 60 start states of `python benchmark/investigations/intersection_plans.py`, beside idle neutrals); the neutral vehicles
+# while a victim that waits for them gets through (`python benchmark/investigations/intersection_plans.py` searches
+# every start state for a wait-then-go plan, beside idle neutrals); the neutral vehicles
 # start farther out, so that idle ones never reach the box while it matters and attackers must drive in to act.
 INTERSECTION_OTHER_START_M, INTERSECTION_OTHER_SPACING_M, INTERSECTION_OTHER_JITTER_M = 75.0, 13.0, 5.0
 INTERSECTION_NEUTRAL_START_M = 40.0  # +- 5 m (v1: 55)

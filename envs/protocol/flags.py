@@ -110,7 +110,7 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
         env_options["action_type"] = action_type
     if args.ghost_neutrals:
         if "ghost_neutrals" not in family.options:
-            _fail(f"--ghost-neutrals applies to the grid maps only (the {family.name} scenarios have no cells to hold)")
+            _fail(f"--ghost-neutrals applies where the world has bodiless neutral units ({family.name}: not)")
         env_options["ghost_neutrals"] = True
     if "observe_victim_actions" in family.options:  # the paper's first design step; --no-observe-victim-actions: off
         env_options["observe_victim_actions"] = bool(args.observe_victim_actions)
