@@ -102,8 +102,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="8m", help=f"one of {', '.join(scenario_names())}")
     parser.add_argument("--all", action="store_true", help="every scenario")
-    parser.add_argument("--num-envs", type=int, default=None, help="default: 1024 (grid), 8 (driving)")
-    parser.add_argument("--steps", type=int, default=None, help="default: 200 (grid), 40 (driving)")
+    parser.add_argument(
+        "--num-envs", type=int, default=None, help="default: 1024 (grid), 256 (batched driving engine), 8 (highway-env)"
+    )
+    parser.add_argument(
+        "--steps", type=int, default=None, help="default: 200 (grid), 60 (batched driving engine), 40 (highway-env)"
+    )
     parser.add_argument("--num-neutrals", type=int, default=None, help="default: 2 (grid), 3 (driving)")
     parser.add_argument("--num-workers", type=int, default=2, help="driving: subprocesses for the batched figure")
     parser.add_argument("--pettingzoo-steps", type=int, default=None, help="default: 2000 (grid), 200 (driving)")
