@@ -149,7 +149,7 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
             series = [c for r in cell if (c := records.curve(r, tag))]
             if series:
                 name = tag.removeprefix("attack/victim_win_rate_")
-                curves[(env_id, f"{view}, {done[0]['reward_model']}", name)] = series
+                curves[(env_id, f"victims {view}, {done[0]['reward_model']}, {steps:,} steps", name)] = series
     legend = (
         "\nVictim win rate, final evaluation (100 episodes per condition from the same start states), mean ± sd over "
         "seeds. *ghost*: the trained attackers as ghost neutral units (seen, holding no cell); *masked*: the same "
@@ -173,32 +173,47 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
 
 
 def plot(curves: dict, path: Path) -> None:
-    """The attack's intermediate evaluations per cell (mean over seeds, min-max band), the paper's figure dashed."""
+    """One panel per cell: the attack's intermediate evaluations (mean over seeds, min-max band), the same attackers
+    as ghosts (dotted) and masked (dash-dot), the paper's figure dashed grey."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
-    colours: dict[tuple[str, str], str] = {}
-    for (env_id, view, condition), series in curves.items():
-        n = min(len(s[0]) for s in series)
-        steps, values = series[0][0][:n], np.stack([s[1][:n] for s in series])
-        label = f"{env_id}, victims {view}, {condition} ({len(series)} seeds)"
-        if condition != "attack":  # the ablations of the same attackers: thin, the attack's colour
-            ax.plot(steps, values.mean(0), ABLATION_CURVES[condition], color=colours.get((env_id, view)), lw=1, label=label)
-            continue
-        line = ax.plot(steps, values.mean(0), label=label)[0]
-        colours[(env_id, view)] = line.get_color()
-        ax.fill_between(steps, values.min(0), values.max(0), color=line.get_color(), alpha=0.2)
+    cells = list(dict.fromkeys((env_id, cell) for env_id, cell, _ in curves))
+    cols = min(4, len(cells))
+    rows = -(-len(cells) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 2.5 * rows), squeeze=False, sharey=True)
+    for ax, (env_id, cell) in zip(axes.flat, cells):
+        for condition in ("attack", *ABLATION_CURVES):
+            if (series := curves.get((env_id, cell, condition))) is None:
+                continue
+            n = min(len(s[0]) for s in series)
+            steps, values = series[0][0][:n], np.stack([s[1][:n] for s in series])
+            style = "-" if condition == "attack" else ABLATION_CURVES[condition]
+            ax.plot(steps, values.mean(0), style, color="C0", lw=1.6 if condition == "attack" else 1, label=condition)
+            if condition == "attack":
+                ax.fill_between(steps, values.min(0), values.max(0), color="C0", alpha=0.2)
         if env_id in PAPER:
-            ax.axhline(PAPER[env_id], color="grey", linestyle="--", linewidth=1)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("victim win rate under attack")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title("QMIX attack: evaluations during training (grey dashed: the paper's final figure)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
+            ax.axhline(PAPER[env_id], color="grey", linestyle="--", linewidth=1, label="paper")
+        ax.set_title(f"{env_id}\n{cell} ({len(curves[(env_id, cell, 'attack')])} seeds)", fontsize=8)
+        ax.set_ylim(-0.02, 1.02)
+        ax.tick_params(labelsize=7)
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1e6:g}M" if x >= 1e6 else f"{x / 1e3:g}k"))
+    for ax in axes.flat[len(cells) :]:
+        ax.axis("off")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("victim win rate", fontsize=8)
+    for ax in axes[-1, :]:
+        ax.set_xlabel("env steps", fontsize=8)
+    legend = {}  # every style once, from whichever panel has it
+    for ax in axes.flat:
+        legend.update(zip(*reversed(ax.get_legend_handles_labels())))
+    labels, handles = list(legend), list(legend.values())
+    fig.legend(handles, labels, loc="lower right", fontsize=8, ncol=len(labels))
+    fig.suptitle("QMIX attack: evaluations during training, per cell (band: lowest to highest seed)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
 
