@@ -140,6 +140,31 @@ def test_the_table_is_made_again_from_its_archive_and_a_partial_folder_cannot_sh
     assert "| `8m` | 2 | 0 | not run yet |" in (results / "grid_attacks.md").read_text()
 
 
+def test_the_committed_paper_budget_table_is_made_again_from_its_committed_archive(tmp_path, capsys):
+    from benchmark.paper import table1_paper_budget as table1
+
+    committed, results = ROOT / "benchmark" / "results", tmp_path / "results"
+    results.mkdir()
+    for name in ("table1_paper_budget.md", "table1_paper_budget_runs.json"):
+        shutil.copy(committed / name, results / name)
+    every = table1.grid(False)
+
+    def aggregate(allow_fewer=False):
+        records = common.Records(every, tmp_path / "out", results / "table1_paper_budget_runs.json", table1.TAGS)
+        table1.aggregate(every, records, results, allow_fewer)
+
+    aggregate()  # what a fresh clone's --aggregate-only does: no runs, the archive alone
+    assert (results / "table1_paper_budget.md").read_text() == (committed / "table1_paper_budget.md").read_text()
+    assert (results / "table1_paper_budget.png").stat().st_size > 0
+    archive = json.loads((results / "table1_paper_budget_runs.json").read_text())
+    (results / "table1_paper_budget_runs.json").write_text(json.dumps(dict(list(archive.items())[1:])))
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stop:  # one run lost: the table is kept whole
+        aggregate()
+    assert stop.value.code == 1 and f"holds {len(archive)} runs" in capsys.readouterr().err
+    assert (results / "table1_paper_budget.md").read_text() == (committed / "table1_paper_budget.md").read_text()
+
+
 def test_rq5s_chained_stages_are_made_again_from_their_archive(tmp_path):
     from benchmark.paper import rq5_retrain
 
