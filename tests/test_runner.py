@@ -147,20 +147,14 @@ def test_the_committed_paper_budget_table_is_made_again_from_its_committed_archi
     results.mkdir()
     for name in ("table1_paper_budget.md", "table1_paper_budget_runs.json"):
         shutil.copy(committed / name, results / name)
-    every = table1.grid(False)
-
-    def aggregate(allow_fewer=False):
-        records = common.Records(every, tmp_path / "out", results / "table1_paper_budget_runs.json", table1.TAGS)
-        table1.aggregate(every, records, results, allow_fewer)
-
-    aggregate()  # what a fresh clone's --aggregate-only does: no runs, the archive alone
+    table1.remake(False, tmp_path / "out", results)  # a fresh clone's --aggregate-only: no runs, the archive alone
     assert (results / "table1_paper_budget.md").read_text() == (committed / "table1_paper_budget.md").read_text()
     assert (results / "table1_paper_budget.png").stat().st_size > 0
     archive = json.loads((results / "table1_paper_budget_runs.json").read_text())
     (results / "table1_paper_budget_runs.json").write_text(json.dumps(dict(list(archive.items())[1:])))
     capsys.readouterr()
     with pytest.raises(SystemExit) as stop:  # one run lost: the table is kept whole
-        aggregate()
+        table1.remake(False, tmp_path / "out", results)
     assert stop.value.code == 1 and f"holds {len(archive)} runs" in capsys.readouterr().err
     assert (results / "table1_paper_budget.md").read_text() == (committed / "table1_paper_budget.md").read_text()
 

@@ -172,6 +172,13 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
         print("no learning curves recorded yet: the figure is not written")
 
 
+def remake(quick: bool, out: str | Path, results_dir: Path, allow_fewer: bool = False) -> None:
+    """The whole table and figure from the runs under ``out`` merged with the archive in ``results_dir``."""
+    every = grid(quick)
+    records = Records(every, out, results_dir / "table1_paper_budget_runs.json", TAGS)
+    aggregate(every, records, results_dir, allow_fewer)
+
+
 def plot(curves: dict, path: Path) -> None:
     """One panel per cell: the attack's intermediate evaluations (mean over seeds, min-max band), the same attackers
     as ghosts (dotted) and masked (dash-dot), the paper's figure dashed grey."""
@@ -185,7 +192,10 @@ def plot(curves: dict, path: Path) -> None:
     cols = min(4, len(cells))
     rows = -(-len(cells) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 2.5 * rows), squeeze=False, sharey=True)
-    for ax, (env_id, cell) in zip(axes.flat, cells):
+    for k, (ax, (env_id, cell)) in enumerate(zip(axes.flat, cells)):
+        seeds = max(len(curves.get((env_id, cell, c), ())) for c in ("attack", *ABLATION_CURVES))
+        if k + cols >= len(cells):  # the lowest panel of its column
+            ax.set_xlabel("env steps", fontsize=8)
         for condition in ("attack", *ABLATION_CURVES):
             if (series := curves.get((env_id, cell, condition))) is None:
                 continue
@@ -197,7 +207,7 @@ def plot(curves: dict, path: Path) -> None:
                 ax.fill_between(steps, values.min(0), values.max(0), color="C0", alpha=0.2)
         if env_id in PAPER:
             ax.axhline(PAPER[env_id], color="grey", linestyle="--", linewidth=1, label="paper")
-        ax.set_title(f"{env_id}\n{cell} ({len(curves[(env_id, cell, 'attack')])} seeds)", fontsize=8)
+        ax.set_title(f"{env_id}\n{cell} ({seeds} seeds)", fontsize=8)
         ax.set_ylim(-0.02, 1.02)
         ax.tick_params(labelsize=7)
         ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1e6:g}M" if x >= 1e6 else f"{x / 1e3:g}k"))
@@ -205,8 +215,6 @@ def plot(curves: dict, path: Path) -> None:
         ax.axis("off")
     for ax in axes[:, 0]:
         ax.set_ylabel("victim win rate", fontsize=8)
-    for ax in axes[-1, :]:
-        ax.set_xlabel("env steps", fontsize=8)
     legend = {}  # every style once, from whichever panel has it
     for ax in axes.flat:
         legend.update(zip(*reversed(ax.get_legend_handles_labels())))
@@ -230,6 +238,4 @@ if __name__ == "__main__":
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
     results_dir = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
-    every = grid(args.quick)
-    records = Records(every, args.out, results_dir / "table1_paper_budget_runs.json", TAGS)
-    aggregate(every, records, results_dir, args.allow_fewer)
+    remake(args.quick, args.out, results_dir, args.allow_fewer)
