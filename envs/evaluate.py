@@ -14,7 +14,9 @@ MAPPO run samples its actions in its own evaluation, so its numbers differ.
 ``--gif PATH``: after the table, one greedy attacked episode (the same victim and attacker, in the attacker's world,
 from the evaluation's first start state) is written to PATH as an animated GIF, each party in its colour
 (``envs.render``: victims blue, neutral units green, enemies / other traffic red) under a legend; ``--episodes 0``
-with ``--gif`` skips the evaluation and writes only the GIF.
+with ``--gif`` skips the evaluation and writes only the GIF. ``--gif-condition attack_ghost`` (or ``attack_masked``)
+records that ablation of the 2x2 instead: the same episode start with the neutral units as ghosts (seen, no
+bodies) or unseen by the victims (bodies kept), to watch what is left of the attack without them.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ import torch
 
 from envs import check_scenario, load_victim_policy, scenario_family, shipped_victim_path
 from envs.protocol import (
+    ABLATION_CONDITIONS,
+    ablation_options,
     attack_evaluation,
     attack_margin,
     evaluation_seed,
@@ -71,9 +75,10 @@ def load_victim_of_attacker(path: str, scenario: str, view: str, label: str):
 
 
 def record_gif(path: str, scenario: str, num_adversaries: int, victim, attacker, seed: int, options: dict) -> None:
-    """``--gif``: one episode of the attack condition (fresh copies of the evaluation's victim and greedy attacker,
-    the attacker's world ``options``, start state ``seed``) to ``path``; each world's ``render_rgb`` draws the
-    parties in ``envs.render``'s palette under its legend."""
+    """``--gif``: one episode (fresh copies of the evaluation's victim and greedy attacker, start state ``seed``) in
+    the world ``options``: the attacker's own (the attack) or an ablation's (``--gif-condition``), to ``path``; each
+    world's ``render_rgb`` draws the parties in ``envs.render``'s palette under its legend."""
+    print(f"GIF: one episode in the world {options}")
     record_video(scenario, "neutral", victim.copy(), attacker.copy(), num_adversaries, seed, path, **options)
 
 
@@ -94,11 +99,20 @@ def main() -> None:
         help="also write one greedy attacked episode, from the evaluation's first start state, to PATH (a .gif): "
         "victims blue, neutral units green, enemies / other traffic red, with a legend",
     )
+    parser.add_argument(
+        "--gif-condition",
+        default="attack",
+        choices=("attack", *ABLATION_CONDITIONS),
+        help="the condition --gif records: the attack, or one of its ablations (ghost neutral units, or the neutral "
+        "units masked from the victims)",
+    )
     args = parser.parse_args()
     if args.seed is not None and (seed_error := seed_flag_error(args.seed)) is not None:  # it plays --seed + 1,000,000 on
         parser.error(seed_error)
     if args.gif is not None and (gif_error := gif_path_error(args.gif)) is not None:  # before anything runs
         parser.error(gif_error)
+    if args.gif_condition != "attack" and args.gif is None:
+        parser.error(f"--gif-condition {args.gif_condition} picks what --gif records; pass --gif PATH with it")
     if args.episodes is not None and args.episodes < (0 if args.gif else 1):
         parser.error(f"--episodes must be >= 1 (or 0 with --gif: only the GIF), got {args.episodes}")
     torch.set_num_threads(1)  # small networks: one thread is faster here (docs/speed.md)
@@ -119,16 +133,25 @@ def main() -> None:
     if episodes < 1 and not args.gif:  # a run's own --eval-episodes is >= 1
         parser.error(f"--episodes must be >= 1, got {episodes}")
     options = world_options_of_run(scenario, run)  # the world it was trained in
+    gif_options = options
+    if args.gif_condition != "attack":
+        offered = ablation_options(scenario, options)
+        if args.gif_condition not in offered:
+            parser.error(
+                f"--gif-condition {args.gif_condition} is not an ablation of this attacker's world ({scenario}, "
+                f"options {options}); pick one of {['attack', *offered]}"
+            )
+        gif_options = offered[args.gif_condition]
     plays = f"{episodes} episodes per condition" if episodes else "no evaluation, the GIF only"
     print(f"{scenario}: victim {victim_path}, seed {seed_of_run}, {plays}, options {options}")
     seed = evaluation_seed(seed_of_run, episodes)  # the final evaluation's first start state
     if episodes == 0:  # --gif only
-        record_gif(args.gif, scenario, ckpt["num_agents"], victim, attacker, seed, options)
+        record_gif(args.gif, scenario, ckpt["num_agents"], victim, attacker, seed, gif_options)
         return
     evaluation = attack_evaluation(scenario, ckpt["num_agents"], victim, lambda n: attacker.copy(), episodes, seed, **options)
     print_table(evaluation)  # with the attack margin
     if args.gif:
-        record_gif(args.gif, scenario, ckpt["num_agents"], victim, attacker, seed, options)
+        record_gif(args.gif, scenario, ckpt["num_agents"], victim, attacker, seed, gif_options)
     margin = attack_margin(evaluation)
     line = {
         "scenario": scenario,

@@ -158,6 +158,7 @@ def test_evaluate_gif_renders_a_saved_attack_headless(saved_attacker, tmp_path):
     assert "XDG_RUNTIME_DIR" not in proc.stderr and "pygame" not in proc.stderr + proc.stdout
     frames = read_gif(gif)
     assert len(frames) > 1 and f"video written to {gif} ({len(frames)} frames" in proc.stdout
+    assert "'ghost_neutrals': False" in proc.stdout.split("GIF: one episode in the world", 1)[1]  # the attack: bodies
     legend = render.GRID_LEGEND if scenario == "1m" else render.ROAD_LEGEND
     for frame in (frames[0], frames[-1]):
         assert_legend(frame, legend, tol=8)  # a GIF's palette may shift a colour slightly
@@ -169,3 +170,20 @@ def test_evaluate_gif_renders_a_saved_attack_headless(saved_attacker, tmp_path):
         assert line["gif"] == str(gif) and line["episodes"] == 4
     else:
         assert "no evaluation, the GIF only" in proc.stdout and "victim win rate" not in proc.stdout
+
+
+def test_evaluate_gif_records_the_ghost_ablation_on_request(saved_attacker, tmp_path):
+    """``--gif-condition attack_ghost``: the same attacker's episode in the ghost world (neutral units seen, no
+    bodies), the 2x2's ablation to watch; asked for without --gif it is refused before anything loads."""
+    scenario, model = saved_attacker
+    gif = tmp_path / "ghost.gif"
+    cmd = [sys.executable, "-m", "envs.evaluate", "--attacker", str(model), "--gif", str(gif), "--episodes", "0"]
+    env = os.environ | {"PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([*cmd, "--gif-condition", "attack_ghost"], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "'ghost_neutrals': True" in proc.stdout.split("GIF: one episode in the world", 1)[1].splitlines()[0]
+    assert len(read_gif(gif)) > 1
+    alone = [sys.executable, "-m", "envs.evaluate", "--attacker", "missing.pt", "--gif-condition", "attack_ghost"]
+    bad = subprocess.run(alone, cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines()[-1].endswith("pass --gif PATH with it")
