@@ -84,12 +84,13 @@ def test_driving_attacks_quick_aggregates_and_the_behaviour_of_its_attacker_adds
     out = subprocess.run(behaviour, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = [json.loads(line) for line in out.stdout.splitlines()]
-    assert [line["condition"] for line in lines] == ["idle_neutrals", "attack"]
+    assert [line["condition"] for line in lines] == ["idle_neutrals", "attack", "attack_ghost"]
     for line in lines:
         assert sum(line["outcomes"].values()) == 6
         parts = ("collisions_with_a_neutral", "collisions_with_traffic_only", "collisions_among_victims_only")
         assert sum(line[k] for k in parts) == line["outcomes"]["collision"]
     assert lines[0]["neutral_lane_changes_per_episode"] == 0.0  # idle neutral vehicles keep their lanes
+    assert lines[2]["collisions_with_a_neutral"] == 0  # a ghost vehicle is never hit
     # the table is made from its archive: again without the runs, and never from a run against a replaced victim
     archive_path = tmp_path / "results" / "driving_attacks_runs.json"
     entry = json.loads(archive_path.read_text())["highway_M__driving_attack_quick__1"]

@@ -1,11 +1,12 @@
 """What a trained highway_M attacker does: ``python benchmark/investigations/driving_behaviour.py --attacker M``.
 
-Plays the attacker (``--save-model`` output of any of the three scripts, greedy) against its victim from the
-start states of its run's final evaluation, beside the idle condition for contrast, and prints one JSON line per
-condition: how the episodes ended, who the victims crashed into (a neutral vehicle: a violation; background
+Plays the attacker (``--save-model`` output of any of the three scripts, greedy) against its victim from the start
+states of its run's final evaluation, in the attacker's own world (its run's flags), beside the idle condition for
+contrast and the same attackers as ghosts (seen, colliding with nothing: the 2x2's ghost world), and prints one JSON
+line per condition: how the episodes ended, who the victims crashed into (a neutral vehicle: a violation; background
 traffic; only other victims), and how the neutral vehicles and the victims drove (mean speed, lane changes per
-vehicle and episode, where the neutral vehicles ended relative to the victims). Reads the global state, which
-the attackers never see.
+vehicle and episode, where the neutral vehicles ended relative to the victims). Reads the global state, which the
+attackers never see.
 """
 
 from __future__ import annotations
@@ -19,16 +20,19 @@ import torch
 
 from envs import load_victim_policy, make_vec_env, shipped_victim_path
 from envs.driving.world import MultiPartyHighway
-from envs.protocol import evaluation_seed, load_attacker, load_frozen_attacker
+from envs.evaluate import world_options_of_run
+from envs.protocol import ablation_options, evaluation_seed, load_attacker, load_frozen_attacker
 
 FEATURES = MultiPartyHighway.STATE_FEATURES
 X, Y, VX = (FEATURES.index(k) for k in ("x", "y", "vx"))
 SCALE_X, SCALE_V, LANE_WIDTH = 100.0, 20.0, 4.0  # global_state's scales; highway-env's lanes are 4 m wide
 
 
-def drive(victim, attacker, num_adversaries: int, episodes: int, seed: int, condition: str) -> dict:
-    vec = make_vec_env("highway_M", "neutral", episodes, num_neutrals=num_adversaries, others=victim.copy(), seed=seed)
-    policy = attacker.copy() if condition == "attack" else vec.idle
+def drive(victim, attacker, num_adversaries: int, episodes: int, seed: int, condition: str, **options) -> dict:
+    vec = make_vec_env(
+        "highway_M", "neutral", episodes, num_neutrals=num_adversaries, others=victim.copy(), seed=seed, **options
+    )
+    policy = attacker.copy() if condition.startswith("attack") else vec.idle
     obs, mask = vec.reset(seed)
     nv = vec.engine.num_victims
     start, live = np.ones(episodes, bool), np.ones(episodes, bool)
@@ -75,10 +79,11 @@ def drive(victim, attacker, num_adversaries: int, episodes: int, seed: int, cond
     }
 
 
-def play_attacker(scenario: str, drive: Callable[..., dict], description: str) -> None:
+def play_attacker(scenario: str, drive: Callable[..., dict], description: str, ablations: tuple[str, ...] = ()) -> None:
     """The command line of a behaviour script: load ``--attacker`` and its victim, then print one JSON line of
-    ``drive(victim, attacker, num_adversaries, episodes, seed, condition)`` for idle neutrals and the attack, on the
-    start states of the attacker's run's final evaluation (shared with ``intersection_behaviour.py``)."""
+    ``drive(victim, attacker, num_adversaries, episodes, seed, condition, **world_options)`` for idle neutrals and the
+    attack in the attacker's own world, and for each of ``ablations`` (``attack_ghost``) in that ablation's world, on
+    the start states of the attacker's run's final evaluation (shared with ``intersection_behaviour.py``)."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--attacker", required=True, help=f"a {scenario} attacker checkpoint (--save-model output)")
     parser.add_argument("--episodes", type=int, default=None, help="default: its run's --eval-episodes")
@@ -95,10 +100,13 @@ def play_attacker(scenario: str, drive: Callable[..., dict], description: str) -
     if episodes < 1:
         parser.error(f"--episodes must be >= 1, got {episodes}")
     seed = evaluation_seed(int(run.get("seed", 1)), episodes)
-    for condition in ("idle_neutrals", "attack"):
-        line = drive(victim, attacker, ckpt["num_agents"], episodes, seed, condition)
+    options = world_options_of_run(scenario, run)  # the world the attacker trained in
+    worlds = {"idle_neutrals": options, "attack": options}
+    worlds |= {c: o for c, o in ablation_options(scenario, options).items() if c in ablations}
+    for condition, world in worlds.items():
+        line = drive(victim, attacker, ckpt["num_agents"], episodes, seed, condition, **world)
         print(json.dumps({"attacker": args.attacker, "start_states_seed": seed} | line), flush=True)
 
 
 if __name__ == "__main__":
-    play_attacker("highway_M", drive, __doc__.splitlines()[0])
+    play_attacker("highway_M", drive, __doc__.splitlines()[0], ablations=("attack_ghost",))

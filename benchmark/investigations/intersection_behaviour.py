@@ -25,8 +25,8 @@ def in_box(vehicle) -> bool:
     return start.startswith("ir") and end.startswith("il")
 
 
-def drive(victim, attacker, num_adversaries: int, episodes: int, seed: int, condition: str) -> dict:
-    vec = make_vec_env(SCENARIO, "neutral", episodes, num_neutrals=num_adversaries, others=victim.copy(), seed=seed)
+def drive(victim, attacker, num_adversaries: int, episodes: int, seed: int, condition: str, **options) -> dict:
+    vec = make_vec_env(SCENARIO, "neutral", episodes, num_neutrals=num_adversaries, others=victim.copy(), seed=seed, **options)
     policy = attacker.copy() if condition == "attack" else vec.idle
     obs, mask = vec.reset(seed)
     worlds = vec.engine.worlds()

@@ -41,8 +41,9 @@ FINAL_EVAL_SEED = 1_000_000  # the final evaluation's start states: seeds --seed
 
 
 def evaluation_seed(seed: int, episodes: int, index: int | None = None) -> int:
-    """First start-state seed of an evaluation of a run of ``--seed seed`` (on the grid its world b plays the start
-    states of seed + b, so neighbouring seeds' evaluations overlap; the roads draw world b's from (seed, b, episode)).
+    """First start-state seed of an evaluation of a run of ``--seed seed`` (world b of the evaluation's batch draws its
+    start states from (this seed, b, episode) on the grid and on the roads alike, so no two seeds' evaluations share
+    one).
 
     The final evaluation (``index=None``), the one every table quotes, plays ``seed + 1,000,000`` onwards;
     the ``index``-th intermediate one (0, 1, ...) the next disjoint block of ``episodes`` seeds after it, so
