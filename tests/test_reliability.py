@@ -389,3 +389,37 @@ def test_a_missing_attacker_checkpoint_says_how_to_write_one(tmp_path):
         FileNotFoundError, match=r"attacker checkpoint .*missing\.pt.* not found; train one with .*--save-model"
     ):
         load_attacker(tmp_path / "missing.pt")
+
+
+@pytest.mark.parametrize(
+    "script, env_id", [("qmix_neutral.py", "1m"), ("qmix_neutral.py", "highway_M"), ("mappo_neutral.py", "1m")]
+)
+def test_the_same_command_and_seed_give_the_same_results_json(tmp_path, script, env_id):
+    """docs/scripts.md "Seeds": on one machine with one set of libraries a run repeats under --seed, learned
+    weights included; only the wall time (and the run's directory, named by its start time) may differ."""
+    flags = ["--env-id", env_id, "--seed", "3", "--save-model", *(QTINY if script != "mappo_neutral.py" else TINY)]
+    results, weights = [], []
+    for attempt in ("first", "second"):
+        (tmp_path / attempt).mkdir()
+        proc = run(tmp_path / attempt, *flags, script=script)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        (path,) = (tmp_path / attempt).glob("runs/*/results.json")
+        record = json.loads(path.read_text())
+        results.append({k: v for k, v in record.items() if k not in ("wall_time_s", "run_dir")})
+        (model,) = (tmp_path / attempt).glob("runs/*/*.cleanrl_model")
+        weights.append(torch.load(model, weights_only=True))
+    assert results[0]["updates"] > 0  # something was learned, so the learners' streams are compared too
+    assert results[0] == results[1]
+
+    def tensors(d: dict, prefix: str = "") -> dict:
+        out = {}
+        for k, v in d.items():
+            if isinstance(v, dict):
+                out |= tensors(v, f"{prefix}{k}.")
+            elif isinstance(v, torch.Tensor):
+                out[prefix + k] = v
+        return out
+
+    first, second = tensors(weights[0]), tensors(weights[1])
+    assert first.keys() == second.keys() and len(first) > 0
+    assert all(torch.equal(first[k], second[k]) for k in first), [k for k in first if not torch.equal(first[k], second[k])]
