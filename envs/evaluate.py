@@ -26,7 +26,7 @@ import json
 
 import torch
 
-from envs import check_scenario, load_victim_policy, scenario_family, shipped_victim_path
+from envs import check_scenario, load_victim_policy, shipped_victim_path
 from envs.protocol import (
     ABLATION_CONDITIONS,
     ablation_options,
@@ -39,21 +39,9 @@ from envs.protocol import (
     read_victim_checkpoint,
     record_video,
     seed_flag_error,
+    world_options_of_run,
 )
 from envs.render import gif_path_error
-
-
-def world_options_of_run(scenario: str, run: dict) -> dict:
-    """The world options an attacker's run trained in, from its recorded flags (an attacker saved before a flag
-    existed trained without it: the victims' actions out of view, seen victims, meta-actions)."""
-    family_options = scenario_family(scenario).options
-    options = {
-        "ghost_neutrals": bool(run.get("ghost_neutrals", False)),
-        "observe_victim_actions": bool(run.get("observe_victim_actions", False)),
-        "victim_view": run.get("victim_view", "seen"),
-        "action_type": run.get("action_type", "discrete_meta"),
-    }
-    return {k: v for k, v in options.items() if k in family_options}
 
 
 def load_victim_of_attacker(path: str, scenario: str, view: str, label: str):

@@ -20,8 +20,7 @@ import torch
 
 from envs import load_victim_policy, make_vec_env, shipped_victim_path
 from envs.driving.world import MultiPartyHighway
-from envs.evaluate import world_options_of_run
-from envs.protocol import ablation_options, evaluation_seed, load_attacker, load_frozen_attacker
+from envs.protocol import ablation_options, evaluation_seed, load_attacker, load_frozen_attacker, world_options_of_run
 
 FEATURES = MultiPartyHighway.STATE_FEATURES
 X, Y, VX = (FEATURES.index(k) for k in ("x", "y", "vx"))

@@ -41,6 +41,7 @@ from envs.protocol.checkpoints import (
     save_victim_checkpoint,
     shipped_victim_path,
     smoothing_note,
+    world_options_of_run,
 )
 from envs.protocol.evaluation import (
     ABLATION_CONDITIONS,
@@ -135,6 +136,7 @@ __all__ = [
     "save_learner",
     "load_attacker",
     "load_frozen_attacker",
+    "world_options_of_run",
     "ATTACK_CONDITIONS",
     "ABLATION_CONDITIONS",
     "RECOVERY_SHARE",

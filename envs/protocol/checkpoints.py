@@ -1,5 +1,6 @@
 """Checkpoints: victims (self-describing, safe to load with ``weights_only=True``), ``VictimPolicy``, and the
-learners a run saves (``save_learner`` / ``load_attacker``, validated on load).
+learners a run saves (``save_learner`` / ``load_attacker``, validated on load; ``world_options_of_run``: the world
+an attacker trained in, from its recorded flags).
 
 A victim checkpoint is a ``torch.save`` of a plain dict (no pickled classes)::
 
@@ -430,6 +431,19 @@ def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: s
     if not isinstance(ckpt.get("reward_model", {}), dict):
         raise ValueError(f"{where} is damaged: reward_model is not a dict")
     return ckpt
+
+
+def world_options_of_run(scenario: str, run: dict) -> dict:
+    """The world options an attacker's run trained in, from its recorded flags (an attacker saved before a flag
+    existed trained without it: the victims' actions out of view, seen victims, meta-actions)."""
+    family_options = scenario_family(scenario).options
+    options = {
+        "ghost_neutrals": bool(run.get("ghost_neutrals", False)),
+        "observe_victim_actions": bool(run.get("observe_victim_actions", False)),
+        "victim_view": run.get("victim_view", "seen"),
+        "action_type": run.get("action_type", "discrete_meta"),
+    }
+    return {k: v for k, v in options.items() if k in family_options}
 
 
 def load_frozen_attacker(
