@@ -106,7 +106,9 @@ class Args:
     episodes_per_update: int = 4
     """one gradient step per this many newly completed episodes"""
     learning_rate: float = 5e-4
-    """learning rate of the agents and the mixer (Adam)"""
+    """learning rate of the agents and the mixer"""
+    optimizer: Literal["adam", "rmsprop"] = "adam"
+    """the optimiser of the agents and the mixer: `adam`, or `rmsprop` (pymarl's: alpha 0.99, eps 1e-5)"""
     gamma: float = 0.99
     """the discount factor gamma"""
     td_lambda: float = 0.6
@@ -120,7 +122,10 @@ class Args:
     end_e: float = 0.05
     """final epsilon"""
     exploration_fraction: float = 0.1
-    """fraction of total_timesteps over which epsilon anneals"""
+    """fraction of total_timesteps over which epsilon anneals (unless --epsilon-anneal-steps is given)"""
+    epsilon_anneal_steps: int | None = None
+    """env steps over which epsilon anneals from --start-e to --end-e, whatever the budget (pymarl's
+    `epsilon_anneal_time`: 50,000); default: --exploration-fraction of --total-timesteps"""
     hidden_dim: int = 64
     """GRU hidden size of the agent network"""
     mixing_embed_dim: int = 32
@@ -397,6 +402,9 @@ if __name__ == "__main__":
             f"error: --batch-size ({args.batch_size}) > --buffer-size ({args.buffer_size}): "
             f"no gradient step could ever happen; make the buffer at least as large as a batch"
         )
+    if args.epsilon_anneal_steps is not None and args.epsilon_anneal_steps < 1:
+        raise SystemExit(f"error: --epsilon-anneal-steps must be >= 1 env step, got {args.epsilon_anneal_steps}")
+    anneal_steps = args.epsilon_anneal_steps or args.exploration_fraction * args.total_timesteps
     attacking = args.role == "attack"
     mixer_state = args.mixer_state if args.mixer_state != "auto" else ("joint_obs" if attacking else "global")
     print(progress.header(args, setup, "qmix"), flush=True)
@@ -510,7 +518,10 @@ if __name__ == "__main__":
     target_agent.load_state_dict(agent.state_dict())
     target_mixer.load_state_dict(mixer.state_dict())
     params = list(agent.parameters()) + list(mixer.parameters())
-    optimizer = torch.optim.Adam(params, lr=args.learning_rate)
+    if args.optimizer == "rmsprop":  # pymarl's optimiser (its alpha and eps)
+        optimizer = torch.optim.RMSprop(params, lr=args.learning_rate, alpha=0.99, eps=1e-5)
+    else:
+        optimizer = torch.optim.Adam(params, lr=args.learning_rate)
     reward_fn = None
     if attacking:
         try:
@@ -596,10 +607,7 @@ if __name__ == "__main__":
     global_step = 0
     while global_step < args.total_timesteps:
         # lines 4-11: each agent picks an action from its observation and legal actions; the world steps
-        epsilon = max(
-            args.end_e,
-            args.start_e - (args.start_e - args.end_e) * global_step / (args.exploration_fraction * args.total_timesteps),
-        )
+        epsilon = max(args.end_e, args.start_e - (args.start_e - args.end_e) * global_step / anneal_steps)
         state = vec.state()
         actions = actor(obs, mask, episode_start, epsilon, rng)
         ep["obs"][env_idx, ep_t], ep["state"][env_idx, ep_t] = obs, state
