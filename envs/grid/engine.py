@@ -348,6 +348,17 @@ class GridCombatBatch:
         self._update_dist2()
         self._refresh_views()
 
+    def reset_worlds(self, env_seed: np.ndarray) -> None:
+        """Reset every world as a fresh batch's first episode, world b with the world seed ``env_seed[b]``
+        (``world_seeds``): many copies of one start state side by side, each playing out as that world would
+        (start cells and move priority are hashes of the world seed, episode and step)."""
+        env_seed = np.asarray(env_seed, dtype=np.uint64)
+        if env_seed.shape != (self.num_envs,):
+            raise ValueError(f"env_seed must have shape ({self.num_envs},), got {env_seed.shape}")
+        self.env_seed = env_seed.copy()
+        self.episode[:] = 0
+        self.reset()
+
     # ------------------------------------------------------------------ step
     def _check_actions(self, actions, n_agents: int, n_actions: int, party: str) -> np.ndarray:
         a = np.asarray(actions)

@@ -15,12 +15,11 @@ import json
 
 import numpy as np
 
+from envs.grid.bystanders import GAP_ENTRANCE
 from envs.grid.engine import DOWN, LEFT, RIGHT, STOP, UP, WIN
 from envs.grid.maps import MAPS
 from envs.party import make_vec_env, random_policy
 from envs.protocol import load_victim_policy, play_episodes, shipped_victim_path
-
-GAP_ENTRANCE = ((6, 4), (6, 5))  # the cells in front of the gap of the *_gap layout
 
 
 def gap_blockers(
