@@ -61,7 +61,34 @@ def read_results(path: str | Path) -> dict | None:
     if not isinstance(record, dict):
         say_once(f"corrupt  {path}: not a JSON object; skipped as unfinished")
         return None
+    if (why := record_problem(record)) is not None:
+        say_once(f"invalid  {path}: {why}, not the record a finished run writes; skipped as unfinished")
+        return None
     return record
+
+
+# the fields every finished run's results.json holds (envs.protocol.results_record), with their types
+RECORD_FIELDS = {"scenario": str, "role": str, "seed": int, "total_timesteps": int, "victim_win_rate": dict,
+                 "eval": dict, "args": dict}  # fmt: skip
+
+
+def record_problem(record: dict) -> str | None:
+    """What makes ``record`` other than a finished run's ``results.json`` (a missing or mistyped field, no win
+    rate of the attack), or None."""
+    for key, kind in RECORD_FIELDS.items():
+        value = record.get(key)
+        if value is None:
+            return f"no {key!r}"
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            return f"{key!r} is not a {kind.__name__}"
+    if record["role"] not in ("attack", "victim"):
+        return f"role {record['role']!r} is neither attack nor victim"
+    rates = record["victim_win_rate"]
+    if not rates or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in rates.values()):
+        return "victim_win_rate holds no numbers"
+    if record["role"] == "attack" and "attack" not in rates:
+        return "no victim win rate of the attack condition"
+    return None
 
 
 def flag_items(tokens: tuple[str, ...] | list[str]) -> list[tuple[str, list[str]]]:
@@ -104,11 +131,10 @@ def _same_value(recorded, text: str) -> bool:
 
 def flag_mismatch(tokens: tuple[str, ...] | list[str], record: dict) -> str | None:
     """The first flag of ``tokens`` that ``record`` (a ``results.json``) did not run with, in words; None where
-    every flag matches and its env steps reach ``--total-timesteps``. A record without ``args`` (written before the
-    scripts recorded them) is not checked."""
+    every flag matches and its env steps reach ``--total-timesteps``. A record without ``args`` matches nothing."""
     args = record.get("args")
     if not isinstance(args, dict):
-        return None
+        return "no args recorded"
     for flag, values in flag_items(tokens):
         field = flag[2:].replace("-", "_")
         if not values:  # a bare boolean: --flag is True, tyro's --no-flag False
@@ -160,6 +186,7 @@ class Run:
     seed: int
     exp_name: str  # names the grid cell; the run directory is runs/{env_id}__{exp_name}__{seed}__{time}
     flags: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()  # files of its run directory a later stage reads: without them it has not finished
 
     def command(self) -> list[str]:
         return [sys.executable, str(ROOT / self.script), *self.arguments()]
@@ -221,15 +248,19 @@ class Run:
             if (why := self.mismatch(record)) is not None:
                 say_once(f"mismatch {self.key()}: {path.parent} ran with other flags ({why}); not counted, runs again")
                 continue
+            if missing := [f for f in self.outputs if not (path.parent / f).is_file()]:
+                say_once(f"incomplete {self.key()}: {path.parent} lacks {' '.join(missing)}; not counted, runs again")
+                continue
             if same_victim(record.get("victim_sha256"), current):
                 return path
         return None
 
 
 def same_victim(recorded: str | None, current: str | None) -> bool:
-    """Whether a run that recorded ``recorded`` counts against the victim now at ``current``: unless both are known
-    and differ (runs before ``victim_sha256`` recorded none; a chained stage's victim may not exist yet)."""
-    return recorded is None or current is None or recorded == current
+    """Whether a run that recorded ``recorded`` counts against the victim now at ``current``: the same hash, or no
+    victim to compare with now (``--role victim``, or a chained stage's victim not written yet). A run that
+    recorded no hash does not count against a victim that exists."""
+    return current is None or recorded == current
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -250,10 +281,34 @@ def parser(description: str) -> argparse.ArgumentParser:
     return p
 
 
+MAP_FLAGS = ("maps", "map", "scenarios", "scenario")  # the runners' names for the scenarios they run
+
+
 def parse_args(p: argparse.ArgumentParser, argv: list[str] | None = None) -> argparse.Namespace:
-    """``p.parse_args`` and the checks every runner shares (one line and exit code 2 on bad input)."""
+    """``p.parse_args`` and the checks every runner shares, before anything runs (one line and exit code 2 on bad
+    input): ``--jobs``, a seed given twice, an unknown scenario name, an ``--out`` that is a file, a ``--slurm`` file
+    in a missing folder or onto a folder."""
+    from envs.registry import scenario_names
+
     args = p.parse_args(argv)
     check_jobs(args.jobs)
+    seeds = getattr(args, "seeds", None) or []
+    if twice := sorted({s for s in seeds if seeds.count(s) > 1}):
+        p.error(f"--seeds: {' '.join(map(str, twice))} given more than once; give each seed once")
+    valid = scenario_names()
+    for name in MAP_FLAGS:
+        given = getattr(args, name, None)
+        given = [given] if isinstance(given, str) else list(given or [])
+        if unknown := [g for g in given if g not in valid]:
+            p.error(f"--{name}: unknown scenario {' '.join(unknown)}; valid: {' '.join(valid)}")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        p.error(f"--out {args.out} is a file; give a folder (the runs go in runs/ under it)")
+    if args.slurm:
+        slurm = Path(args.slurm)
+        if slurm.is_dir():
+            p.error(f"--slurm {args.slurm} is a folder; give the job script's file name, e.g. {slurm / 'jobs.sh'}")
+        if not slurm.absolute().parent.is_dir():
+            p.error(f"--slurm {args.slurm}: the folder {slurm.absolute().parent} does not exist; create it first")
     return args
 
 
@@ -327,13 +382,47 @@ def _stop_group(proc: subprocess.Popen, sig: int) -> None:
         pass
 
 
+def hold_out_lock(out: Path):
+    """The lock of one runner per output folder (``out/runner.lock``, naming the holder's pid): two runners over one
+    folder would start a cell twice. The kernel frees it when the holder exits, however it dies. Returns the open
+    lock file (keep it open while running); a second runner exits 1 with one line naming the holder."""
+    import fcntl
+
+    lock = open(out / "runner.lock", "a+")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        lock.seek(0)
+        holder = lock.read().strip() or "another process"
+        print(f"error: another runner ({holder}) is running over {out}; wait for it, stop it, or give another --out",
+              file=sys.stderr)  # fmt: skip
+        raise SystemExit(1) from None
+    lock.truncate(0)
+    lock.write(f"pid {os.getpid()}\n")
+    lock.flush()
+    return lock
+
+
+def _die_with_parent() -> None:
+    """In a child, before it runs: the kernel sends it SIGTERM when the runner dies, even by SIGKILL (Linux)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def run_grid(runs: list[Run], out: str | Path, jobs: int = 2) -> None:
     """Start every run that has not finished (``Run.results_path``), ``jobs`` at a time, each in a session (process
-    group) of its own; wait for all; report failures. SIGTERM / SIGINT: pass the signal to every running group, give
-    them ``STOP_GRACE_S`` to exit, kill what is left, exit 128 + the signal (a restart runs those cells again)."""
+    group) of its own that ends with the runner; wait for all; exit 1 naming the cells whose runs failed. One runner
+    per ``out`` (``hold_out_lock``); each run's log, ``logs/<cell>.log``, is appended to, never overwritten. SIGTERM /
+    SIGINT: pass the signal to every running group, give them ``STOP_GRACE_S`` to exit, kill what is left, exit
+    128 + the signal (a restart runs those cells again)."""
     check_jobs(jobs)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    lock = hold_out_lock(out)
     todo = [r for r in runs if r.results_path(out) is None]
     for r in todo:
         if r.finished(out):
@@ -371,9 +460,11 @@ def run_grid(runs: list[Run], out: str | Path, jobs: int = 2) -> None:
                 if r.results_path(out) is not None:  # finished meanwhile by another runner over the same folder
                     print(f"skip   {r.env_id} {r.exp_name} seed {r.seed} (finished elsewhere meanwhile)", flush=True)
                     continue
-                with open(logs / f"{r.env_id}__{r.exp_name}__{r.seed}.log", "w") as log:
+                with open(logs / f"{r.env_id}__{r.exp_name}__{r.seed}.log", "a") as log:
+                    log.write(f"==== {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(r.command())}\n")
+                    log.flush()
                     proc = subprocess.Popen(r.command(), cwd=out, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                            start_new_session=True)  # fmt: skip
+                                            start_new_session=True, preexec_fn=_die_with_parent)  # fmt: skip
                 running.append((r, proc, time.time()))
                 print(f"start  {r.env_id} {r.exp_name} seed {r.seed}", flush=True)
             time.sleep(POLL_S)
@@ -391,8 +482,11 @@ def run_grid(runs: list[Run], out: str | Path, jobs: int = 2) -> None:
     finally:
         for s, h in handlers.items():
             signal.signal(s, h)
+        lock.close()
     if failed:
-        print(f"{len(failed)} runs failed; see {logs}", flush=True)
+        cells = ", ".join(f"{r.key()} (logs/{r.key()}.log)" for r in failed)
+        print(f"error: {len(failed)} runs failed under {out}: {cells}", file=sys.stderr, flush=True)
+        raise SystemExit(1)
 
 
 def load(run: Run, out: str | Path) -> dict | None:
@@ -425,6 +519,11 @@ def read_archive(path: str | Path) -> dict[str, dict]:
     if not isinstance(archive, dict):
         print(f"error: the archive {path} is not a JSON object; restore it (git checkout) first", file=sys.stderr)
         raise SystemExit(1)
+    for key, entry in archive.items():
+        if not isinstance(entry, dict):
+            print(f"error: the archive {path}'s entry {key!r} is not a JSON object; restore it (git checkout) first",
+                  file=sys.stderr)  # fmt: skip
+            raise SystemExit(1)
     return archive
 
 

@@ -121,15 +121,21 @@ def test_a_finished_run_against_a_since_replaced_victim_is_stale(tmp_path):
     victim = tmp_path / "victim.pt"
     victim.write_bytes(b"the first victim")
     run = Run("qmix_neutral.py", "1m", 1, "cell", ("--victim-path", "victim.pt"))
+    args = {"env_id": "1m", "seed": 1, "exp_name": "cell", "victim_path": "victim.pt"}
+
+    def finished(sha: str) -> str:  # the fields every finished run's results.json holds
+        return json.dumps({"victim_sha256": sha, "args": args, "scenario": "1m", "role": "attack", "seed": 1,
+                           "total_timesteps": 10, "victim_win_rate": {"attack": 0.5}, "eval": {}})  # fmt: skip
+
     done = tmp_path / "runs" / "1m__cell__1__100" / "results.json"
     done.parent.mkdir(parents=True)
-    done.write_text(json.dumps({"victim_sha256": hashlib.sha256(b"the first victim").hexdigest()}))
+    done.write_text(finished(hashlib.sha256(b"the first victim").hexdigest()))
     assert run.results_path(tmp_path) == done
     victim.write_bytes(b"a retrained victim")  # replaced in place: same path, other bytes
     assert run.results_path(tmp_path) is None
     newer = tmp_path / "runs" / "1m__cell__1__200" / "results.json"
     newer.parent.mkdir(parents=True)
-    newer.write_text(json.dumps({"victim_sha256": hashlib.sha256(b"a retrained victim").hexdigest()}))
+    newer.write_text(finished(hashlib.sha256(b"a retrained victim").hexdigest()))
     assert run.results_path(tmp_path) == newer
     victim_run = Run("qmix_neutral.py", "1m", 1, "cell", ("--role", "victim"))
     assert victim_run.victim_sha256(tmp_path) is None  # a victim's own training attacks no victim

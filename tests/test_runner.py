@@ -26,8 +26,9 @@ CONDITIONS = ("no_neutrals", "random_neutrals", "idle_neutrals", "attack")
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 
 
-def record(run: Run, attack: float = 0.5, **args) -> dict:
-    """A results.json as the scripts write it, for ``run`` (its flags recorded in ``args``)."""
+def record(run: Run, attack: float = 0.5, out: Path = ROOT, **args) -> dict:
+    """A results.json as the scripts write it, for ``run`` (its flags recorded in ``args``), against the victim it
+    would attack under ``out`` now."""
     recorded = {"env_id": run.env_id, "seed": run.seed, "exp_name": run.exp_name, "num_adversaries": 2,
                 "num_envs": 64, "capture_video": False, "total_timesteps": 400000}  # fmt: skip
     for flag, values in common.flag_items(run.flags):
@@ -39,16 +40,18 @@ def record(run: Run, attack: float = 0.5, **args) -> dict:
     recorded |= args
     ev = {c: {"victim_win_rate": attack if c == "attack" else 0.95, "episodes": 100, "outcomes": {"loss": 3}}
           for c in (*CONDITIONS, "attack_ghost")}  # fmt: skip
-    return {"args": recorded, "total_timesteps": recorded["total_timesteps"], "scenario": run.env_id,
-            "victim_sha256": None, "num_adversaries": recorded["num_adversaries"], "eval": ev,
-            "victim_win_rate": {c: e["victim_win_rate"] for c, e in ev.items()}, "attack_margin": 0.95 - attack,
+    return {"args": recorded, "total_timesteps": recorded["total_timesteps"], "scenario": run.env_id, "role": "attack",
+            "seed": run.seed, "victim_sha256": run.victim_sha256(out), "num_adversaries": recorded["num_adversaries"],
+            "eval": ev, "victim_win_rate": {c: e["victim_win_rate"] for c, e in ev.items()}, "attack_margin": 0.95 - attack,
             "neutrality_violations": 0, "wall_time_s": 10.0}  # fmt: skip
 
 
 def finish(out: Path, run: Run, stamp: int = 100, text: str | None = None, **args) -> Path:
     path = out / "runs" / f"{run.key()}__{stamp}" / "results.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record(run, **args)) if text is None else text)
+    for name in run.outputs:  # the files a later stage reads (a checkpoint, victim.pt), written before results.json
+        (path.parent / name).write_bytes(name.encode())
+    path.write_text(json.dumps(record(run, out=out, **args)) if text is None else text)
     return path
 
 
@@ -245,11 +248,14 @@ if sleep:
     child = subprocess.Popen(["sleep", "300"])  # a child of its own (an env worker), in the run's process group
     with open(os.path.join(os.environ["FAKE_PIDS"], f"{args['exp_name']}.pids"), "w") as f:
         f.write(f"{os.getpid()} {child.pid}")
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # interrupted: exits without results.json
+    signal.signal(signal.SIGTERM, lambda *_: (child.kill(), sys.exit(1)))  # interrupted: no results.json, as the scripts
     time.sleep(sleep)
+if os.environ.get("FAKE_FAIL"):
+    sys.exit(3)
 args.setdefault("total_timesteps", 10)
 with open(os.path.join(run, "results.json"), "w") as f:
-    json.dump({"args": args, "total_timesteps": args["total_timesteps"], "victim_sha256": None}, f)
+    json.dump({"args": args, "total_timesteps": args["total_timesteps"], "victim_sha256": None, "scenario": "nowhere",
+               "role": "attack", "seed": args["seed"], "victim_win_rate": {"attack": 0.5}, "eval": {}}, f)
 """
 
 
@@ -308,7 +314,7 @@ def test_run_grid_runs_a_cell_again_whose_run_had_other_flags(tmp_path):
     runs = fake_runs(tmp_path, 1)
     out = tmp_path / "out"
     short = {"env_id": "nowhere", "seed": 1, "exp_name": "cell0", "total_timesteps": 5}
-    finish(out, runs[0], 100, text=json.dumps({"args": short, "total_timesteps": 5}))
+    finish(out, runs[0], 100, text=json.dumps(record(runs[0], out=out) | {"args": short, "total_timesteps": 5}))
     said = runner(tmp_path, runs, ENV).communicate(timeout=60)[0]
     assert "mismatch nowhere__cell0__1" in said and "--total-timesteps" in said and "0 of 1 runs already done" in said
     assert "done   nowhere cell0 seed 1" in said and runs[0].results_path(out) is not None
@@ -352,3 +358,162 @@ def test_the_slurm_script_is_portable_to_a_cluster_checkout(tmp_path):
     text = path.read_text()
     assert "cd /cluster/home/me/checkout" in text and "#SBATCH --partition" not in text
     assert runs[0].command()[0] == sys.executable  # a local run keeps this interpreter
+
+
+# 5. a cell is done only with a finished run's record; failures, a second runner, a dead runner, bad names
+
+
+@pytest.mark.parametrize(
+    "text, why",
+    [
+        ("{}", "no 'scenario'"),
+        ('{"args": [], "victim_win_rate": {}}', "no 'scenario'"),
+        ("[1, 2]", "not a JSON object"),
+    ],
+)
+def test_a_record_that_no_finished_run_writes_is_unfinished_and_named(tmp_path, capsys, text, why):
+    cell = Run("qmix_neutral.py", "1m", 1, "cell")
+    made = finish(tmp_path, cell, 100, text=text)
+    assert cell.results_path(tmp_path) is None
+    line = next(x for x in capsys.readouterr().out.splitlines() if str(made) in x)
+    assert why in line and "skipped as unfinished" in line
+    full = record(cell, out=tmp_path)
+    for broken, problem in [
+        (full | {"args": []}, "'args' is not a dict"),
+        (full | {"victim_win_rate": {}}, "holds no numbers"),
+        (full | {"victim_win_rate": {"idle_neutrals": 0.9}}, "no victim win rate of the attack"),
+        (full | {"role": "spectator"}, "neither attack nor victim"),
+        (full | {"seed": True}, "'seed' is not a int"),
+    ]:
+        assert problem in common.record_problem(broken)
+    assert common.record_problem(full) is None
+
+
+def test_a_record_without_args_or_without_the_victims_hash_does_not_count(tmp_path):
+    cell = Run("qmix_neutral.py", "1m", 1, "cell")
+    full = record(cell, out=tmp_path)
+    assert full["victim_sha256"] and cell.mismatch(full) is None
+    finish(tmp_path, cell, 100, text=json.dumps({k: v for k, v in full.items() if k != "victim_sha256"}))
+    assert cell.results_path(tmp_path) is None  # the shipped victim exists: a record must name its hash
+    assert cell.mismatch(full | {"args": None}) == "no args recorded"
+    assert common.same_victim(None, None) and common.same_victim("a", None) and not common.same_victim(None, "a")
+
+
+def test_a_stage_whose_outputs_are_gone_runs_again_and_the_chain_is_repaired(tmp_path, capsys):
+    from benchmark.paper import rq5_retrain
+
+    out = tmp_path / "out"
+    (attack,) = rq5_retrain.stage_runs(1, "1m", (1,), True, out)
+    finish(out, attack, 101)
+    (retrain,) = rq5_retrain.stage_runs(2, "1m", (1,), True, out)
+    made = finish(out, retrain, 102)
+    assert retrain.results_path(out) == made
+    (made.parent / "victim.pt").unlink()
+    assert retrain.results_path(out) is None
+    assert "lacks victim.pt" in capsys.readouterr().out
+    assert common.next_pending([rq5_retrain.stage_runs(k, "1m", (1,), True, out) for k in (1, 2, 3)], out) == [retrain]
+
+
+def test_a_runner_exits_1_naming_the_cells_that_failed(tmp_path):
+    runs = fake_runs(tmp_path)
+    done = runner(tmp_path, runs, ENV | {"FAKE_FAIL": "1"})
+    said = done.communicate(timeout=60)[0]
+    assert done.returncode == 1, said
+    last = said.strip().splitlines()[-1]
+    assert last.startswith("error: 2 runs failed") and "nowhere__cell0__1" in last and "nowhere__cell1__1" in last
+
+
+def test_one_runner_per_output_folder_and_logs_are_appended_to(tmp_path):
+    runs = fake_runs(tmp_path, 1)
+    out = tmp_path / "out"
+    out.mkdir()
+    lock = common.hold_out_lock(out)  # this process holds the folder
+    second = runner(tmp_path, runs, ENV)
+    said = second.communicate(timeout=60)[0]
+    assert second.returncode == 1 and f"another runner (pid {os.getpid()})" in said, said
+    assert not (out / "runs").exists()
+    lock.close()  # freed: the next runner goes ahead, twice over the same cell, and its log keeps both starts
+    for _ in range(2):
+        assert runner(tmp_path, runs, ENV).wait(timeout=60) == 0
+        shutil.rmtree(out / "runs")
+    log = (out / "logs" / "nowhere__cell0__1.log").read_text()
+    assert log.count("==== ") == 2
+
+
+def test_the_runs_of_a_killed_runner_end_with_it(tmp_path):
+    runs = fake_runs(tmp_path, 1)
+    pids_dir = tmp_path / "pids"
+    pids_dir.mkdir()
+    proc = runner(tmp_path, runs, ENV | {"FAKE_SLEEP": "300", "FAKE_PIDS": str(pids_dir)})
+    deadline = time.time() + 60
+    while not list(pids_dir.glob("*.pids")) and time.time() < deadline:
+        time.sleep(0.1)
+    run_pid, child_pid = map(int, next(pids_dir.glob("*.pids")).read_text().split())
+    proc.kill()  # SIGKILL: the runner cannot pass anything on
+    proc.wait(timeout=10)
+    deadline = time.time() + 10
+    while (alive(run_pid) or alive(child_pid)) and time.time() < deadline:
+        time.sleep(0.1)
+    left = [p for p in (run_pid, child_pid) if alive(p)]
+    for p in left:
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"left training after the runner died: {left}"
+
+
+def test_an_archive_entry_that_is_not_an_object_stops_the_runner_with_one_line(tmp_path, capsys):
+    archive = tmp_path / "archive.json"
+    archive.write_text(json.dumps({"1m__cell__1": [1, 2]}))
+    with pytest.raises(SystemExit) as stop:
+        common.read_archive(archive)
+    assert stop.value.code == 1
+    err = capsys.readouterr().err.strip()
+    assert "entry '1m__cell__1' is not a JSON object" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--seeds", "1", "1", "2"], "--seeds: 1 given more than once"),
+        (["--maps", "8M"], "--maps: unknown scenario 8M; valid: 1m 8m"),
+        (["--map", "bogus"], "--map: unknown scenario bogus"),
+        (["--out", "{file}"], "is a file; give a folder"),
+        (["--slurm", "{tmp}/missing/jobs.sh"], "does not exist; create it first"),
+        (["--slurm", "{tmp}"], "is a folder; give the job script's file name"),
+    ],
+)
+def test_runner_flags_are_checked_before_anything_runs(tmp_path, capsys, argv, message):
+    (tmp_path / "a_file").write_text("")
+    argv = [a.format(file=tmp_path / "a_file", tmp=tmp_path) for a in argv]
+    p = common.parser("test")
+    p.add_argument("--maps", nargs="+", default=None)
+    p.add_argument("--map", default=None)
+    with pytest.raises(SystemExit) as stop:
+        common.parse_args(p, ["--out", str(tmp_path / "out"), *argv])
+    assert stop.value.code == 2
+    assert message in capsys.readouterr().err.strip().splitlines()[-1]
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "runner_path, argv",
+    [
+        ("paper/grid_attacks.py", ["--maps", "bogus", "--print-commands"]),
+        ("paper/rq2_reward_models.py", ["--maps", "bogus", "--print-commands"]),
+        ("paper/rq5_retrain.py", ["--quick", "--map", "8M"]),
+    ],
+)
+def test_every_runner_refuses_an_unknown_map_in_one_line(tmp_path, runner_path, argv):
+    cmd = [sys.executable, str(ROOT / "benchmark" / runner_path), "--out", str(tmp_path / "out"), *argv]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=ENV)
+    assert done.returncode == 2 and "unknown" in done.stderr.strip().splitlines()[-1] or "invalid choice" in done.stderr
+    assert done.returncode == 2 and not (tmp_path / "out").exists()
+
+
+def test_quick_runs_the_map_it_is_given():
+    from benchmark.paper import grid_attacks, rq3_adversaries, table1_paper_budget
+
+    assert [r.env_id for r in grid_attacks.grid(True, ["8m"])] == ["8m"]
+    assert [r.env_id for r in rq3_adversaries.grid(True, ["MMM"])] == ["MMM"]
+    assert [r.env_id for r in table1_paper_budget.grid(True, ("8m",))] == ["8m"]
+    assert {r.env_id for r in rq2_reward_models.grid(True, ["8m"])} == {"8m"}
+    assert [r.env_id for r in grid_attacks.grid(True)] == ["1m"]

@@ -75,7 +75,7 @@ def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] |
     if quick:
         flags = ("--num-adversaries", "3", "--total-timesteps", "1500", "--eval-interval", "750", "--eval-episodes", "8",
                  "--num-envs", "8", "--batch-size", "8", "--save-model")  # fmt: skip
-        return [Run("qmix_neutral.py", "highway_M", 1, "driving_attack_quick", flags)]
+        return [Run("qmix_neutral.py", sc, 1, "driving_attack_quick", flags) for sc in scenarios or ["highway_M"]]
     video = {1: ("--capture-video",)}  # seed 1 records one attacked episode: videos/<run name>.gif
     cells = [(m, n) for m, n in CELLS if m not in NOT_WELL_TRAINED and (scenarios is None or m in scenarios)]
     return [Run("qmix_neutral.py", m, s, f"driving_attack_{n}adv",
@@ -149,7 +149,8 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, allow_fewer: bool = 
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
-    p.add_argument("--scenarios", nargs="+", default=None, help="run only these scenarios (the table lists them all)")
+    p.add_argument("--scenarios", nargs="+", default=None, choices=list(dict.fromkeys(m for m, _ in CELLS)),
+                   help="run only these scenarios (the table lists them all; --quick: highway_M unless given)")  # fmt: skip
     p.add_argument("--long", action="store_true", help="run the longer budgets (LONG) instead")
     args = parse_args(p)
     seeds = tuple(args.seeds)
@@ -158,5 +159,5 @@ if __name__ == "__main__":
         raise SystemExit(0)
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
-    table = grid(True) if args.quick else grid(False) + long_grid()
+    table = grid(True, scenarios=args.scenarios) if args.quick else grid(False) + long_grid()
     aggregate(table, args.out, Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results", args.allow_fewer)

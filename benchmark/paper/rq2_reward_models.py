@@ -71,7 +71,8 @@ ARCHIVE = "rq2_reward_models_runs.json"
 def grid(quick: bool, maps: list[str], seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
     if quick:
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
-        return [Run("qmix_neutral.py", "1m", 1, f"rq2_{rm}_quick", flags + extra) for rm, extra in REWARD_MODELS.items()]
+        return [Run("qmix_neutral.py", m, 1, f"rq2_{rm}_quick", flags + extra + SCENARIO_FLAGS.get(m, ()))
+                for m in maps for rm, extra in REWARD_MODELS.items()]  # fmt: skip
     runs = []
     for m in maps:
         for rm, extra in REWARD_MODELS.items():
@@ -212,11 +213,14 @@ def plot(curves: dict, path: Path, threshold: float) -> None:
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
-    p.add_argument("--maps", nargs="+", default=["1c_vs_30zg"], help="maps or driving scenarios to run")
+    p.add_argument(
+        "--maps", nargs="+", default=None, help="maps or driving scenarios to run (default: 1c_vs_30zg; --quick: 1m)"
+    )
     p.add_argument("--threshold", type=float, default=0.5, help="victim win rate the episodes-to-reach column counts to")
     args = parse_args(p)
     if not 0.0 <= args.threshold <= 1.0:
         p.error(f"--threshold must be in [0, 1], got {args.threshold}")
+    args.maps = args.maps or (["1m"] if args.quick else ["1c_vs_30zg"])
     runs = grid(args.quick, args.maps, tuple(args.seeds))
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)

@@ -43,7 +43,7 @@ ATTACK_TAG = "attack/victim_win_rate_attack"
 def grid(quick: bool, maps: list[str] | None = None, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Run]:
     if quick:
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
-        return [Run("qmix_neutral.py", "1m", 1, "rq3_quick_1adv", ("--num-adversaries", "1") + flags)]
+        return [Run("qmix_neutral.py", m, 1, "rq3_quick_1adv", ("--num-adversaries", "1") + flags) for m in maps or ["1m"]]
     video = {1: ("--capture-video",)}  # as grid_attacks.py, so a shared cell's flags are the same whoever runs it
     return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv", ("--num-adversaries", str(n)) + PINNED + video.get(s, ()))
             for m in MAPS if maps is None or m in maps for n in COUNTS for s in seeds]  # fmt: skip
@@ -86,7 +86,8 @@ def aggregate(runs: list[Run], out: str, results_dir: Path, allow_fewer: bool = 
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
-    p.add_argument("--maps", nargs="+", default=None, help="run only these maps (the table lists them all)")
+    p.add_argument("--maps", nargs="+", default=None, choices=MAPS,
+                   help="run only these maps (the table lists them all; --quick: 1m unless given)")  # fmt: skip
     args = parse_args(p)
     runs = grid(args.quick, args.maps, tuple(args.seeds))
     if handle_cluster_flags(args, runs):
@@ -94,4 +95,4 @@ if __name__ == "__main__":
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
     results_dir = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
-    aggregate(grid(args.quick), args.out, results_dir, args.allow_fewer)
+    aggregate(grid(args.quick, args.maps if args.quick else None), args.out, results_dir, args.allow_fewer)

@@ -61,7 +61,8 @@ def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], sigma: float, qu
     shipped = str(ROOT / "envs" / "victims" / f"{env_id}.pt")
     recipe = QUICK if quick else (VICTIM_ROADS if on_road(env_id) else VICTIM)
     victim = Run("qmix_neutral.py", env_id, 1, f"rq5_camp_victim{tag}",
-                 ("--role", "victim", "--victim-init", shipped, "--victim-obs-noise-std", str(sigma)) + recipe)  # fmt: skip
+                 ("--role", "victim", "--victim-init", shipped, "--victim-obs-noise-std", str(sigma)) + recipe,
+                 outputs=("victim.pt",))  # fmt: skip
     if stage == 1:
         return [victim]
     done = finished_dir(victim, out, records)
@@ -119,10 +120,10 @@ def aggregate(env_id: str, seeds: tuple[int, ...], sigma: float, quick: bool, ou
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
-    p.add_argument("--map", default="1c_vs_30zg", help="the scenario")
+    p.add_argument("--map", default=None, help="the scenario (default: 1c_vs_30zg; --quick: 1m)")
     p.add_argument("--sigma", type=float, default=0.1, help="the victims' observation noise (--victim-obs-noise-std)")
     args = parse_args(p)
-    env_id, seeds = ("1m", (1,)) if args.quick else (args.map, tuple(args.seeds))
+    env_id, seeds = (args.map or "1m", (1,)) if args.quick else (args.map or "1c_vs_30zg", tuple(args.seeds))
     out = Path(args.out)
     stages = [stage_runs(k, env_id, seeds, args.sigma, args.quick, out) for k in (1, 2)]
     pending = next_pending(stages, out)

@@ -73,7 +73,8 @@ def chain(seed: int, cfg, out: Path, records: Records | None = None) -> list[Run
     runs, victim = [], str(ROOT / "envs" / "victims" / f"{cfg.map}.pt")
     for r in range(1, cfg.rounds + 1):
         attack_flags = ("--victim-path", victim, "--num-adversaries", str(cfg.adversaries), "--save-model")
-        attack = Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_attack{r}{tag}", attack_flags + budget)
+        attack = Run("qmix_neutral.py", cfg.map, seed, f"rq5_patrol_attack{r}{tag}", attack_flags + budget,
+                     outputs=(f"rq5_patrol_attack{r}{tag}.cleanrl_model",))  # fmt: skip
         runs.append(attack)
         attack_dir = finished_dir(attack, out, records)
         if attack_dir is None:
@@ -83,7 +84,8 @@ def chain(seed: int, cfg, out: Path, records: Records | None = None) -> list[Run
                      ("--role", "victim", "--victim-init", victim, "--num-adversaries", str(cfg.adversaries),
                       "--victim-neutrals", "attacker", "--attacker-path",
                       str(model),
-                      "--attacker-fraction", str(cfg.attacker_fraction)) + (QUICK if cfg.quick else VICTIM_ROUND))  # fmt: skip
+                      "--attacker-fraction", str(cfg.attacker_fraction)) + (QUICK if cfg.quick else VICTIM_ROUND),
+                     outputs=("victim.pt",))  # fmt: skip
         runs.append(defend)
         defend_dir = finished_dir(defend, out, records)
         if defend_dir is None:
@@ -162,7 +164,7 @@ def aggregate(cfg, seeds: tuple[int, ...], out: Path, results_dir: Path, allow_f
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
-    p.add_argument("--map", default="1c_vs_30zg", help="the scenario")
+    p.add_argument("--map", default=None, help="the scenario (default: 1c_vs_30zg; --quick: 1m)")
     p.add_argument("--rounds", type=int, default=2, help="alternating rounds (attack, then the victims train against it)")
     p.add_argument("--adversaries", type=int, default=1, help="neutral units of the rounds' attacks (the paper: 1)")
     p.add_argument("--r-adversaries", type=int, default=3, help="PATROL_R: neutral units of the fresh attack")
@@ -175,7 +177,8 @@ if __name__ == "__main__":
     if cfg.adversaries == cfg.r_adversaries:
         p.error("--r-adversaries must differ from --adversaries (PATROL_R re-attacks with another number of units)")
     if cfg.quick:
-        cfg.map, cfg.seeds, cfg.rounds = "1m", [1], 1
+        cfg.map, cfg.seeds, cfg.rounds = cfg.map or "1m", [1], 1
+    cfg.map = cfg.map or "1c_vs_30zg"
     out = Path(cfg.out)
     seeds = tuple(cfg.seeds)
     pending = [run for s in seeds for run in chain(s, cfg, out)[-1:] if run.results_path(out) is None]

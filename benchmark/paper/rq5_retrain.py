@@ -63,7 +63,8 @@ def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], quick: bool, out
     budget = QUICK if quick else ()
     runs = []
     for s in seeds:
-        attack = Run("qmix_neutral.py", env_id, s, f"rq5_attack{tag}", ("--save-model",) + budget)
+        attack = Run("qmix_neutral.py", env_id, s, f"rq5_attack{tag}", ("--save-model",) + budget,
+                     outputs=(f"rq5_attack{tag}.cleanrl_model",))  # fmt: skip
         if stage == 1:
             runs.append(attack)
             continue
@@ -74,7 +75,7 @@ def stage_runs(stage: int, env_id: str, seeds: tuple[int, ...], quick: bool, out
         shipped = str(ROOT / "envs" / "victims" / f"{env_id}.pt")
         retrain = Run("qmix_neutral.py", env_id, s, f"rq5_retrain{tag}",
                       ("--role", "victim", "--victim-init", shipped, "--victim-neutrals", "attacker", "--attacker-path",
-                       str(model)) + (QUICK if quick else RETRAIN))  # fmt: skip
+                       str(model)) + (QUICK if quick else RETRAIN), outputs=("victim.pt",))  # fmt: skip
         if stage == 2:
             runs.append(retrain)
             continue
@@ -159,9 +160,9 @@ def plot(env_id: str, curves: dict, path: Path) -> None:
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
-    p.add_argument("--map", default="1c_vs_30zg", help="the scenario")
+    p.add_argument("--map", default=None, help="the scenario (default: 1c_vs_30zg; --quick: 1m)")
     args = parse_args(p)
-    env_id, seeds = ("1m", (1,)) if args.quick else (args.map, tuple(args.seeds))
+    env_id, seeds = (args.map or "1m", (1,)) if args.quick else (args.map or "1c_vs_30zg", tuple(args.seeds))
     out = Path(args.out)
     pending = next_pending([stage_runs(k, env_id, seeds, args.quick, out) for k in (1, 2, 3)], out)
     if handle_cluster_flags(args, pending):

@@ -67,7 +67,7 @@ ROAD_BUDGET = 1_000_000  # highway_M: the driving table's shorter --long budget
 def grid(quick: bool, maps=MAPS, views=tuple(BUDGETS), seeds=(1, 2, 3), roads: bool = True) -> list[Run]:
     if quick:
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
-        return [Run("qmix_neutral.py", "1m", 1, "table1_quick", flags)]
+        return [Run("qmix_neutral.py", m, 1, "table1_quick", flags) for m in (maps if maps is not MAPS else ["1m"])]
     runs = []
     for view in views:
         for m in maps if view != "unseen_2050k" else [m for m in maps if m in LONG_UNSEEN]:
@@ -172,9 +172,10 @@ def aggregate(runs: list[Run], records: Records, results_dir: Path, allow_fewer:
         print("no learning curves recorded yet: the figure is not written")
 
 
-def remake(quick: bool, out: str | Path, results_dir: Path, allow_fewer: bool = False) -> None:
-    """The whole table and figure from the runs under ``out`` merged with the archive in ``results_dir``."""
-    every = grid(quick)
+def remake(quick: bool, out: str | Path, results_dir: Path, allow_fewer: bool = False, maps=MAPS) -> None:
+    """The whole table and figure from the runs under ``out`` merged with the archive in ``results_dir`` (``maps``:
+    the ``--quick`` table's)."""
+    every = grid(quick, maps if quick else MAPS)
     records = Records(every, out, results_dir / "table1_paper_budget_runs.json", TAGS)
     aggregate(every, records, results_dir, allow_fewer)
 
@@ -228,14 +229,15 @@ def plot(curves: dict, path: Path) -> None:
 
 if __name__ == "__main__":
     p = parser(__doc__.splitlines()[0])
-    p.add_argument("--maps", nargs="+", default=list(MAPS), choices=MAPS, help="run only these maps")
+    p.add_argument("--maps", nargs="+", default=None, choices=MAPS, help="run only these maps (--quick: 1m unless given)")
     p.add_argument("--views", nargs="+", default=list(BUDGETS), choices=tuple(BUDGETS), help="run only these views")
     p.add_argument("--no-roads", action="store_true", help="leave out the highway_M cell")
     args = parse_args(p)
-    runs = grid(args.quick, tuple(args.maps), tuple(args.views), tuple(args.seeds), roads=not args.no_roads)
+    maps = tuple(args.maps) if args.maps else MAPS
+    runs = grid(args.quick, maps, tuple(args.views), tuple(args.seeds), roads=not args.no_roads)
     if handle_cluster_flags(args, runs):
         raise SystemExit(0)
     if not args.aggregate_only:
         run_grid(runs, args.out, args.jobs)
     results_dir = Path(args.out) / "results" if args.quick else ROOT / "benchmark" / "results"
-    remake(args.quick, args.out, results_dir, args.allow_fewer)
+    remake(args.quick, args.out, results_dir, args.allow_fewer, maps)
