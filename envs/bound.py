@@ -218,7 +218,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-adversaries", type=int, default=None, help="neutral units (default: the family's, 2)")
     p.add_argument("--seeds", type=int, nargs="+", default=[1], help="the runs' --seed whose final start states to use")
     p.add_argument("--episodes", type=int, default=100, help="start states per seed (the runs' --eval-episodes)")
-    p.add_argument("--sequences", type=int, default=256, help="sequences tried per start state the victims still win")
+    p.add_argument("--sequences", type=int, default=64, help="sequences tried per start state the victims still win")
     p.add_argument("--batch", type=int, default=32, help="sequences per start state per round")
     p.add_argument("--budget-s", type=float, default=None, help="a cap on the wall time (the record says where it stopped)")
     p.add_argument("--out", default=None, help="the JSON record (default: benchmark/output/bound/<scenario>_<view>.json)")

@@ -142,6 +142,9 @@ class PartyAgents:
             )
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
+        unknown = [a for a in actions if a not in self.possible_agents]
+        if unknown:
+            raise KeyError(f"actions for unknown agents {unknown}; the agents are {self.possible_agents}")
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"actions missing for live agents {missing}")

@@ -327,6 +327,10 @@ def test_pettingzoo_envs_refuse_non_integer_seeds_counts_and_actions(name):
         with pytest.raises(TypeError, match="must be an integer"):
             env.step({a: action for a in env.agents})
     env.step({a: np.array(1) for a in env.agents})  # a 0-d integer array is an integer
+    with pytest.raises(KeyError, match=r"actions for unknown agents \['victim_99'\]"):
+        env.step({a: 1 for a in env.agents} | {"victim_99": 1})
+    with pytest.raises(KeyError, match=r"unknown agents \['bogus'\]"):
+        env.step({"bogus": 1})
 
 
 def test_intermediate_evaluations_play_start_states_the_final_one_never_sees():
@@ -360,10 +364,14 @@ def test_paper_exact_replaces_only_the_defaults():
         seed: int = 1
 
     forms = {"lstm_credit": "paper", "td_lambda": 0.0}
-    assert protocol.paper_exact(Flags(seed=3), forms) == Flags("paper", 0.0, 3)
-    assert protocol.paper_exact(Flags(td_lambda=0.0), forms) == Flags("paper", 0.0, 1)  # the paper's own value: fine
+    assert protocol.paper_exact(Flags(seed=3), forms, typed={"seed"}) == Flags("paper", 0.0, 3)
+    assert protocol.paper_exact(Flags(td_lambda=0.0), forms, typed={"td_lambda"}) == Flags("paper", 0.0, 1)  # its own
     with pytest.raises(SystemExit, match="--td-lambda 0.3 contradicts it"):
-        protocol.paper_exact(Flags(td_lambda=0.3), forms)
+        protocol.paper_exact(Flags(td_lambda=0.3), forms, typed=set())
+    # typed, the script's default contradicts it too: what was typed is read, not the dataclass
+    with pytest.raises(SystemExit, match="--td-lambda 0.6 contradicts it"):
+        protocol.paper_exact(Flags(), forms, typed=protocol.typed_flags(["--paper-exact", "--td_lambda=0.6"]))
+    assert protocol.typed_flags(["--no-cuda", "--td-lambda", "0.6", "7"]) == {"no_cuda", "cuda", "td_lambda"}
 
 
 @pytest.mark.parametrize("script", ["qmix_neutral.py", "mappo_neutral.py"])

@@ -89,6 +89,7 @@ from envs.protocol.flags import (
     paper_exact,
     rnn_params,
     seed_flag_error,
+    typed_flags,
     victim_smoothing,
     world_bytes,
 )
@@ -172,6 +173,7 @@ __all__ = [
     "seed_flag_error",
     "Setup",
     "paper_exact",
+    "typed_flags",
     "check_flags",
     "exit_on_signals",
     "available_memory",

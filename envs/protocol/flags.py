@@ -59,13 +59,26 @@ class Setup:
         return {k: v for k, v in self.env_options.items() if k != "num_workers"}
 
 
-def paper_exact(args: Any, forms: dict[str, Any]) -> Any:
+def typed_flags(argv: list[str] | None = None) -> set[str]:
+    """The fields of the flags typed on the command line (default ``sys.argv``): ``--td-lambda 0.6`` and
+    ``--td_lambda=0.6`` give ``td_lambda``, ``--no-cuda`` gives ``cuda`` (and ``no_cuda``)."""
+    names = set()
+    for token in sys.argv[1:] if argv is None else argv:
+        if token.startswith("--"):
+            name = token[2:].split("=", 1)[0].replace("-", "_")
+            names |= {name, name.removeprefix("no_")}
+    return names
+
+
+def paper_exact(args: Any, forms: dict[str, Any], typed: set[str] | None = None) -> Any:
     """``--paper-exact``: ``args`` with the paper's ``forms`` (flag -> value) where the defaults depart from it
-    (docs/scripts.md "Differences from the paper"); a flag set to a third value contradicts it: a one-line error."""
+    (docs/scripts.md "Differences from the paper"); a flag typed with another value contradicts it, even the
+    script's default (``typed``: the fields typed, ``typed_flags()`` unless given): a one-line error."""
     defaults = {f.name: f.default for f in dataclasses.fields(args)}
+    typed = typed_flags() if typed is None else typed
     for name, value in forms.items():
         given = getattr(args, name)
-        if given != value and given != defaults[name]:
+        if given != value and (given != defaults[name] or name in typed):
             flag = f"--{name.replace('_', '-')}"
             _fail(f"--paper-exact sets {flag} {value}; {flag} {given} contradicts it (leave one of them out)")
     return dataclasses.replace(args, **forms)
