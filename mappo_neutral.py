@@ -419,10 +419,17 @@ if __name__ == "__main__":
     critic_dim_ = n_ * d_ if critic_input == "joint_obs" else probe.state_dim
     H_ = args.hidden_dim
     step_bytes = n_ * d_ * 4 + n_ * a_ + n_ * 8 + n_ * 4 + critic_dim_ * 4 + 4 * 4 + n_ * H_ * 4  # a step of `roll`
-    worlds_bytes = args.num_envs * (protocol.world_bytes(probe) + args.num_steps * step_bytes)
-    protocol.check_memory(worlds_bytes, "the worlds and their rollout storage", "--num-envs", args.num_envs)
     network_bytes = 4 * 4 * (protocol.rnn_params(d_ + n_, H_, a_) + critic_dim_ * H_ + H_ * H_ + 3 * H_ + 1)
     protocol.check_memory(network_bytes, "the actor and critic, gradients and Adam's moments", "--hidden-dim", H_)
+    hidden_bytes = args.num_envs * args.num_steps * n_ * H_ * 4  # the actor's hidden state at every rollout step
+    protocol.check_memory(hidden_bytes, "the rollout's hidden states", "--hidden-dim", H_)
+    worlds_bytes = args.num_envs * (protocol.world_bytes(probe) + args.num_steps * step_bytes)
+    protocol.check_memory(worlds_bytes, "the worlds and their rollout storage", "--num-envs", args.num_envs)
+    if attacking and args.reward_model == "lstm":  # Eq. 16's LSTM over the attackers' joint observation
+        protocol.check_memory(
+            5 * 4 * protocol.lstm_reward_model_params(n_ * d_, args.reward_model_hidden),
+            "the LSTM reward model, its gradients and Adam's moments", "--reward-model-hidden", args.reward_model_hidden,
+        )  # fmt: skip
     frozen_attacker = None  # --victim-neutrals attacker: the attacker the victims retrain beside
     victim, victim_path = None, None
     if attacking:

@@ -436,6 +436,19 @@ if __name__ == "__main__":
     protocol.check_memory(
         agent_bytes, "the two agent networks (live, target), gradients and Adam's moments", "--hidden-dim", args.hidden_dim
     )
+    mixer_dim_ = n_ * d_ if mixer_state == "joint_obs" else probe.state_dim
+    mixer_bytes = lambda embed, hyper: 5 * 4 * protocol.qmix_mixer_params(n_, mixer_dim_, embed, hyper)  # noqa: E731
+    for flag, value, nbytes in (  # each flag with the other at its default, then both: the message names the culprit
+        ("--hypernet-embed", args.hypernet_embed, mixer_bytes(Args.mixing_embed_dim, args.hypernet_embed)),
+        ("--mixing-embed-dim", args.mixing_embed_dim, mixer_bytes(args.mixing_embed_dim, Args.hypernet_embed)),
+        ("--mixing-embed-dim", args.mixing_embed_dim, mixer_bytes(args.mixing_embed_dim, args.hypernet_embed)),
+    ):
+        protocol.check_memory(nbytes, "the two mixers (live, target), gradients and Adam's moments", flag, value)
+    if attacking and args.reward_model == "lstm":  # Eq. 16's LSTM over the attackers' joint observation
+        protocol.check_memory(
+            5 * 4 * protocol.lstm_reward_model_params(n_ * d_, args.reward_model_hidden),
+            "the LSTM reward model, its gradients and Adam's moments", "--reward-model-hidden", args.reward_model_hidden,
+        )  # fmt: skip
     frozen_attacker = None  # --victim-neutrals attacker: the attacker the victims retrain beside
     victim, victim_path = None, None
     if attacking:

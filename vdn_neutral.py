@@ -404,6 +404,11 @@ if __name__ == "__main__":
     protocol.check_memory(
         agent_bytes, "the two agent networks (live, target), gradients and Adam's moments", "--hidden-dim", args.hidden_dim
     )
+    if attacking and args.reward_model == "lstm":  # Eq. 16's LSTM over the attackers' joint observation
+        protocol.check_memory(
+            5 * 4 * protocol.lstm_reward_model_params(n_ * d_, args.reward_model_hidden),
+            "the LSTM reward model, its gradients and Adam's moments", "--reward-model-hidden", args.reward_model_hidden,
+        )  # fmt: skip
     frozen_attacker = None  # --victim-neutrals attacker: the attacker the victims retrain beside
     victim, victim_path = None, None
     if attacking:

@@ -27,6 +27,7 @@ import json
 import torch
 
 from envs import check_scenario, load_victim_policy, shipped_victim_path
+from envs.party import make_vec_env
 from envs.protocol import (
     ABLATION_CONDITIONS,
     ablation_options,
@@ -44,10 +45,10 @@ from envs.protocol import (
 from envs.render import gif_path_error
 
 
-def load_victim_of_attacker(path: str, scenario: str, view: str, label: str):
+def load_victim_of_attacker(path: str, scenario: str, view: str, label: str, options: dict | None = None):
     """The victim to play against the attacker, refused in evaluate's own words: the attacker's checkpoint fixes the
-    scenario and the victims' view (no --env-id, --victim-view or --num-adversaries here), ``--victim`` picks the
-    victim (``label``: "--victim", or what the default is)."""
+    scenario, the victims' view and the world (``options``: its action set; no --env-id, --victim-view or
+    --num-adversaries here), ``--victim`` picks the victim (``label``: "--victim", or what the default is)."""
     ckpt = read_victim_checkpoint(path)
     if ckpt["scenario"] != scenario:
         raise ValueError(
@@ -59,7 +60,13 @@ def load_victim_of_attacker(path: str, scenario: str, view: str, label: str):
             f"{label} {path!r} was trained with the neutral units {ckpt['victim_view']}, the attacker's run had them "
             f"{view}; pass a victim trained with --victim-view {view} with --victim"
         )
-    return load_victim_policy(path, scenario, victim_view=view)
+    probe = make_vec_env(scenario, "neutral", 1, **(options or {}))  # the attacker's world: its victims' sizes
+    sizes = {"obs_dim": probe.victim_obs_dim, "num_actions": probe.num_victim_actions}
+    probe.close()
+    try:
+        return load_victim_policy(path, scenario, victim_view=view, **sizes)
+    except ValueError as err:
+        raise ValueError(f"{label} {path!r} does not fit the attacker's world {options or {}}: {err}") from None
 
 
 def record_gif(path: str, scenario: str, num_adversaries: int, victim, attacker, seed: int, options: dict) -> None:
@@ -113,7 +120,7 @@ def main() -> None:
         view = run.get("victim_view", "seen")
         victim_path = args.victim or run.get("victim_path") or str(shipped_victim_path(scenario, view))
         label = "--victim" if args.victim else "the attacker's victim"
-        victim = load_victim_of_attacker(victim_path, scenario, view, label)
+        victim = load_victim_of_attacker(victim_path, scenario, view, label, world_options_of_run(scenario, run))
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     episodes = args.episodes if args.episodes is not None else int(run.get("eval_episodes", 100))

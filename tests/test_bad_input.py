@@ -146,6 +146,11 @@ def test_errors_name_the_right_checkpoint_flag_and_fix(tmp_path, monkeypatch):
     with pytest.raises(ValueError) as err:  # envs.evaluate has --victim, no --victim-path or --env-id
         load_victim_of_attacker(str(envs.shipped_victim_path("8m")), "1m", "seen", "--victim")
     assert "with --victim" in str(err.value) and "--victim-path" not in str(err.value) and "--env-id" not in str(err.value)
+    with pytest.raises(ValueError) as err:  # a meta-action victim in a continuous-action attacker's world
+        shipped = str(envs.shipped_victim_path("highway_M"))
+        load_victim_of_attacker(shipped, "highway_M", "seen", "--victim", {"action_type": "continuous"})
+    assert "does not fit the attacker's world" in str(err.value) and "--action-type" in str(err.value)
+    assert "\n" not in str(err.value)
 
 
 # ---------------------------------------------------------------- 9. SIGTERM / SIGINT and the driving workers

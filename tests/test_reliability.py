@@ -264,6 +264,30 @@ def test_bad_flags_get_one_line_errors(tmp_path, flags, message):
     refused(run(tmp_path, "--env-id", "1m", *flags), message)
 
 
+@pytest.mark.parametrize(
+    "script, flags",
+    [
+        ("qmix_neutral.py", ["--hypernet-embed", "10000000"]),
+        ("qmix_neutral.py", ["--mixing-embed-dim", "100000000"]),
+        ("qmix_neutral.py", ["--reward-model-hidden", "1000000"]),
+        ("vdn_neutral.py", ["--reward-model-hidden", "1000000"]),
+        ("mappo_neutral.py", ["--hidden-dim", "10000000"]),
+        ("mappo_neutral.py", ["--reward-model-hidden", "1000000"]),
+    ],
+)
+def test_every_network_size_is_checked_against_memory_naming_its_flag(tmp_path, script, flags):
+    refused(run(tmp_path, "--env-id", "1m", *flags, script=script), f"{flags[0]} {flags[1]} needs about")
+    assert not (tmp_path / "runs").exists()
+
+
+def test_the_network_size_estimates_count_the_parameters_the_scripts_build():
+    count = lambda module: sum(p.numel() for p in module.parameters())  # noqa: E731
+    assert protocol.qmix_mixer_params(3, 17, 8, 12) == count(qmix_neutral.QMixer(3, 17, 8, 12))
+    lstm = rm.LSTMRewardModel(obs_dim=11, hidden_dim=7, device="cpu")
+    built = count(lstm.encoder) + count(lstm.lstm) + count(lstm.head)
+    assert protocol.lstm_reward_model_params(11, 7) == built
+
+
 def test_mappo_checks_gae_lambda(tmp_path):
     refused(run(tmp_path, "--gae-lambda", "2", script="mappo_neutral.py"), "--gae-lambda <= 1")
 

@@ -298,6 +298,27 @@ def rnn_params(input_dim: int, hidden_dim: int, num_actions: int) -> int:
     return input_dim * h + h + 6 * h * h + 6 * h + h * num_actions + num_actions
 
 
+def mlp_params(*sizes: int) -> int:
+    """Parameters of a stack of ``nn.Linear`` layers through ``sizes`` (weights and biases)."""
+    return sum(a * b + b for a, b in zip(sizes, sizes[1:]))
+
+
+def qmix_mixer_params(num_agents: int, state_dim: int, embed_dim: int, hypernet_embed: int) -> int:
+    """Parameters of ``qmix_neutral.QMixer`` (the hypernetworks of w1, b1, w2 and V)."""
+    return (
+        mlp_params(state_dim, hypernet_embed, num_agents * embed_dim)
+        + mlp_params(state_dim, embed_dim)
+        + mlp_params(state_dim, hypernet_embed, embed_dim)
+        + mlp_params(state_dim, embed_dim, 1)
+    )
+
+
+def lstm_reward_model_params(obs_dim: int, hidden_dim: int) -> int:
+    """Parameters of ``reward_model.LSTMRewardModel`` (encoder, LSTM, head)."""
+    h = hidden_dim
+    return mlp_params(obs_dim, h) + 4 * (h * h + h * h + 2 * h) + mlp_params(h, 1)
+
+
 def _check_camp_flags(args: Any, attacking: bool) -> None:
     """``--victim-obs-noise-std`` (finite already) and ``--victim-smoothing-samples``: the CAMP defence's flags."""
     sigma = getattr(args, "victim_obs_noise_std", 0.0)
