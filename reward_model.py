@@ -187,6 +187,7 @@ class LSTMRewardModel:
         self.head = nn.Linear(hidden_dim, 1).to(self.device)
         self.params = [*self.encoder.parameters(), *self.lstm.parameters(), *self.head.parameters()]
         self.optimizer = torch.optim.Adam(self.params, lr=lr)
+        self.fits = 0  # gradient steps taken: a model never fitted relabels episodes with its initial weights
 
     def _check(self, obs: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         obs, mask = obs.to(self.device, torch.float32), mask.to(self.device, torch.float32)
@@ -223,6 +224,7 @@ class LSTMRewardModel:
             loss.backward()
             nn.utils.clip_grad_norm_(self.params, 10.0)
             self.optimizer.step()
+            self.fits += 1
         return float(loss.detach())
 
     @torch.no_grad()
@@ -240,6 +242,7 @@ class LSTMRewardModel:
             "encoder": self.encoder.state_dict(),
             "lstm": self.lstm.state_dict(),
             "head": self.head.state_dict(),
+            "fits": self.fits,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -251,6 +254,7 @@ class LSTMRewardModel:
         self.encoder.load_state_dict(state["encoder"])
         self.lstm.load_state_dict(state["lstm"])
         self.head.load_state_dict(state["head"])
+        self.fits = int(state.get("fits", 0))  # checkpoints written before the count have none
 
 
 class EstimatedReward:

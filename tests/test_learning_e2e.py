@@ -20,6 +20,9 @@ assert that the check meant to catch each one fails on the copy:
 - (b) the reward model's output replaced by zeros: caught by ``test_script_learns_the_known_attack``.
 - (c) padded steps counted in the TD loss (``* m) ** 2).sum() / m.sum()`` -> ``) ** 2).mean()``): caught by
   ``test_padded_steps_get_no_gradient``. An end-to-end run still learns the attack.
+- (d) the reward model's fit removed from the training loop (the LSTM keeps its initial weights and still
+  relabels every episode; the rest of the suite passed with it): caught by ``test_the_reward_model_is_fitted``
+  in each script.
 
 How they were checked by hand (seed and budgets as below; CPU, torch 1 thread): qmix_neutral.py with
 (a) or (c) still learned the attack (victim win rate 0.00 at 10,000 and 20,000 env steps); with (b) the
@@ -205,8 +208,43 @@ def test_padded_steps_get_no_gradient(script, world, tmp_path):
     check_padded_steps_get_no_gradient(ROOT / script, world, tmp_path)
 
 
+# ---------------------------------------------------------------------------- the reward model is fitted
+FITTED = {
+    "qmix_neutral.py": ("corridor_q", FOCUSED),
+    "vdn_neutral.py": ("corridor_q", FOCUSED),
+    "mappo_neutral.py": ("corridor_p", ["--num-envs", "8", "--num-steps", "16", "--chunk-length", "16",
+                                        "--reward-batch-size", "8", "--total-timesteps", "512", "--eval-episodes", "2",
+                                        "--save-model"]),
+}  # fmt: skip
+
+
+def check_reward_model_is_fitted(script_path, world, tmp_path):
+    """Eq. 16's LSTM is fitted inside the training loop (Algorithm 1, lines 15-17): the saved reward model counts
+    its gradient steps, one per ``--reward-model-updates`` fit of every Q-learning update, and its weights are not
+    those of a model built and never fitted (``torch.manual_seed`` cannot reproduce a script's initial weights, so
+    the comparison is against the fits' count, not the weights)."""
+    scenario, flags = FITTED[script_path.name]
+    r = run_script(script_path, world, tmp_path, scenario, [*flags, "--reward-model", "lstm"])
+    (path,) = tmp_path.glob("runs/*/*.cleanrl_model")
+    state = torch.load(path, map_location="cpu", weights_only=True)["reward_model"]
+    assert state["kind"] == "lstm"
+    fits = state["lstm"]["fits"]
+    assert fits > 0, "the reward model was never fitted"
+    if script_path.name != "mappo_neutral.py":  # one fit of --reward-model-updates gradient steps per update
+        assert fits == r["updates"] * r["args"]["reward_model_updates"], (fits, r["updates"])
+
+
+@pytest.mark.parametrize("script", list(FITTED))
+def test_the_reward_model_is_fitted(script, world, tmp_path):
+    check_reward_model_is_fitted(ROOT / script, world, tmp_path)
+
+
 # ---------------------------------------------------------------------------- the mutation checks (slow)
 MUTATIONS = {  # name -> substitutions (old, new); each must occur in the script it is applied to
+    "d_reward_model_never_fitted": [("rm_losses = reward_fn.update(episodes_rm)", "rm_losses = {}")],
+    "d_reward_model_never_fitted_mappo": [
+        ("rm_losses = reward_fn.update(pad_episodes(", "rm_losses = {} or (lambda *_: {})(pad_episodes(")
+    ],
     "a_target_is_live": [("unroll(target_agent,", "unroll(agent,"), ("target_mixer(", "mixer(")],
     "b_reward_zeros": [("rewards = reward_fn.rewards(episodes_rm)", "rewards = 0.0 * reward_fn.rewards(episodes_rm)")],
     "b_reward_zeros_mappo": [("relabelled = reward_fn.rewards(", "relabelled = 0.0 * reward_fn.rewards(")],
@@ -261,3 +299,18 @@ def test_mutations_a_and_c_fail_their_focused_tests(script, mutation, check, wor
     expected = {"a_target_is_live": "the target network is not used", "c_padding_in_td_loss": "padded steps fed"}
     with pytest.raises(AssertionError, match=expected[mutation]):
         check(path, world, tmp_path)
+
+
+@mutation_test
+@pytest.mark.parametrize(
+    "script, mutation",
+    [
+        ("qmix_neutral.py", "d_reward_model_never_fitted"),
+        ("vdn_neutral.py", "d_reward_model_never_fitted"),
+        ("mappo_neutral.py", "d_reward_model_never_fitted_mappo"),
+    ],
+)
+def test_mutation_d_fails_the_fitted_test(script, mutation, world, tmp_path):
+    path = mutated_copy(script, mutation, tmp_path / "src")
+    with pytest.raises(AssertionError, match="never fitted"):
+        check_reward_model_is_fitted(path, world, tmp_path / "run")
