@@ -260,6 +260,7 @@ def main(argv: list[str] | None = None) -> None:
         "scenario": args.scenario,
         "victim_view": args.victim_view,
         "victim_path": path,
+        "victim_sha256": victim.sha256,  # the victim's bytes as loaded: a record against a since-replaced one is stale
         "num_adversaries": num_neutrals,
         "sequences": args.sequences,
         "batch": args.batch,

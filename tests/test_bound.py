@@ -150,3 +150,31 @@ def test_a_victim_of_another_map_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         bound.main(["8m", "--victim", str(envs.shipped_victim_path("MMM")), "--out", str(tmp_path / "b.json")])
     assert "--victim" in capsys.readouterr().err.splitlines()[-1]
+
+
+def test_the_paired_interval_and_its_verdict_against_hand_computed_values():
+    from benchmark.paper.bound_table import t_interval, verdict
+
+    # differences 0.10, 0.20, 0.30: mean 0.20, sample sd 0.10, half-width 4.303 * 0.10 / sqrt(3) = 0.2484
+    mean, low, high = t_interval([0.10, 0.20, 0.30])
+    assert (round(mean, 4), round(low, 4), round(high, 4)) == (0.2, -0.0484, 0.4484)
+    assert verdict((mean, low, high)) == "undetermined"  # straddles 0
+    assert verdict(t_interval([0.10, 0.11, 0.12])) == "falls short of the script"  # 0.11 +- 0.0248
+    assert verdict(t_interval([-0.30, -0.32, -0.31])) == "below the script"
+    assert t_interval([0.5]) is None and verdict(None) == "one seed: no interval"
+
+
+@pytest.mark.slow
+def test_the_bound_table_quick_runs_and_writes_its_table(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    cmd = [sys.executable, str(root / "benchmark" / "paper" / "bound_table.py"), "--quick", "--out", str(tmp_path)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=root)
+    assert done.returncode == 0, done.stderr[-2000:]
+    table = (tmp_path / "results" / "bound.md").read_text()
+    assert "| `1m` | seen | 2 | 1 |" in table and (tmp_path / "results" / "bound_curves.png").is_file()
+    again = subprocess.run([*cmd, "--print-commands"], capture_output=True, text=True, timeout=600, cwd=root)
+    assert again.stdout.strip().splitlines()[-1] == "nothing left to run"  # the record is this cell's: not run again
