@@ -611,7 +611,7 @@ if __name__ == "__main__":
 
     # ------------------------------------------------------------------------ Algorithm 1: training loop
     start_time = time.time()
-    progress_line = progress.Progress(args.total_timesteps)  # step/total, SPS and ETA every ~10 s
+    progress_line = progress.Progress(args.total_timesteps, note=progress.WARMUP_NOTE)  # step/total, SPS, ETA every ~10 s
     obs, mask = vec.reset(args.seed)
     obs = obs_noise(obs)  # --victim-obs-noise-std: the victims act and learn on what they saw
     episode_start = np.ones(args.num_envs, bool)

@@ -39,27 +39,41 @@ def _duration(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
+WARMUP_NOTE = "the first steps compile the engine's kernels (numba, cached on disk after a first run): SPS and ETA follow"
+
+
 class Progress:
     """``update(step)`` prints ``step/total``, SPS and the ETA when ``every`` seconds have passed since the last line.
 
-    ``clock`` is injectable so that tests need no sleeping; ``extra`` is the learner's own figures (epsilon, loss)."""
+    The first line says *warming up* and shows no rate: the first steps of a run compile the engine's kernels and
+    fill its buffers, so a rate measured over them would promise an ETA of hours. Later lines measure SPS from the
+    first line on (the rate after warm-up); *elapsed* counts from the start. ``note``, if given, is printed at once
+    (the scripts say why the first line is slow to come). ``clock`` is injectable so that tests need no sleeping;
+    ``extra`` is the learner's own figures (epsilon, loss)."""
 
-    def __init__(self, total: int, every: float = 10.0, stream: TextIO | None = None, clock=time.monotonic):
+    def __init__(self, total: int, every: float = 10.0, stream: TextIO | None = None, clock=time.monotonic,
+                 note: str | None = None):  # fmt: skip
         self.total, self.every, self.clock = total, every, clock
         self.stream = stream if stream is not None else sys.stdout
         self.start = self.last = clock()
-        self.first_step: int | None = None
+        self.warm: tuple[int, float] | None = None  # (step, time) of the first line: the rate is measured from there
         self.in_place = bool(getattr(self.stream, "isatty", lambda: False)())
         self.dirty = False
+        if note:
+            self.stream.write(note + "\n")
+            self.stream.flush()
 
     def line(self, step: int, extra: str | Callable[[], str] = "") -> str:
         now = self.clock()
         elapsed = max(now - self.start, 1e-9)
-        sps = step / elapsed
-        eta = (self.total - step) / sps if sps > 0 else float("inf")
         share = min(step / self.total, 1.0) if self.total else 1.0
-        eta_text = _duration(eta) if eta != float("inf") else "?"
-        text = f"step {step:,}/{self.total:,} ({share:.0%}) SPS {sps:,.0f} elapsed {_duration(elapsed)} ETA {eta_text}"
+        head = f"step {step:,}/{self.total:,} ({share:.0%})"
+        if self.warm is None or now <= self.warm[1] or step <= self.warm[0]:
+            text = f"{head} warming up, elapsed {_duration(elapsed)}"
+        else:
+            sps = (step - self.warm[0]) / (now - self.warm[1])
+            eta = (self.total - step) / sps
+            text = f"{head} SPS {sps:,.0f} elapsed {_duration(elapsed)} ETA {_duration(eta)}"
         extra = extra() if callable(extra) else extra
         return f"{text} {extra}".rstrip()
 
@@ -71,6 +85,8 @@ class Progress:
             return False
         self.last = now
         text = self.line(step, extra)
+        if self.warm is None:
+            self.warm = (step, now)
         if self.in_place:
             width = 30
             filled = int(width * min(step / max(self.total, 1), 1.0))

@@ -18,17 +18,20 @@ class Terminal(io.StringIO):
         return True
 
 
-def test_a_line_is_printed_when_due_with_step_sps_and_eta():
+def test_a_line_is_printed_when_due_with_step_sps_and_eta_measured_after_warm_up():
     clock, out = Clock(), io.StringIO()
-    progress = Progress(1000, every=10.0, stream=out, clock=clock)
+    progress = Progress(1000, every=10.0, stream=out, clock=clock, note="compiling")
     clock.now += 5
     assert not progress.update(50)  # not yet due
-    clock.now += 5
+    clock.now += 25  # a slow start: the kernels compile
     assert progress.update(100, lambda: "eps 0.50")
-    assert out.getvalue() == "step 100/1,000 (10%) SPS 10 elapsed 0:10 ETA 1:30 eps 0.50\n"
+    assert out.getvalue() == "compiling\nstep 100/1,000 (10%) warming up, elapsed 0:30 eps 0.50\n"  # no rate yet
+    clock.now += 10
+    assert progress.update(300)  # 200 steps in the 10 s since the first line: 20 SPS, 700 steps left
+    assert out.getvalue().splitlines()[-1] == "step 300/1,000 (30%) SPS 20 elapsed 0:40 ETA 0:35"
     clock.now += 1
-    assert not progress.update(110) and progress.update(110, force=True)
-    assert out.getvalue().count("\n") == 2
+    assert not progress.update(310) and progress.update(310, force=True)
+    assert out.getvalue().count("\n") == 4
 
 
 def test_the_extra_text_is_formatted_only_when_a_line_is_printed():
