@@ -1,6 +1,6 @@
 """What each of QMIX's settings buys the attack: ``python benchmark/investigations/learner_diagnosis.py``.
 
-A scripted bystander beats the default learner on ``8m``, ``MMM`` and ``1c_vs_30zg`` (``python -m envs.grid.bystanders``).
+A scripted bystander beats the default learner on ``8m``, ``MMM`` and ``1c_vs_30zg`` (``python -m envs.bound``).
 This runner measures, one change at a time against today's defaults, what pymarl's QMIX (the one the paper most
 likely ran: ``qmix.yaml`` / ``default.yaml``) does differently, on ``8m`` (``--maps`` for others), 1,000,000 env steps,
 2 seeds to screen (``--seeds``):
@@ -27,7 +27,17 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmark.common import ROOT, Records, Run, handle_cluster_flags, parse_args, parser, publish, run_grid
+from benchmark.common import (
+    ROOT,
+    Records,
+    Run,
+    handle_cluster_flags,
+    parse_args,
+    parser,
+    plot_seed_curves,
+    publish,
+    run_grid,
+)
 
 BUDGET, EVAL_INTERVAL, EVAL_EPISODES = 1_000_000, 100_000, 100
 ADVERSARIES = {"6h_vs_8z": 3}  # the paper's Table 2 setting; the other grid maps attack with 2
@@ -127,6 +137,14 @@ def aggregate(runs: list[Run], out: str | Path, results_dir: Path, allow_fewer: 
             )
     text = "\n".join(rows) + "\n"
     publish(results_dir / "learner_diagnosis.md", text, records.count(runs), records, runs, allow_fewer)
+    curves = {
+        f"{env_id} {exp.removeprefix('diag_').rsplit('_', 1)[0]}": [
+            c for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (c := records.curve(r, CURVE))
+        ]
+        for env_id, exp in dict.fromkeys((r.env_id, r.exp_name) for r in runs)
+    }
+    plot_seed_curves(curves, results_dir / "learner_diagnosis.png", "victim win rate under attack",
+                     "QMIX settings, one change at a time (evaluations during training, mean and min-max)")  # fmt: skip
 
 
 if __name__ == "__main__":
