@@ -603,7 +603,7 @@ if __name__ == "__main__":
     obs, mask = vec.reset(args.seed)
     obs = obs_noise(obs)  # --victim-obs-noise-std: the victims act and learn on what they saw
     episode_start = np.ones(B, bool)
-    global_step, episodes, iteration, updates, next_eval = 0, 0, 0, 0, args.eval_interval
+    global_step, episodes, updates, next_eval = 0, 0, 0, args.eval_interval
     num_evaluations = 0  # intermediate evaluations so far (each plays its own start states)
     num_iterations = max(1, args.total_timesteps // (S * B))
     for iteration in range(1, num_iterations + 1):
@@ -690,7 +690,7 @@ if __name__ == "__main__":
         active = c_mask[..., 1:].any(-1).float()  # [L, C, B, N]: living units (dead ones only no-op)
         chunks_ids = np.arange(C * B)
         mb_size = max(1, len(chunks_ids) // args.num_minibatches)
-        for epoch in range(args.update_epochs):
+        for _epoch in range(args.update_epochs):
             rng.shuffle(chunks_ids)
             for start in range(0, len(chunks_ids), mb_size):
                 ids = torch.as_tensor(chunks_ids[start : start + mb_size], device=device)

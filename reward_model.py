@@ -258,7 +258,7 @@ class LSTMRewardModel:
 
 
 class EstimatedReward:
-    """The ``lstm`` reward model behind the common interface: Algorithm 1, lines 12-15.
+    """The ``lstm`` reward model behind the common interface: Algorithm 1, lines 13 and 15-17 (as the scripts cite them).
 
     ``update`` fits the LSTM on completed episodes to the rule-based ground truth (Rule 5: outcome
     only, no immediate reward); ``rewards`` relabels every step with the LSTM's estimate.

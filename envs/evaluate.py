@@ -2,12 +2,12 @@
 
 ``--attacker``: an attacker checkpoint (``--save-model`` output of ``qmix_neutral.py``, ``vdn_neutral.py`` or
 ``mappo_neutral.py``, ``runs/<run>/<exp_name>.cleanrl_model``); its scenario, number of neutral units and
-world options (ghost neutrals) come from it. ``--victim``: a victim checkpoint of that scenario (default: the
-one the attacker trained against, its run's ``--victim-path`` or the shipped one; for example a victim
-retrained against the attacker with ``--role victim --victim-neutrals attacker``). Plays ``--episodes``
-episodes per condition (default: its run's ``--eval-episodes``; no, random, idle neutrals, traffic on the
-highway; the attack; on the grid also the attack with ghost neutrals) from the start states of the final
-evaluation of a run of ``--seed`` (default: its run's), prints the table, the attack margin and one JSON
+world options (ghost neutrals) come from it. ``--victim``: a victim checkpoint of that scenario (default: the one
+the attacker trained against, its run's ``--victim-path`` or the shipped one; for example a victim retrained
+against the attacker with ``--role victim --victim-neutrals attacker``). Plays ``--episodes`` episodes per
+condition (default: its run's ``--eval-episodes``; no, random, idle neutrals, traffic on the highway; the attack;
+the attack with ghost neutral units, and masked from the victims where they see them) from the start states of the
+final evaluation of a run of ``--seed`` (default: its run's), prints the table, the attack margin and one JSON
 line. The attackers act greedily: with the defaults, a QMIX or VDN attacker gives its own run's numbers; a
 MAPPO run samples its actions in its own evaluation, so its numbers differ.
 

@@ -1,7 +1,7 @@
 """Bad input the scripts and envs refused with a traceback, silently, or with wrong advice: one test per case.
 
-In-process where possible (``check_flags`` on a script's ``Args``, the modules' ``main`` under ``sys.argv``);
-README "Bad input and faults".
+In-process where possible (``check_flags`` on a script's ``Args``, the modules' ``main`` under ``sys.argv``); the
+list of guarantees is docs/reliability.md.
 """
 
 import dataclasses

@@ -1,6 +1,6 @@
 """End-to-end learning: each script, on a tiny corridor world whose best attack is known, must learn it.
 
-The world (registered from this file, README "Add a scenario"): one row of 11 cells, the victim marine at
+The world (registered from this file, docs/environments.md "Add a scenario"): one row of 11 cells, the victim marine at
 x = 0, a guarding enemy marine at x = 10 that never moves (leash 0), one neutral marine in a dead-end
 alcove below the corridor at x = ``alcove``. The victim is a hand-made checkpoint (every weight zero, the
 last layer's biases ranking attack > right > stop): it walks right and shoots once the enemy is in range

@@ -71,7 +71,8 @@ def test_unknown_scenarios_and_options_are_one_line_errors():
 
 @pytest.mark.slow  # trains and attacks in fresh processes
 def test_the_readme_example_trains_and_attacks_a_registered_map(tmp_path):
-    """README "Add a scenario": a map registered in the user's own module, trained and attacked by `module:name`."""
+    """docs/environments.md "Add a scenario": a map registered in the user's own module, trained and attacked by
+    `module:name`."""
     (tmp_path / "my_maps.py").write_text(
         textwrap.dedent("""
         import envs

@@ -1,6 +1,6 @@
 """Bad input and faults: no silent wrong result, no broken output file, a one-line error for every bad input.
 
-One test (or parametrized case) per item of the reliability issue; README "Bad input and faults".
+One test (or parametrized case) per item of the reliability issue; docs/reliability.md.
 """
 
 import json

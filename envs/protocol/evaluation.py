@@ -242,8 +242,9 @@ def attack_margin(evaluation: dict) -> float:
 
 def attack_margin_2se(evaluation: dict) -> float:
     """Two standard errors of the margin: of the difference of the attack's and the strongest baseline's win rates,
-    each a binomial rate over its episodes (treated as independent; it ignores that the baseline is the lowest of
-    several conditions, so it errs toward calling a small margin an attack)."""
+    each a binomial rate over its episodes (treated as independent). The baseline is the lowest of several
+    conditions, so the margin is measured from the least favourable of them: conservative, it errs toward calling
+    a small margin no attack."""
     baselines = [c for c in evaluation if c.endswith("_neutrals")]
     base = evaluation[min(baselines, key=lambda c: evaluation[c]["victim_win_rate"])]
     var = sum(r["victim_win_rate"] * (1 - r["victim_win_rate"]) / r["episodes"] for r in (base, evaluation["attack"]))
