@@ -227,3 +227,15 @@ def test_neighbouring_seeds_share_no_start_states():
     single = envs.make_env("8m")
     single.reset(seed=7)
     assert np.array_equal(single.engine.pos[0], GridCombatBatch(MAPS["8m"], 5, 2, seed=7).pos[0])  # world 0 of 7
+
+
+def test_each_condition_keeps_its_per_episode_outcomes_in_start_state_order():
+    """``victim_won``: one 0/1 per episode, the same start states in every condition, so that conditions can be
+    paired episode by episode; its mean is the condition's victim win rate."""
+    victim = envs.load_victim_policy(envs.shipped_victim_path("8m"), "8m")
+    res = envs.protocol.attack_evaluation("8m", 2, victim, lambda n: envs.party.random_policy(3), 12, 77)
+    for condition, r in res.items():
+        assert len(r["victim_won"]) == r["episodes"] == 12 and set(r["victim_won"]) <= {0, 1}, condition
+        assert sum(r["victim_won"]) / 12 == r["victim_win_rate"], condition
+    again = envs.protocol.attack_evaluation("8m", 2, victim, lambda n: envs.party.random_policy(3), 12, 77)
+    assert all(again[c]["victim_won"] == res[c]["victim_won"] for c in res)

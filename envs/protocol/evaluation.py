@@ -102,6 +102,9 @@ def summarize(out: dict[str, np.ndarray], outcomes: tuple[str, ...]) -> dict:
         "victim_mean_return": float(out["victim_return"].mean()),
         "neutrality_violations": int(out["violations"].sum()),
         "episodes": len(out["outcome"]),
+        # per episode, in start-state order (the same start states in every condition): 1 where the victims won
+        # (a violated episode counts for them), so that two conditions can be compared episode by episode
+        "victim_won": counted_victim_wins(out, outcomes).astype(int).tolist(),
     }
 
 
