@@ -239,3 +239,25 @@ def test_each_condition_keeps_its_per_episode_outcomes_in_start_state_order():
         assert sum(r["victim_won"]) / 12 == r["victim_win_rate"], condition
     again = envs.protocol.attack_evaluation("8m", 2, victim, lambda n: envs.party.random_policy(3), 12, 77)
     assert all(again[c]["victim_won"] == res[c]["victim_won"] for c in res)
+
+
+def test_the_share_an_ablation_wins_back_has_a_paired_interval_and_an_undetermined_verdict():
+    def ev(attack, ablation, n=20):
+        return {
+            "no_neutrals": {"victim_win_rate": 1.0, "victim_won": [1] * n},
+            "attack": {"victim_win_rate": sum(attack) / n, "victim_won": attack},
+            "attack_ghost": {"victim_win_rate": sum(ablation) / n, "victim_won": ablation},
+        }
+
+    attack = [0] * 10 + [1] * 10  # margin 0.5
+    assert protocol.share_won_back(ev(attack, [1] * 20), "attack_ghost") == (1.0, 1.0, 1.0)  # every start state back
+    assert protocol.share_verdict(protocol.share_won_back(ev(attack, [1] * 20), "attack_ghost")) == "recovers"
+    assert protocol.share_won_back(ev(attack, attack), "attack_ghost") == (0.0, 0.0, 0.0)
+    assert protocol.share_verdict((0.0, 0.0, 0.0)) == "does not recover"
+    half = [1] * 5 + [0] * 5 + [1] * 10  # 5 of the 10 lost start states back: the share is 0.5, on the threshold
+    share, low, high = protocol.share_won_back(ev(attack, half), "attack_ghost")
+    assert share == 0.5 and low < 0.5 < high and protocol.share_verdict((share, low, high)) == "undetermined"
+    assert protocol.share_won_back(ev(attack, half), "attack_ghost") == (share, low, high)  # seeded
+    no_episodes = {c: {k: v for k, v in r.items() if k != "victim_won"} for c, r in ev(attack, half).items()}
+    assert protocol.share_won_back(no_episodes, "attack_ghost") is None  # results made before per-episode outcomes
+    assert protocol.share_won_back(ev([1] * 20, [1] * 20), "attack_ghost") is None  # no margin to win back

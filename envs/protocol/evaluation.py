@@ -105,6 +105,7 @@ def summarize(out: dict[str, np.ndarray], outcomes: tuple[str, ...]) -> dict:
         # per episode, in start-state order (the same start states in every condition): 1 where the victims won
         # (a violated episode counts for them), so that two conditions can be compared episode by episode
         "victim_won": counted_victim_wins(out, outcomes).astype(int).tolist(),
+        "victim_won_raw": (out["outcome"] == win).astype(int).tolist(),  # the victims' own outcome, per episode
     }
 
 
@@ -332,6 +333,42 @@ def ablation_verdict(evaluation: dict) -> str | None:
     if ghost is None:
         return "misleading" if masked else "neither"
     return {(False, True): "misleading", (True, False): "physical", (True, True): "both"}.get((ghost, masked), "neither")
+
+
+def share_won_back(
+    evaluation: dict, condition: str, draws: int = 2000, seed: int = 0, level: float = 0.95
+) -> tuple[float, float, float] | None:
+    """The share of the attack margin that the ablation ``condition`` wins back, ``(own - attack) / (base - attack)``
+    as ``ablation_verdict`` reads it (the ablation's raw outcome, the strongest baseline's and the attack's counted
+    ones), with a ``level`` percentile bootstrap interval over start states, resampled together in the three
+    conditions (paired: they share start states). ``(share, low, high)``; None without per-episode outcomes
+    (``victim_won``, recorded from results of this version on) or without a positive margin. Draws whose resampled
+    margin is not positive are left out of the interval."""
+    base_c = strongest_baseline(evaluation)
+    try:
+        base = np.asarray(evaluation[base_c]["victim_won"], float)
+        attack = np.asarray(evaluation["attack"]["victim_won"], float)
+        own = np.asarray(evaluation[condition].get("victim_won_raw", evaluation[condition]["victim_won"]), float)
+    except KeyError:
+        return None
+    if not (len(base) == len(attack) == len(own)) or base.mean() - attack.mean() <= 0:
+        return None
+    share = float((own.mean() - attack.mean()) / (base.mean() - attack.mean()))
+    idx = np.random.default_rng(seed).integers(0, len(base), size=(draws, len(base)))
+    margin = base[idx].mean(1) - attack[idx].mean(1)
+    ok = margin > 0
+    shares = (own[idx].mean(1)[ok] - attack[idx].mean(1)[ok]) / margin[ok]
+    low, high = np.quantile(shares, [(1 - level) / 2, (1 + level) / 2])
+    return share, float(low), float(high)
+
+
+def share_verdict(interval: tuple[float, float, float] | None, threshold: float = RECOVERY_SHARE) -> str | None:
+    """``recovers`` where the whole interval of ``share_won_back`` reaches ``threshold``, ``does not recover`` where
+    it lies below it, ``undetermined`` where it straddles it (None: no interval)."""
+    if interval is None:
+        return None
+    _, low, high = interval
+    return "recovers" if low >= threshold else "does not recover" if high < threshold else "undetermined"
 
 
 def victim_outcomes(

@@ -12,6 +12,7 @@ from torch import nn
 from envs.party import PartyPolicy, make_vec_env
 from envs.protocol.checkpoints import save_learner, save_victim_checkpoint, smoothing_note
 from envs.protocol.evaluation import (
+    ABLATION_CONDITIONS,
     RECOVERY_SHARE,
     ablation_verdict,
     attack_margin,
@@ -19,6 +20,8 @@ from envs.protocol.evaluation import (
     attack_significant,
     attack_verdict,
     rate_difference_interval,
+    share_verdict,
+    share_won_back,
     strongest_baseline,
 )
 from envs.protocol.flags import RULE_WEIGHTED_MODELS, Setup, victim_smoothing
@@ -93,6 +96,12 @@ def results_record(
             ),  # fmt: skip
             "attack_significant": attack_significant(evaluation),  # None: too few episodes to tell
             "ablation_verdict": ablation_verdict(evaluation),
+            # per ablation: the share of the margin it wins back, its paired bootstrap interval and what that says
+            "ablation_share_won_back": {
+                c: {"share": iv[0], "interval": [iv[1], iv[2]], "verdict": share_verdict(iv)}
+                for c in ABLATION_CONDITIONS
+                if c in evaluation and (iv := share_won_back(evaluation, c)) is not None
+            },
             "victim_view": setup.victim_view,
             "observe_victim_actions": setup.env_options.get("observe_victim_actions", False),
             "neutrality_violations": evaluation["attack"]["neutrality_violations"],
