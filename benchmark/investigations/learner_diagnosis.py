@@ -144,7 +144,7 @@ def aggregate(runs: list[Run], out: str | Path, results_dir: Path, allow_fewer: 
         for env_id, exp in dict.fromkeys((r.env_id, r.exp_name) for r in runs)
     }
     plot_seed_curves(curves, results_dir / "learner_diagnosis.png", "victim win rate under attack",
-                     "QMIX settings, one change at a time (evaluations during training, mean and min-max)")  # fmt: skip
+                     "QMIX settings, one change at a time (mean, min-max over seeds)")  # fmt: skip
 
 
 if __name__ == "__main__":
