@@ -370,9 +370,13 @@ def test_intermediate_evaluations_play_start_states_the_final_one_never_sees():
 
 @pytest.mark.parametrize("script", ["qmix_neutral.py", "vdn_neutral.py", "mappo_neutral.py"])
 def test_paper_exact_sets_the_papers_forms_and_refuses_a_contradicting_flag(script, tmp_path):
-    cmd = [sys.executable, str(ROOT / script), "--paper-exact", "--lstm-credit", "rudder", "--contact-penalty", "2"]
+    # the paper's own value typed is fine; a third value contradicts, and so does the script's default typed
+    cmd = [sys.executable, str(ROOT / script), "--paper-exact", "--lstm-credit", "paper", "--contact-penalty", "2"]
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and "--paper-exact sets --contact-penalty 0.0" in proc.stderr
+    typed_default = [sys.executable, str(ROOT / script), "--paper-exact", "--lstm-credit", "rudder"]
+    proc = subprocess.run(typed_default, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "--paper-exact sets --lstm-credit paper; --lstm-credit rudder contradicts" in proc.stderr
     assert not (tmp_path / "runs").exists()
 
 
