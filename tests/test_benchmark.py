@@ -202,11 +202,20 @@ def test_rq5_patrol_chains_rounds_of_attack_and_defence_then_patrol_r(tmp_path):
     cfg = SimpleNamespace(map="1c_vs_30zg", rounds=2, adversaries=1, r_adversaries=3, attacker_fraction=0.5, quick=False)
 
     def finish(run, rates, margin=0.0):
+        """A finished run's results.json (the fields every one has, its flags recorded) and the files it leaves."""
+        from benchmark.common import flag_items
+
         run_dir = tmp_path / "runs" / f"{run.env_id}__{run.exp_name}__{run.seed}__100"
         run_dir.mkdir(parents=True)
-        (run_dir / "results.json").write_text(json.dumps({"victim_win_rate": rates, "attack_margin": margin}))
-        if "attack" in run.exp_name:  # --save-model's output, which the next run reads
-            (run_dir / f"{run.exp_name}.cleanrl_model").write_bytes(b"")
+        for name in run.outputs:  # --save-model's checkpoint or victim.pt, which the next run reads
+            (run_dir / name).write_bytes(name.encode())
+        args = {flag[2:].replace("-", "_"): values[0] if values else True for flag, values in flag_items(run.arguments())}
+        args["seed"], args["total_timesteps"] = run.seed, int(args.get("total_timesteps", 1))
+        record = {"victim_win_rate": rates, "attack_margin": margin, "args": args, "scenario": run.env_id,
+                  "role": "victim" if "victim" in run.exp_name else "attack", "seed": run.seed,
+                  "total_timesteps": args["total_timesteps"], "eval": {},
+                  "victim_sha256": run.victim_sha256(tmp_path)}  # fmt: skip
+        (run_dir / "results.json").write_text(json.dumps(record))
         return run_dir
 
     attack_rates = {"attack": 0.2, "no_neutrals": 0.9, "random_neutrals": 0.9, "idle_neutrals": 0.9}

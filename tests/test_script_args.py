@@ -20,8 +20,8 @@ sys.path.insert(0, str(ROOT))
 SCRIPTS = ("qmix_neutral", "vdn_neutral", "mappo_neutral")
 
 # the flags that only some algorithms have: the whole of each list, so that a new flag must be declared here
-Q_LEARNING = {"batch_size", "buffer_size", "start_e", "end_e", "exploration_fraction", "episodes_per_update",
-              "target_network_frequency", "td_lambda"}  # fmt: skip
+Q_LEARNING = {"batch_size", "buffer_size", "start_e", "end_e", "exploration_fraction", "epsilon_anneal_steps",
+              "episodes_per_update", "target_network_frequency", "td_lambda", "optimizer"}  # fmt: skip
 ONLY = {
     "qmix_neutral": Q_LEARNING | {"mixer_state", "mixing_embed_dim", "hypernet_embed"},
     "vdn_neutral": Q_LEARNING,
