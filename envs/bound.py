@@ -223,6 +223,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--budget-s", type=float, default=None, help="a cap on the wall time (the record says where it stopped)")
     p.add_argument("--out", default=None, help="the JSON record (default: benchmark/output/bound/<scenario>_<view>.json)")
     args = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)  # small victim networks: one thread each, so that runs beside each other do not thrash
     grid_maps = [n for n in scenario_names() if scenario_family(n).name == "grid"]
     if args.scenario not in grid_maps:
         p.error(f"unknown scenario {args.scenario!r} for the bound (the grid maps): use one of {', '.join(grid_maps)}")
