@@ -133,6 +133,18 @@ class Args:
     hypernet_embed: int = 64
     """width of the hypernetworks"""
 
+    # ---- Warm start (an option, not in the paper: docs/scripts.md "Warm start")
+    warm_start: str | None = None
+    """clone this scripted bystander of the map (`python -m envs.bound` lists them: follow1, chase1, ...) into the
+    attackers before the attack's RL: behaviour cloning on the neutral units' own observations; grid maps only"""
+    warm_start_episodes: int = 640
+    """episodes of the bystander, played in the training worlds, to clone (their env steps count in the budget;
+    they also start the replay buffer)"""
+    warm_start_epochs: int = 100
+    """passes of behaviour cloning over those episodes (but a held-out tenth)"""
+    warm_start_lr: float = 2e-3
+    """Adam's learning rate of the behaviour cloning"""
+
     # ---- Victim training (--role victim)
     victim_out: str | None = None
     """--role victim: also write the victim checkpoint here (e.g. envs/victims/8m.pt)"""
@@ -324,6 +336,48 @@ class EpisodeBuffer:
         return {k: torch.as_tensor(v[idx, :t_max] if v.ndim > 1 else v[idx], device=device) for k, v in self.data.items()}
 
 
+# ---------------------------------------------------------------------------- warm start (--warm-start)
+def clone_bystander(agent, demos, num_actions, epochs, batch_size, lr, rng, device):
+    """Behaviour cloning of a scripted bystander into the agent network (not in the paper).
+
+    The agent's Q-values, read as logits over the legal actions, are fitted by cross-entropy to the script's
+    actions in ``demos``' episodes (an EpisodeBuffer), but the last tenth, held out. Returns the share of held-out
+    decisions (steps of a living unit with more than one legal action) where the greedy action is the script's.
+    """
+    held = max(1, demos.size // 10)
+    train = np.arange(demos.size - held)
+    optimizer = torch.optim.Adam(agent.parameters(), lr=lr)
+
+    def batch(idx):
+        t = int(demos.data["mask"][idx].sum(1).max())
+        return {k: torch.as_tensor(demos.data[k][idx, :t], device=device) for k in ("obs", "actions", "avail", "mask")}
+
+    def logits(b):
+        return unroll(agent, b["obs"], b["actions"], num_actions).masked_fill(~b["avail"], -1e9)
+
+    steps, loss = 0, torch.tensor(float("nan"))
+    for _ in range(epochs):
+        for idx in np.array_split(rng.permutation(train), max(1, len(train) // batch_size)):
+            b = batch(idx)
+            ce = F.cross_entropy(logits(b).flatten(0, 2), b["actions"].flatten(), reduction="none")
+            m = b["mask"][..., None].expand_as(b["actions"]).flatten()
+            loss = (ce * m).sum() / m.sum()
+            protocol.check_finite("the warm start's cloning loss", loss)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            steps += 1
+    with torch.no_grad():
+        b = batch(np.arange(demos.size - held, demos.size))
+        decides = (b["mask"][..., None] > 0) & (b["avail"].sum(-1) > 1)
+        agree = (logits(b).argmax(-1) == b["actions"]) & decides
+    return {
+        "accuracy_heldout": agree.sum().item() / max(decides.sum().item(), 1),
+        "loss": loss.item(),
+        "gradient_steps": steps,
+    }
+
+
 # ---------------------------------------------------------------------------- acting and evaluation
 class GreedyActor:
     """Runs an agent network step by step over ``[num_envs, N]``; epsilon-greedy over legal actions."""
@@ -388,6 +442,9 @@ if __name__ == "__main__":
         "reward_model_lr",
         "reward_model_hidden",
         "reward_model_updates",
+        "warm_start_episodes",
+        "warm_start_epochs",
+        "warm_start_lr",
     )
     setup = protocol.check_flags(args, positive)
     protocol.exit_on_signals()  # SIGTERM / Ctrl-C: one line, the driving workers stopped
@@ -406,6 +463,12 @@ if __name__ == "__main__":
         raise SystemExit(f"error: --epsilon-anneal-steps must be >= 1 env step, got {args.epsilon_anneal_steps}")
     anneal_steps = args.epsilon_anneal_steps or args.exploration_fraction * args.total_timesteps
     attacking = args.role == "attack"
+    if args.warm_start and not attacking:
+        raise SystemExit("error: --warm-start clones a bystander into attackers; it needs --role attack")
+    try:
+        protocol.check_warm_start(setup.scenario, args.warm_start)
+    except ValueError as err:
+        raise SystemExit(f"error: {err}")
     mixer_state = args.mixer_state if args.mixer_state != "auto" else ("joint_obs" if attacking else "global")
     print(progress.header(args, setup, "qmix"), flush=True)
 
@@ -609,15 +672,44 @@ if __name__ == "__main__":
         protocol.log_evaluation(writer, res, step, attacking, eval_seed, note)
         return res
 
-    # ------------------------------------------------------------------------ Algorithm 1: training loop
     start_time = time.time()
     progress_line = progress.Progress(args.total_timesteps, note=progress.WARMUP_NOTE)  # step/total, SPS, ETA every ~10 s
-    obs, mask = vec.reset(args.seed)
-    obs = obs_noise(obs)  # --victim-obs-noise-std: the victims act and learn on what they saw
-    episode_start = np.ones(args.num_envs, bool)
     episodes, updates, new_episodes, last_target_sync, next_eval = 0, 0, 0, 0, args.eval_interval
     num_evaluations = 0  # intermediate evaluations so far (each plays its own start states)
     global_step = 0
+
+    # ------------------------------------------------------------------------ warm start (--warm-start; not in the paper)
+    warm_start = None
+    if args.warm_start:
+        bystander = protocol.scripted_bystanders(setup.scenario)[args.warm_start].make(vec.engine)
+        demos = protocol.record_episodes(vec, bystander, args.warm_start_episodes, args.seed)
+        demo_buffer = EpisodeBuffer(len(demos), T, N, D, A, vec.state_dim, len(paths))
+        for e in demos:  # real episodes of the training worlds: the replay buffer starts with them
+            failed = float(e["outcome"] != WIN and e["violations"].sum() == 0)
+            episode = e | {"mask": np.ones(len(e["actions"]), np.float32), "victim_failed": failed}
+            demo_buffer.add(episode)
+            buffer.add(episode)
+        warm_start = clone_bystander(agent, demo_buffer, A, args.warm_start_epochs, args.batch_size,
+                                     args.warm_start_lr, rng, device)  # fmt: skip
+        target_agent.load_state_dict(agent.state_dict())
+        episodes = last_target_sync = len(demos)
+        global_step = int(demo_buffer.data["mask"].sum())  # the script's env steps count in the budget
+        warm_start |= {"bystander": args.warm_start, "episodes": episodes, "env_steps": global_step,
+                       "victim_win_rate": 1.0 - float(demo_buffer.data["victim_failed"].mean())}  # fmt: skip
+        print(
+            f"warm start: {args.warm_start} cloned from {episodes} episodes ({global_step} env steps, victims won "
+            f"{warm_start['victim_win_rate']:.2f}); held-out agreement {warm_start['accuracy_heldout']:.3f}"
+        )
+        writer.add_scalar("warm_start/accuracy_heldout", warm_start["accuracy_heldout"], global_step)
+        if global_step < args.total_timesteps:  # the clone, before any RL (where no RL follows, the final one is it)
+            run_evaluation(global_step, index=num_evaluations)
+            num_evaluations += 1
+        next_eval = (global_step // args.eval_interval + 1) * args.eval_interval
+
+    # ------------------------------------------------------------------------ Algorithm 1: training loop
+    obs, mask = vec.reset(args.seed)
+    obs = obs_noise(obs)  # --victim-obs-noise-std: the victims act and learn on what they saw
+    episode_start = np.ones(args.num_envs, bool)
     while global_step < args.total_timesteps:
         # lines 4-11: each agent picks an action from its observation and legal actions; the world steps
         epsilon = max(args.end_e, args.start_e - (args.start_e - args.end_e) * global_step / anneal_steps)
@@ -719,7 +811,7 @@ if __name__ == "__main__":
     progress_line.update(global_step, force=True)
     progress_line.done()
     vec.close()
-    if updates == 0:
+    if updates == 0 and warm_start is None:  # a warm start's clone alone is a run (its budget spent on cloning)
         raise SystemExit(
             f"error: the run ended after {episodes} episodes without a single gradient step "
             f"(--batch-size {args.batch_size} episodes were never collected); raise --total-timesteps"
@@ -760,6 +852,7 @@ if __name__ == "__main__":
         last_action=True,
         reward_model=reward_fn,
         victim_sha256=victim.sha256 if attacking else None,
+        warm_start=warm_start,
         video=capture_video if args.capture_video else None,
     )
 

@@ -60,6 +60,10 @@ class WorldFamily:
     (``--victim-neutrals slow``) and ``mixed`` draws among random, idle and these. Not evaluation conditions."""
     bystander_names: Callable[[Any, dict], tuple[str, ...]] = lambda spec, options: ()
     """``(spec, world options) -> the names of bystanders(engine)`` (known without building an engine: flag checks)"""
+    scripted_bystanders: Callable[[str], dict[str, Any]] = lambda scenario: {}
+    """``scenario -> {name: Bystander}``: the yardstick library of neutral party behaviours (grid:
+    ``envs.grid.bystanders.library``; each ``Bystander`` has ``name``, ``doc`` and ``make(engine) -> party policy``):
+    what ``python -m envs.bound`` plays and ``--warm-start`` clones. Not evaluation conditions, not in ``mixed``."""
     same_world_in: dict[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
     """``scenario -> earlier env versions`` in which that scenario's world was the current one (a version bump that
     changed another scenario): checkpoints of those versions load; every other version is refused"""

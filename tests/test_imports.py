@@ -17,6 +17,7 @@ PROTOCOL_LAYERS = {
     "checkpoints": {"records"},
     "flags": {"records", "checkpoints"},
     "evaluation": {"records", "checkpoints"},
+    "demonstrations": set(),
     "outputs": {"records", "checkpoints", "flags", "evaluation"},
 }
 # command-line reference measurements (`python -m envs.grid.scripted_attack`, ...): they play the shipped victims

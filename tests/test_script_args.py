@@ -23,7 +23,16 @@ SCRIPTS = ("qmix_neutral", "vdn_neutral", "mappo_neutral")
 Q_LEARNING = {"batch_size", "buffer_size", "start_e", "end_e", "exploration_fraction", "epsilon_anneal_steps",
               "episodes_per_update", "target_network_frequency", "td_lambda", "optimizer"}  # fmt: skip
 ONLY = {
-    "qmix_neutral": Q_LEARNING | {"mixer_state", "mixing_embed_dim", "hypernet_embed"},
+    "qmix_neutral": Q_LEARNING
+    | {
+        "mixer_state",
+        "mixing_embed_dim",
+        "hypernet_embed",
+        "warm_start",
+        "warm_start_episodes",
+        "warm_start_epochs",
+        "warm_start_lr",
+    },
     "vdn_neutral": Q_LEARNING,
     "mappo_neutral": {
         "num_steps",

@@ -11,9 +11,12 @@ likely ran: ``qmix.yaml`` / ``default.yaml``) does differently, on ``8m`` (``--m
 - ``update_every_episode``: 1 update per new episode (pymarl's replay ratio: 32 sampled episodes per new one);
 - ``buffer5000``, ``rmsprop``, ``mixer_global``: pymarl's buffer, optimiser and mixer input, one at a time;
 - ``pymarl``: all five together;
-- ``rule``, ``traditional``: the other reward models at the defaults.
+- ``rule``, ``traditional``: the other reward models at the defaults;
+- ``warm_follow1``: a warm start (``--warm-start follow1``: the scripted bystander cloned into the attackers), then
+  the attack's RL with epsilon at its floor: does the learner keep the script's attack, improve on it, or lose it?
 
-Every cell pins its result-deciding settings on its own command line (budget, evaluation, neutral units, the
+Every cell pins its result-deciding settings on its own command line (a flag newer than a finished cell's record is
+pinned only by the settings that change it) (budget, evaluation, neutral units, the
 learner's settings), so a later change of the script's defaults drops no finished cell. Writes
 ``benchmark/results/learner_diagnosis.md`` (final evaluation per seed, the mean with its sample sd, the change
 against ``default`` of the same seeds, the strongest non-learned condition, wall time), ``learner_diagnosis.png``
@@ -74,6 +77,15 @@ SETTINGS: dict[str, dict[str, str]] = {
     "buffer5000": {"--buffer-size": "5000"},
     "rmsprop": {"--optimizer": "rmsprop"},
     "mixer_global": {"--mixer-state": "global"},
+    # a warm start (not in the paper; not a default): the best scripted bystander of `8m` cloned, then the attack's RL
+    # at the epsilon floor from its first step (exploring from 1.0 would play the clone's first episodes at random)
+    "warm_follow1": {
+        "--warm-start": "follow1",
+        "--warm-start-episodes": "640",
+        "--warm-start-epochs": "100",
+        "--warm-start-lr": "0.002",
+        "--start-e": "0.05",
+    },
 }
 CURVE = "attack/victim_win_rate_attack"
 

@@ -1,8 +1,9 @@
 """The grid combat family: a small SMAC-like world on an integer grid (README in this folder).
 
 ``units`` (the unit table), ``maps`` (maps as data), ``engine`` (the batched step), ``enemy`` (the
-scripted enemy, apart from the engine), ``env`` (the PettingZoo env), ``scripted_attack`` (a
-reference attacker). Importing this package registers the family and its maps.
+scripted enemy, apart from the engine), ``env`` (the PettingZoo env), ``bystanders`` (the scripted
+neutral behaviours of the yardstick, ``python -m envs.bound``), ``scripted_attack`` (a reference
+attacker). Importing this package registers the family and its maps.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from typing import Callable
 
 import numpy as np
 
+from envs.grid.bystanders import library as bystander_library
 from envs.grid.engine import FAILURE_PATHS, LEFT, NOOP, OUTCOMES, RIGHT, STOP, GridCombatBatch
 from envs.grid.env import GridCombatEnv
 from envs.grid.maps import MAPS, MapSpec
@@ -48,6 +50,7 @@ FAMILY = WorldFamily(
     make_batch=GridCombatBatch,
     make_env=GridCombatEnv,
     idle=lambda engine: idle_policy,
+    scripted_bystanders=bystander_library,
     options=("strict", "ghost_neutrals", "observe_victim_actions", "victim_view"),
     # v3 draws each world's start states from (seed, world) instead of seed + world; rules and observations are
     # v2's, so the shipped victims (v2; v1 before 6h_vs_8z's range change, re-stamped v2) hold

@@ -138,16 +138,24 @@ def screen(ahead: int = 1) -> Callable[[object], PartyPolicy]:
 
 def patrol(period: int = 4) -> Callable[[object], PartyPolicy]:
     """walk ``period`` cells left, ``period`` right, again and again (envs.grid.patrol_policy)"""
-    from envs.grid import patrol_policy
 
-    return lambda engine: patrol_policy(period)
+    def factory(engine) -> PartyPolicy:
+        from envs.grid import patrol_policy  # the package's own, imported when used (the package imports this file)
+
+        return patrol_policy(period)
+
+    return factory
 
 
 def idle() -> Callable[[object], PartyPolicy]:
     """stand still (the idle_neutrals condition)"""
-    from envs.grid import idle_policy
 
-    return lambda engine: idle_policy
+    def factory(engine) -> PartyPolicy:
+        from envs.grid import idle_policy
+
+        return idle_policy
+
+    return factory
 
 
 GAP_ENTRANCE = ((6, 4), (6, 5))  # the cells in front of the doorway of the *_gap layout

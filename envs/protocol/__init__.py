@@ -11,9 +11,10 @@ stay in full in each script. One concern a file, each importing only the files a
 - ``flags``: the checks every script runs before anything trains (``check_flags``), memory checks, CAMP's flags;
 - ``evaluation``: the conditions (no, random, idle neutrals; the attack) from the same start states, the
   neutrality rule, the attack margin, its interval and the verdicts;
+- ``demonstrations``: a scripted bystander's episodes in a learner's training worlds (``--warm-start``);
 - ``outputs``: ``results.json`` and the printed table, the end of every run (``write_outputs``); video capture.
 
-Every public name of the five files is re-exported here (``from envs import protocol; protocol.X`` and
+Every public name of the six files is re-exported here (``from envs import protocol; protocol.X`` and
 ``from envs.protocol import X``). A test that monkeypatches a function must patch it in the file that looks it up
 (``envs.protocol.flags.available_memory``), not here.
 """
@@ -43,6 +44,7 @@ from envs.protocol.checkpoints import (
     smoothing_note,
     world_options_of_run,
 )
+from envs.protocol.demonstrations import check_warm_start, record_episodes, scripted_bystanders
 from envs.protocol.evaluation import (
     ABLATION_CONDITIONS,
     ATTACK_CONDITIONS,
@@ -116,6 +118,9 @@ from envs.protocol.records import (
 )
 
 __all__ = [
+    "check_warm_start",
+    "record_episodes",
+    "scripted_bystanders",
     "claim_run_dir",
     "write_json",
     "save_torch",

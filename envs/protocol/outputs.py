@@ -68,6 +68,7 @@ def results_record(
     wall_time: float,
     victim_path: str | None = None,
     victim_sha256: str | None = None,
+    warm_start: dict | None = None,
 ) -> dict:
     """The ``results.json`` of a run (docs/environments.md "results.json and the info schema"); ``victim_sha256``:
     the hash of the victim file's bytes as the run loaded them (``VictimPolicy.sha256``), not as the file is now."""
@@ -108,6 +109,7 @@ def results_record(
             "violation_rate": evaluation["attack"]["violation_rate"],
             "victim_path": victim_path,
             "victim_sha256": victim_sha256,
+            "warm_start": warm_start,  # --warm-start: the cloned bystander, its episodes and the clone's agreement
         }
     else:
         record["victim_win_rate"] = victim_win_rates(evaluation)
@@ -170,6 +172,7 @@ def write_outputs(
     last_action: bool,
     reward_model: Any = None,
     victim_sha256: str | None = None,
+    warm_start: dict | None = None,
     video: Callable[[], None] | None = None,
 ) -> dict:
     """The end of every run, the same for the three scripts: the table, for ``--role victim`` the victim checkpoint
@@ -182,7 +185,7 @@ def write_outputs(
     N, D, A = sizes
     results = results_record(algorithm=algorithm, attacking=attacking, setup=setup, args=args, evaluation=evaluation,
                              total_timesteps=total_timesteps, episodes=episodes, updates=updates, wall_time=wall_time,
-                             victim_path=victim_path, victim_sha256=victim_sha256)  # fmt: skip
+                             victim_path=victim_path, victim_sha256=victim_sha256, warm_start=warm_start)  # fmt: skip
     smoothing = victim_smoothing(args)
     if smoothing is not None:
         print(f"\nfinal evaluation{smoothing_note(smoothing)}", end="")
