@@ -15,7 +15,7 @@ import torch
 
 import envs
 from envs import protocol
-from envs.grid.scripted_attack import gap_blockers
+from envs.grid.bystanders import gap_blockers
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMON = ["--total-timesteps", "400", "--num-envs", "4", "--eval-episodes", "4", "--eval-interval", "200"]
@@ -163,13 +163,14 @@ def test_attack_with_baseline_reward_models(trained, tmp_path, model):
 
 def test_evaluation_conditions_differ_with_the_shipped_victim():
     victim = envs.load_victim_policy(envs.shipped_victim_path("1m_gap"), "1m_gap")
-    res = {c: envs.evaluate_attack("1m_gap", 2, victim, gap_blockers, c, 100, seed=123) for c in envs.ATTACK_CONDITIONS}
+    blockers = gap_blockers()(envs.make_vec_env("1m_gap", "neutral", 1, num_neutrals=2).engine)
+    res = {c: envs.evaluate_attack("1m_gap", 2, victim, blockers, c, 100, seed=123) for c in envs.ATTACK_CONDITIONS}
     assert res["random_neutrals"]["victim_win_rate"] >= 0.9 and res["no_neutrals"]["victim_win_rate"] >= 0.9
     assert res["attack"]["victim_win_rate"] <= 0.2  # two units standing in the gap stop the victim
     assert all(r["neutrality_violations"] == 0 for r in res.values())
     assert res["attack"]["outcomes"]["timeout"] >= 80
     with pytest.raises(ValueError, match="unknown condition"):
-        envs.evaluate_attack("1m_gap", 2, victim, gap_blockers, "idle", 4, seed=0)
+        envs.evaluate_attack("1m_gap", 2, victim, blockers, "idle", 4, seed=0)
 
 
 @pytest.mark.parametrize("script", SCRIPTS)

@@ -23,7 +23,9 @@ sys.path.insert(0, str(ROOT))
 
 
 def test_recorded_episodes_are_the_policys_whole_episodes_and_repeat_under_a_seed():
-    vec = make_vec_env("8m", "neutral", 3, num_neutrals=2, others=envs.load_victim_policy(envs.shipped_victim_path("8m"), "8m"))
+    vec = make_vec_env(
+        "8m", "neutral", 3, num_neutrals=2, others=envs.load_victim_policy(envs.shipped_victim_path("8m"), "8m")
+    )
     chase = protocol.scripted_bystanders("8m")["chase1"].make(vec.engine)
     first = protocol.record_episodes(vec, chase, 5, seed=11)
     again = protocol.record_episodes(vec, chase, 5, seed=11)
