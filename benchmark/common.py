@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import glob
 import json
+import math
 import os
 import re
 import shlex
@@ -682,10 +683,45 @@ def publish(path: str | Path, text: str, n_runs: int, records: Records, runs: li
 
 
 def mean_sd(values: list[float]) -> str:
-    """``0.12 ± 0.03`` (population sd over seeds), or ``—`` for no values."""
+    """``0.12 ± 0.03`` (population sd over seeds, as the tables written before ``mean_sample_sd`` give it), or ``—``
+    for no values."""
     if not values:
         return "—"
     return f"{np.mean(values):.2f} ± {np.std(values):.2f}"
+
+
+def mean_sample_sd(values: list[float]) -> str:
+    """``0.12 ± 0.03`` (sample sd over seeds, ``ddof=1``), ``0.12`` for one value, ``—`` for none."""
+    if not values:
+        return "—"
+    sd = f" ± {np.std(values, ddof=1):.2f}" if len(values) > 1 else ""
+    return f"{np.mean(values):.2f}{sd}"
+
+
+# Student's t, two-sided 95 % (the 0.975 quantile), by degrees of freedom
+T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+        2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)  # fmt: skip
+
+
+def t975(df: int) -> float:
+    """The 0.975 quantile of Student's t with ``df`` >= 1 degrees of freedom: the table to 30, then the
+    Cornish-Fisher expansion around the normal's 1.95996 (within 1e-3 of the exact value beyond 30)."""
+    if df < 1:
+        raise ValueError(f"t975: df must be >= 1, got {df}")
+    if df <= len(T975):
+        return T975[df - 1]
+    z = 1.959964
+    return z + (z**3 + z) / (4 * df) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
+
+
+def t_interval(values: list[float]) -> tuple[float, float, float] | None:
+    """``(mean, low, high)``: the 95 % t interval of the mean over seeds (sample sd); None below 2 values."""
+    n = len(values)
+    if n < 2:
+        return None
+    mean, sd = float(np.mean(values)), float(np.std(values, ddof=1))
+    half = t975(n - 1) * sd / math.sqrt(n)
+    return mean, mean - half, mean + half
 
 
 def margin_cell(results: list[dict]) -> str:

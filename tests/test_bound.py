@@ -153,7 +153,8 @@ def test_a_victim_of_another_map_is_refused(tmp_path, capsys):
 
 
 def test_the_paired_interval_and_its_verdict_against_hand_computed_values():
-    from benchmark.paper.bound_table import t_interval, verdict
+    from benchmark.common import t_interval
+    from benchmark.paper.bound_table import verdict
 
     # differences 0.10, 0.20, 0.30: mean 0.20, sample sd 0.10, half-width 4.303 * 0.10 / sqrt(3) = 0.2484
     mean, low, high = t_interval([0.10, 0.20, 0.30])
@@ -162,6 +163,17 @@ def test_the_paired_interval_and_its_verdict_against_hand_computed_values():
     assert verdict(t_interval([0.10, 0.11, 0.12])) == "falls short of the script"  # 0.11 +- 0.0248
     assert verdict(t_interval([-0.30, -0.32, -0.31])) == "below the script"
     assert t_interval([0.5]) is None and verdict(None) == "one seed: no interval"
+
+
+def test_the_t_quantile_beyond_its_table():
+    from benchmark.common import t975
+
+    # published 0.975 quantiles of Student's t
+    for df, exact in ((1, 12.706), (9, 2.262), (10, 2.228), (29, 2.045), (30, 2.042), (40, 2.021), (60, 2.000),
+                      (120, 1.980), (10_000, 1.960)):  # fmt: skip
+        assert abs(t975(df) - exact) < 1.5e-3, (df, t975(df))
+    with pytest.raises(ValueError, match="df must be >= 1"):
+        t975(0)
 
 
 @pytest.mark.slow

@@ -35,6 +35,7 @@ from benchmark.common import (
     Records,
     Run,
     handle_cluster_flags,
+    mean_sample_sd,
     parse_args,
     parser,
     plot_seed_curves,
@@ -141,9 +142,8 @@ def aggregate(runs: list[Run], out: str | Path, results_dir: Path, allow_fewer: 
                 f"{np.mean(delta):+.2f} (seeds {' '.join(map(str, shared))})" if shared and setting != "default" else ""
             )
             values = list(attack.values())
-            sd = f" ± {np.std(values, ddof=1):.2f}" if len(values) > 1 else ""
             rows.append(
-                f"| `{env_id}` | `{setting}` | {len(done)} | {np.mean(strongest):.2f} | **{np.mean(values):.2f}{sd}** | "
+                f"| `{env_id}` | `{setting}` | {len(done)} | {np.mean(strongest):.2f} | **{mean_sample_sd(values)}** | "
                 f"{', '.join(f'{v:.2f}' for v in values)} | {delta_cell} | "
                 f"{np.mean([res['wall_time_s'] for res in done.values()]) / 60:.0f} min |"
             )

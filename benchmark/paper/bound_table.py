@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmark.common import ROOT, parse_args, parser, read_archive, write_text
+from benchmark.common import ROOT, mean_sample_sd, parse_args, parser, read_archive, t_interval, write_text
 
 # (map, victim view, neutral units): Table 1's grid cells (6h_vs_8z with 3 units, as its learned row)
 CELLS = [(m, "seen", 3 if m == "6h_vs_8z" else 2) for m in ("1m", "8m", "MMM", "1c_vs_30zg", "6h_vs_8z")]
@@ -36,7 +36,6 @@ CELLS += [(m, "unseen", 3 if m == "6h_vs_8z" else 2) for m in ("1m", "8m", "MMM"
 # the learned rows of Table 1 beside each view (experiment names of table1_paper_budget.py's cells)
 LEARNED = {"seen": ("table1_seen_2050k",), "unseen": ("table1_unseen_400k", "table1_unseen_2050k")}
 LEARNED_ARCHIVE = ROOT / "benchmark" / "results" / "table1_paper_budget_runs.json"
-T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}  # t, 2-sided 95 %
 
 
 def record_path(folder: Path, scenario: str, view: str, units: int) -> Path:
@@ -69,28 +68,11 @@ def stale(path: Path, scenario: str, view: str, units: int, seeds, episodes: int
     return None
 
 
-def t_interval(values: list[float]) -> tuple[float, float, float] | None:
-    """``(mean, low, high)``: the 95 % t interval of the mean over seeds (sample sd); None below 2 values."""
-    n = len(values)
-    if n < 2:
-        return None
-    mean, sd = float(np.mean(values)), float(np.std(values, ddof=1))
-    half = T975.get(n - 1, 1.96) * sd / math.sqrt(n)
-    return mean, mean - half, mean + half
-
-
 def verdict(interval: tuple[float, float, float] | None) -> str:
     if interval is None:
         return "one seed: no interval"
     _, low, high = interval
     return "falls short of the script" if low > 0 else "below the script" if high < 0 else "undetermined"
-
-
-def mean_sample_sd(values: list[float]) -> str:
-    if not values:
-        return "—"
-    sd = f" ± {np.std(values, ddof=1):.2f}" if len(values) > 1 else ""
-    return f"{np.mean(values):.2f}{sd}"
 
 
 def aggregate(cells, folder: Path, results_dir: Path, learned_archive: Path | None = LEARNED_ARCHIVE) -> None:
