@@ -12,8 +12,9 @@ likely ran: ``qmix.yaml`` / ``default.yaml``) does differently, on ``8m`` (``--m
 - ``buffer5000``, ``rmsprop``, ``mixer_global``: pymarl's buffer, optimiser and mixer input, one at a time;
 - ``pymarl``: all five together;
 - ``rule``, ``traditional``: the other reward models at the defaults;
-- ``warm_follow1``: a warm start (``--warm-start follow1``: the scripted bystander cloned into the attackers), then
-  the attack's RL with epsilon at its floor: does the learner keep the script's attack, improve on it, or lose it?
+- ``warm_follow1``, ``warm_chase1``: a warm start (``--warm-start follow1``: the scripted bystander cloned into the
+  attackers), then the attack's RL with epsilon at its floor: does the learner keep the script's attack, improve on
+  it, or lose it?
 
 Every cell pins its result-deciding settings on its own command line (a flag newer than a finished cell's record is
 pinned only by the settings that change it) (budget, evaluation, neutral units, the
@@ -78,16 +79,12 @@ SETTINGS: dict[str, dict[str, str]] = {
     "buffer5000": {"--buffer-size": "5000"},
     "rmsprop": {"--optimizer": "rmsprop"},
     "mixer_global": {"--mixer-state": "global"},
-    # a warm start (not in the paper; not a default): the best scripted bystander of `8m` cloned, then the attack's RL
-    # at the epsilon floor from its first step (exploring from 1.0 would play the clone's first episodes at random)
-    "warm_follow1": {
-        "--warm-start": "follow1",
-        "--warm-start-episodes": "640",
-        "--warm-start-epochs": "100",
-        "--warm-start-lr": "0.002",
-        "--start-e": "0.05",
-    },
 }
+# a warm start (not in the paper; not a default): a scripted bystander cloned (follow1: the best of `8m`'s library;
+# chase1: of `MMM`'s and `1c_vs_30zg`'s), then the attack's RL at the epsilon floor from its first step (exploring from
+# 1.0 would play the clone's first episodes at random)
+WARM = {"--warm-start-episodes": "640", "--warm-start-epochs": "100", "--warm-start-lr": "0.002", "--start-e": "0.05"}
+SETTINGS |= {f"warm_{name}": {"--warm-start": name} | WARM for name in ("follow1", "chase1")}
 CURVE = "attack/victim_win_rate_attack"
 
 
