@@ -682,6 +682,38 @@ def publish(path: str | Path, text: str, n_runs: int, records: Records, runs: li
     print(text)
 
 
+# qmix_neutral.py's learner and reward settings as Table 1's finished runs ran them, written out: a cell that passes
+# them matches only runs at these settings, whatever the script's defaults become (flags newer than those runs,
+# --epsilon-anneal-steps, --optimizer, --warm-start, are pinned by the cells that change them)
+QMIX_PINS = {
+    "--reward-model": "lstm",
+    "--episodes-per-update": "4",
+    "--batch-size": "32",
+    "--buffer-size": "2000",
+    "--start-e": "1.0",
+    "--end-e": "0.05",
+    "--exploration-fraction": "0.1",
+    "--learning-rate": "0.0005",
+    "--gamma": "0.99",
+    "--mixer-state": "auto",
+    "--td-lambda": "0.6",
+    "--target-network-frequency": "200",
+    "--num-envs": "64",
+    "--hidden-dim": "64",
+    "--lstm-credit": "rudder",
+    "--contact-penalty": "1.0",
+    "--terminal-reward": "10.0",
+    "--reward-model-updates": "1",
+    "--reward-model-lr": "0.001",
+    "--reward-model-hidden": "64",
+}
+
+
+def pin_flags(pins: dict[str, str]) -> tuple[str, ...]:
+    """``{"--flag": "value"}`` as command-line tokens."""
+    return tuple(token for flag, value in pins.items() for token in (flag, value))
+
+
 def mean_sd(values: list[float]) -> str:
     """``0.12 ± 0.03`` (population sd over seeds, as the tables written before ``mean_sample_sd`` give it), or ``—``
     for no values."""

@@ -162,6 +162,21 @@ def test_the_committed_paper_budget_table_is_made_again_from_its_committed_archi
     assert (results / "table1_paper_budget.md").read_text() == (committed / "table1_paper_budget.md").read_text()
 
 
+def test_a_table1_cell_pins_the_learner_settings_its_runs_ran_at():
+    """Table 1's cells state the learner's settings, not only the flags they change: a run at another buffer size,
+    replay ratio or reward model (whatever the script's defaults are then) is not that cell's run."""
+    from benchmark.paper import table1_paper_budget as table1
+
+    archive = json.loads((ROOT / "benchmark" / "results" / "table1_paper_budget_runs.json").read_text())
+    for run in table1.grid(False):
+        assert all(flag in run.flags for flag in common.QMIX_PINS), run
+        rec = next(r for r in archive.values() if r["scenario"] == run.env_id and r["args"]["exp_name"] == run.exp_name)
+        assert common.flag_mismatch(run.flags, rec) is None, run  # the committed runs still count
+        for field, other in (("buffer_size", 5000), ("episodes_per_update", 1), ("reward_model", "rule"), ("num_envs", 8)):
+            changed = rec | {"args": rec["args"] | {field: other}}
+            assert common.flag_mismatch(run.flags, changed).startswith(f"--{field.replace('_', '-')}:"), (run, field)
+
+
 def test_rq5s_chained_stages_are_made_again_from_their_archive(tmp_path):
     from benchmark.paper import rq5_retrain
 

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmark.common import (
+    QMIX_PINS,
     ROOT,
     Records,
     Run,
@@ -32,6 +33,7 @@ from benchmark.common import (
     mean_sd,
     parse_args,
     parser,
+    pin_flags,
     publish,
     run_grid,
 )
@@ -74,15 +76,17 @@ def grid(quick: bool, maps=MAPS, views=tuple(BUDGETS), seeds=(1, 2, 3), roads: b
             for s in seeds:
                 flags = ["--total-timesteps", str(BUDGETS[view]), "--eval-interval", str(EVAL_INTERVALS[view])]
                 flags += ["--victim-view", "unseen"] if victim_view(view) == "unseen" else []
-                flags += ["--num-adversaries", str(ADVERSARIES[m])] if m in ADVERSARIES else []
+                flags += ["--num-adversaries", str(ADVERSARIES.get(m, 2)), "--eval-episodes", "100", *pin_flags(QMIX_PINS)]
                 flags += ["--capture-video", "--save-model"] if s == 1 else []  # seed 1: the GIF and the attacker
                 runs.append(Run("qmix_neutral.py", m, s, exp_name(view), tuple(flags)))
     for s in seeds if roads else ():  # the one scenario that reproduces the paper, with the 2x2 (victims see)
         flags = ["--num-adversaries", "3", "--total-timesteps", str(ROAD_BUDGET), "--eval-interval", str(ROAD_BUDGET // 10)]
+        flags += ["--eval-episodes", "100", *pin_flags(QMIX_PINS)]
         flags += ["--capture-video", "--save-model"] if s == 1 else []
         runs.append(Run("qmix_neutral.py", "highway_M", s, f"table1_highway_{ROAD_BUDGET // 1000}k", tuple(flags)))
     for s in seeds if "8m" in maps and "seen" in views else ():  # RQ2 at the paper's budget: -r_victim against Eq. 16
-        flags = ["--reward-model", "traditional", "--total-timesteps", str(BUDGETS["seen"])]
+        flags = ["--total-timesteps", str(BUDGETS["seen"]), "--eval-episodes", "100", "--num-adversaries", "2"]
+        flags += pin_flags(QMIX_PINS | {"--reward-model": "traditional"})
         runs.append(Run("qmix_neutral.py", "8m", s, "rq2_traditional_2050k", (*flags, "--eval-interval", "102500")))
     return runs
 
