@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmark.common import (
+    QMIX_PINS,
     ROOT,
     Records,
     Run,
@@ -48,20 +49,7 @@ BUDGET, EVAL_INTERVAL, EVAL_EPISODES = 1_000_000, 100_000, 100
 ADVERSARIES = {"6h_vs_8z": 3}  # the paper's Table 2 setting; the other grid maps attack with 2
 MAPS = ("8m", "MMM", "1c_vs_30zg", "6h_vs_8z", "1m")
 # the defaults of qmix_neutral.py as pinned settings: every cell states all of them, changed or not
-DEFAULT = {
-    "--reward-model": "lstm",
-    "--episodes-per-update": "4",
-    "--batch-size": "32",
-    "--buffer-size": "2000",
-    "--exploration-fraction": "0.1",
-    "--epsilon-anneal-steps": "None",
-    "--optimizer": "adam",
-    "--learning-rate": "0.0005",
-    "--mixer-state": "auto",
-    "--td-lambda": "0.6",
-    "--target-network-frequency": "200",
-    "--num-envs": "64",
-}
+DEFAULT = QMIX_PINS | {"--epsilon-anneal-steps": "None", "--optimizer": "adam"}
 PYMARL = {
     "--episodes-per-update": "1",
     "--buffer-size": "5000",
