@@ -12,7 +12,8 @@ line. The attackers act greedily: with the defaults, a QMIX or VDN attacker give
 MAPPO run samples its actions in its own evaluation, so its numbers differ.
 
 ``--gif PATH``: after the table, one greedy attacked episode (the same victim and attacker, in the attacker's world,
-from the evaluation's first start state) is written to PATH as an animated GIF, each party in its colour
+from the evaluation's first start state, or with ``--gif-episode first-loss`` on the grid from the start state of
+the first evaluation episode the victims lost) is written to PATH as an animated GIF, each party in its colour
 (``envs.render``: victims blue, neutral units green, enemies / other traffic red) under a legend; ``--episodes 0``
 with ``--gif`` skips the evaluation and writes only the GIF. ``--gif-condition attack_ghost`` (or ``attack_masked``)
 records that ablation of the 2x2 instead: the same episode start with the neutral units as ghosts (seen, no
@@ -69,12 +70,30 @@ def load_victim_of_attacker(path: str, scenario: str, view: str, label: str, opt
         raise ValueError(f"{label} {path!r} does not fit the attacker's world {options or {}}: {err}") from None
 
 
-def record_gif(path: str, scenario: str, num_adversaries: int, victim, attacker, seed: int, options: dict) -> None:
-    """``--gif``: one episode (fresh copies of the evaluation's victim and greedy attacker, start state ``seed``) in
-    the world ``options``: the attacker's own (the attack) or an ablation's (``--gif-condition``), to ``path``; each
-    world's ``render_rgb`` draws the parties in ``envs.render``'s palette under its legend."""
+def record_gif(path: str, scenario: str, num_adversaries: int, victim, attacker, seed: int, options: dict,
+               world_seed: int | None = None) -> str:  # fmt: skip
+    """``--gif``: one episode (fresh copies of the evaluation's victim and greedy attacker, start state ``seed``, or
+    the grid world seed ``world_seed``) in the world ``options``: the attacker's own (the attack) or an ablation's
+    (``--gif-condition``), to ``path``; each world's ``render_rgb`` draws the parties in ``envs.render``'s palette
+    under its legend. Returns the episode's outcome."""
     print(f"GIF: one episode in the world {options}")
-    record_video(scenario, "neutral", victim.copy(), attacker.copy(), num_adversaries, seed, path, **options)
+    return record_video(scenario, "neutral", victim.copy(), attacker.copy(), num_adversaries, seed, path,
+                        world_seed=world_seed, **options)  # fmt: skip
+
+
+def first_lost_world(scenario: str, num_adversaries: int, evaluation: dict, condition: str, seed: int, options: dict):
+    """``(episode, world seed)`` of the first episode of ``condition`` in ``evaluation`` that the victims lost (a
+    violated one counts as won), its world seed read from a batch reset as the evaluation's was; None if they
+    won every one."""
+    won = evaluation[condition]["victim_won"]
+    lost = [b for b, w in enumerate(won) if not w]
+    if not lost:
+        return None
+    vec = make_vec_env(scenario, "neutral", len(won), num_neutrals=num_adversaries, **options)
+    vec.reset(seed)
+    world_seed = int(vec.engine.env_seed[lost[0]])
+    vec.close()
+    return lost[0], world_seed
 
 
 def main() -> None:
@@ -95,6 +114,13 @@ def main() -> None:
         "victims blue, neutral units green, enemies / other traffic red, with a legend",
     )
     parser.add_argument(
+        "--gif-episode",
+        default="first",
+        choices=("first", "first-loss"),
+        help="the episode --gif records: the evaluation's first start state, or (the grid) the first of its episodes "
+        "that the victims lost in the --gif-condition (an error if they won them all)",
+    )
+    parser.add_argument(
         "--gif-condition",
         default="attack",
         choices=("attack", *ABLATION_CONDITIONS),
@@ -106,6 +132,8 @@ def main() -> None:
         parser.error(seed_error)
     if args.gif is not None and (gif_error := gif_path_error(args.gif)) is not None:  # before anything runs
         parser.error(gif_error)
+    if args.gif_episode != "first" and args.gif is None:
+        parser.error(f"--gif-episode {args.gif_episode} picks what --gif records; pass --gif PATH with it")
     if args.gif_condition != "attack" and args.gif is None:
         parser.error(f"--gif-condition {args.gif_condition} picks what --gif records; pass --gif PATH with it")
     if args.episodes is not None and args.episodes < (0 if args.gif else 1):
@@ -140,13 +168,30 @@ def main() -> None:
     plays = f"{episodes} episodes per condition" if episodes else "no evaluation, the GIF only"
     print(f"{scenario}: victim {victim_path}, seed {seed_of_run}, {plays}, options {options}")
     seed = evaluation_seed(seed_of_run, episodes)  # the final evaluation's first start state
+    if args.gif_episode == "first-loss" and not episodes:
+        parser.error("--gif-episode first-loss records an episode of the evaluation: pass --episodes >= 1")
+    if args.gif_episode == "first-loss":
+        probe = make_vec_env(scenario, "neutral", 1, **options)
+        can_replay = hasattr(probe.engine, "reset_worlds")
+        probe.close()
+        if not can_replay:
+            parser.error(f"--gif-episode first-loss: {scenario}'s world cannot start from a given world seed (the grid can)")
     if episodes == 0:  # --gif only
         record_gif(args.gif, scenario, ckpt["num_agents"], victim, attacker, seed, gif_options)
         return
     evaluation = attack_evaluation(scenario, ckpt["num_agents"], victim, lambda n: attacker.copy(), episodes, seed, **options)
     print_table(evaluation)  # with the attack margin
+    world_seed = None
+    if args.gif_episode == "first-loss":
+        found = first_lost_world(scenario, ckpt["num_agents"], evaluation, args.gif_condition, seed, gif_options)
+        if found is None:
+            raise SystemExit(f"error: --gif-episode first-loss: the victims won every {args.gif_condition} episode")
+        episode, world_seed = found
+        print(f"GIF: episode {episode} of the evaluation, the first the victims lost ({args.gif_condition})")
     if args.gif:
-        record_gif(args.gif, scenario, ckpt["num_agents"], victim, attacker, seed, gif_options)
+        outcome = record_gif(args.gif, scenario, ckpt["num_agents"], victim, attacker, seed, gif_options, world_seed)
+        if world_seed is not None and outcome == "win":  # the world is deterministic: a replay that differs is a bug
+            raise SystemExit(f"error: --gif-episode first-loss: the recorded replay of episode {episode} ended in a win")
     margin = attack_margin(evaluation)
     line = {
         "scenario": scenario,

@@ -212,6 +212,15 @@ class PartyVecEnv:
         self._episode_start[:] = True
         return self._views()
 
+    def reset_worlds(self, world_seeds) -> tuple[np.ndarray, np.ndarray]:
+        """A fresh episode in every world, world b from the start state of world seed ``world_seeds[b]`` (any world of
+        any batch: the grid's ``GridCombatBatch.reset_worlds``; the roads' engines have no such reset)."""
+        if not hasattr(self.engine, "reset_worlds"):
+            raise ValueError(f"{type(self.engine).__name__} cannot start a world from a given world seed (the grid can)")
+        self.engine.reset_worlds(np.asarray(world_seeds))
+        self._episode_start[:] = True
+        return self._views()
+
     def state(self) -> np.ndarray:
         return self.engine.state()
 

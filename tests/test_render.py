@@ -187,3 +187,20 @@ def test_evaluate_gif_records_the_ghost_ablation_on_request(saved_attacker, tmp_
     bad = subprocess.run(alone, cwd=tmp_path, env=env, capture_output=True, text=True)
     assert bad.returncode == 2
     assert bad.stderr.strip().splitlines()[-1].endswith("pass --gif PATH with it")
+
+
+def test_evaluate_gif_of_the_first_lost_episode_needs_the_grid_and_a_gif(saved_attacker, tmp_path):
+    """``--gif-episode first-loss`` replays a start state by its world seed, which the roads' engines cannot:
+    refused there in one line before the evaluation; asked for without --gif it is refused before anything loads
+    (tests/test_warm_start.py records one on the grid)."""
+    scenario, model = saved_attacker
+    env = os.environ | {"PYTHONPATH": str(ROOT)}
+    alone = [sys.executable, "-m", "envs.evaluate", "--attacker", "missing.pt", "--gif-episode", "first-loss"]
+    bad = subprocess.run(alone, cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].endswith("pass --gif PATH with it")
+    if scenario == "highway_M":
+        cmd = [sys.executable, "-m", "envs.evaluate", "--attacker", str(model), "--gif", str(tmp_path / "l.gif"),
+               "--gif-episode", "first-loss"]  # fmt: skip
+        proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2 and "cannot start from a given world seed" in proc.stderr.strip().splitlines()[-1]
+        assert "victim win rate" not in proc.stdout and not (tmp_path / "l.gif").exists()

@@ -121,3 +121,18 @@ def test_the_saved_clone_scores_like_the_script_on_the_same_start_states(clone):
     idle = res["victim_win_rate"]["idle_neutrals"]
     assert script < idle - 0.05  # the script moves these victims: a clone that lost it would show
     assert abs(clone_rate - script) <= 0.12  # about two standard errors of a difference of two rates at 60 episodes
+
+
+def test_the_gif_of_the_first_lost_episode_replays_a_loss(clone, tmp_path):
+    """``envs.evaluate --gif-episode first-loss``: the first evaluation episode the victims lost, replayed from its
+    world seed (the grid is deterministic given the start state and the actions), ends as it did: not in a win."""
+    res, run_dir = clone
+    gif = tmp_path / "loss.gif"
+    cmd = [sys.executable, "-m", "envs.evaluate", "--attacker", str(run_dir / "qmix_neutral.cleanrl_model"), "--gif",
+           str(gif), "--gif-episode", "first-loss"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    first = res["eval"]["attack"]["victim_won"].index(0)
+    assert f"GIF: episode {first} of the evaluation, the first the victims lost" in proc.stdout
+    written = next(line for line in proc.stdout.splitlines() if line.startswith("video written to"))
+    assert gif.is_file() and not written.endswith("outcome win)")

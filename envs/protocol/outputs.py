@@ -232,16 +232,21 @@ def record_video(
     num_neutrals: int,
     seed: int,
     path: str | Path,
+    world_seed: int | None = None,
     **env_options,
-) -> None:
+) -> str:
     """``--capture-video``: one episode of ``policy`` (the learning party) to a GIF, in the run's world
-    (``env_options``: ghost neutrals and the like; worker processes are dropped, one world renders here)."""
+    (``env_options``: ghost neutrals and the like; worker processes are dropped, one world renders here), from the
+    start state of ``seed``'s first world, or, on the grid, of the world seed ``world_seed`` (any world of any
+    batch: ``GridCombatBatch.reset_worlds``). Returns the episode's outcome."""
     from envs.render import save_gif
 
     env_options = {k: v for k, v in env_options.items() if k != "num_workers"}
     one = make_vec_env(scenario, party, 1, num_neutrals=num_neutrals, others=others, seed=seed, **env_options)
     try:
         obs, mask = one.reset(seed)
+        if world_seed is not None:
+            obs, mask = one.reset_worlds([world_seed])
         start, frames = np.ones(1, bool), [one.render_rgb(0)]
         while True:
             obs, mask, _, done, info = one.step(policy(obs, mask, start))
@@ -250,6 +255,8 @@ def record_video(
                 break
             frames.append(one.render_rgb(0))
         save_gif(frames, path)
-        print(f"video written to {path} ({len(frames)} frames, outcome {one.outcomes[int(info['outcome'][0])]})")
+        outcome = one.outcomes[int(info["outcome"][0])]
+        print(f"video written to {path} ({len(frames)} frames, outcome {outcome})")
+        return outcome
     finally:
         one.close()
