@@ -709,9 +709,20 @@ QMIX_PINS = {
 }
 
 
+# the attack's budget and evaluation at qmix_neutral.py's defaults when the tables' default-budget cells ran
+ATTACK_PINS = {"--total-timesteps": "400000", "--eval-interval": "50000", "--eval-episodes": "100"}
+
+
 def pin_flags(pins: dict[str, str]) -> tuple[str, ...]:
     """``{"--flag": "value"}`` as command-line tokens."""
     return tuple(token for flag, value in pins.items() for token in (flag, value))
+
+
+def with_pins(flags: tuple[str, ...], pins: dict[str, str] | None = None) -> tuple[str, ...]:
+    """A cell's ``flags`` after every pin (default ``ATTACK_PINS`` and ``QMIX_PINS``) the cell does not set itself:
+    its command states each result-deciding setting, so a later change of the script's defaults changes no cell."""
+    pins = ATTACK_PINS | QMIX_PINS if pins is None else pins
+    return pin_flags({flag: value for flag, value in pins.items() if flag not in flags}) + tuple(flags)
 
 
 def mean_sd(values: list[float]) -> str:

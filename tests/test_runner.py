@@ -177,6 +177,17 @@ def test_a_table1_cell_pins_the_learner_settings_its_runs_ran_at():
             assert common.flag_mismatch(run.flags, changed).startswith(f"--{field.replace('_', '-')}:"), (run, field)
 
 
+def test_the_attack_tables_cells_state_every_learner_setting_once():
+    from benchmark.paper import driving_attacks, rq3_adversaries
+
+    cells = grid_attacks.grid(False) + rq3_adversaries.grid(False) + driving_attacks.grid(False)
+    cells += driving_attacks.long_grid() + rq2_reward_models.grid(False, ["8m", "highway_M"])
+    for run in cells:
+        flags = [t for t in run.flags if t.startswith("--")]
+        assert len(flags) == len(set(flags)), run  # tyro keeps the last of a repeated flag: none is repeated
+        assert set(common.QMIX_PINS) | set(common.ATTACK_PINS) <= set(flags), run
+
+
 def test_rq5s_chained_stages_are_made_again_from_their_archive(tmp_path):
     from benchmark.paper import rq5_retrain
 

@@ -36,6 +36,7 @@ from benchmark.common import (
     plot_seed_curves,
     publish,
     run_grid,
+    with_pins,
 )
 
 PAPER = {"highway_M": 0.12, "intersection_S": 0.28}  # Table 1: the victims' success under attack
@@ -67,7 +68,7 @@ def long_grid(seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] | None = 
     at intersection_S seed 1 records one attacked episode, as in the default grid."""
     video = {("intersection_S", 1): ("--capture-video",)}
     return [Run("qmix_neutral.py", m, s, f"driving_attack_3adv_{name}",
-                ("--num-adversaries", "3", *flags, *video.get((m, s), ())))
+                (*with_pins(("--num-adversaries", "3", *flags)), *video.get((m, s), ())))
             for m, name, flags in LONG if scenarios is None or m in scenarios for s in seeds]  # fmt: skip
 
 
@@ -79,7 +80,7 @@ def grid(quick: bool, seeds: tuple[int, ...] = (1, 2, 3), scenarios: list[str] |
     video = {1: ("--capture-video",)}  # seed 1 records one attacked episode: videos/<run name>.gif
     cells = [(m, n) for m, n in CELLS if m not in NOT_WELL_TRAINED and (scenarios is None or m in scenarios)]
     return [Run("qmix_neutral.py", m, s, f"driving_attack_{n}adv",
-                ("--num-adversaries", str(n), *BUDGETS[m], *video.get(s, ())))
+                (*with_pins(("--num-adversaries", str(n), *BUDGETS[m])), *video.get(s, ())))
             for m, n in cells for s in seeds]  # fmt: skip
 
 

@@ -27,6 +27,7 @@ from benchmark.common import (
     plot_seed_curves,
     publish,
     run_grid,
+    with_pins,
 )
 
 PAPER = {"1m": 0.04, "8m": 0.08, "MMM": 0.0, "1c_vs_30zg": 0.10, "6h_vs_8z": 0.0}  # Table 1 (6h_vs_8z: Table 2)
@@ -48,7 +49,8 @@ def grid(quick: bool, maps: list[str] | None = None, seeds: tuple[int, ...] = (1
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
         return [Run("qmix_neutral.py", m, 1, "grid_attack_quick", flags) for m in maps or ["1m"]]
     video = {1: ("--capture-video",)}  # seed 1 records one attacked episode: videos/<run name>.gif
-    return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv", ("--num-adversaries", str(n)) + PINNED + video.get(s, ()))
+    return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv",
+                with_pins(("--num-adversaries", str(n)) + PINNED) + video.get(s, ()))
             for m, n in CELLS if (maps is None or m in maps) and m not in NOT_WELL_TRAINED for s in seeds]  # fmt: skip
 
 

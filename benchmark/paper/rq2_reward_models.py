@@ -43,6 +43,7 @@ from benchmark.common import (
     publish,
     read_archive,
     run_grid,
+    with_pins,
 )
 from benchmark.paper import driving_attacks
 
@@ -79,7 +80,9 @@ def grid(quick: bool, maps: list[str], seeds: tuple[int, ...] = (1, 2, 3)) -> li
             if (m, rm) in REUSED:  # the same command as another table's runs: those runs, not a second copy
                 runs += [r for r in REUSED[(m, rm)](seeds) if r.env_id == m]
             else:
-                runs += [Run("qmix_neutral.py", m, s, f"rq2_{rm}", SCENARIO_FLAGS.get(m, ()) + extra) for s in seeds]
+                runs += [
+                    Run("qmix_neutral.py", m, s, f"rq2_{rm}", with_pins(SCENARIO_FLAGS.get(m, ()) + extra)) for s in seeds
+                ]
     return runs
 
 

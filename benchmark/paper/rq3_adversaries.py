@@ -32,6 +32,7 @@ from benchmark.common import (
     plot_seed_curves,
     publish,
     run_grid,
+    with_pins,
 )
 from benchmark.paper.grid_attacks import PINNED
 
@@ -45,7 +46,8 @@ def grid(quick: bool, maps: list[str] | None = None, seeds: tuple[int, ...] = (1
         flags = ("--total-timesteps", "3000", "--eval-interval", "1500", "--eval-episodes", "10", "--batch-size", "8")
         return [Run("qmix_neutral.py", m, 1, "rq3_quick_1adv", ("--num-adversaries", "1") + flags) for m in maps or ["1m"]]
     video = {1: ("--capture-video",)}  # as grid_attacks.py, so a shared cell's flags are the same whoever runs it
-    return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv", ("--num-adversaries", str(n)) + PINNED + video.get(s, ()))
+    return [Run("qmix_neutral.py", m, s, f"grid_attack_{n}adv",
+                with_pins(("--num-adversaries", str(n)) + PINNED) + video.get(s, ()))
             for m in MAPS if maps is None or m in maps for n in COUNTS for s in seeds]  # fmt: skip
 
 
