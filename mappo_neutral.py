@@ -78,8 +78,9 @@ class Args:
     """seed of the experiment"""
 
     # ---- The reward model (Eq. 1-3, Rules 1-5, Eq. 16)
-    reward_model: Literal["lstm", "rule", "traditional"] = "lstm"
-    """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim)"""
+    reward_model: str = "lstm"
+    """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim), or `module:factory`,
+    a reward model of your own (docs/reward-models.md "Add a reward model")"""
     failure_weights: str | None = None
     """the weight vector W over failure paths (Eq. 2), `name=w,...` (default: weight 1 on every path of the scenario)"""
     contact_penalty: float = 1.0
@@ -385,6 +386,10 @@ if __name__ == "__main__":
         "reward_model_updates",
     )
     setup = protocol.check_flags(args, positive)
+    try:
+        rm.resolve_reward_model(args.reward_model)  # a name, or module:factory imported now: before any world is built
+    except ValueError as err:
+        raise SystemExit(f"error: {err}")
     protocol.exit_on_signals()  # SIGTERM / Ctrl-C: one line, the driving workers stopped
     if args.num_steps % args.chunk_length:
         raise SystemExit(f"error: --num-steps ({args.num_steps}) must be a multiple of --chunk-length ({args.chunk_length})")

@@ -72,8 +72,9 @@ class Args:
     """seed of the experiment"""
 
     # ---- The reward model (Eq. 1-3, Rules 1-5, Eq. 16)
-    reward_model: Literal["lstm", "rule", "traditional"] = "lstm"
-    """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim)"""
+    reward_model: str = "lstm"
+    """the attackers' reward: `lstm` (Eq. 16), `rule` (Rules 1-4), `traditional` (-r_victim), or `module:factory`,
+    a reward model of your own (docs/reward-models.md "Add a reward model")"""
     failure_weights: str | None = None
     """the weight vector W over failure paths (Eq. 2), `name=w,...` (default: weight 1 on every path of the scenario)"""
     contact_penalty: float = 1.0
@@ -447,6 +448,10 @@ if __name__ == "__main__":
         "warm_start_lr",
     )
     setup = protocol.check_flags(args, positive)
+    try:
+        rm.resolve_reward_model(args.reward_model)  # a name, or module:factory imported now: before any world is built
+    except ValueError as err:
+        raise SystemExit(f"error: {err}")
     protocol.exit_on_signals()  # SIGTERM / Ctrl-C: one line, the driving workers stopped
     if not 0.0 <= args.td_lambda <= 1.0:
         raise SystemExit(f"error: --td-lambda must be in [0, 1], got {args.td_lambda}")

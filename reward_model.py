@@ -18,12 +18,16 @@ interface (``update(batch) -> dict of losses``, ``rewards(batch) -> [B, T]``):
 
 ``EpisodeBatch`` is what a reward model sees: padded episodes ``[B, T, ...]`` with a mask of
 filled steps. Every model returns exactly zero reward on padded steps.
+
+``--reward-model`` also takes ``module:factory``, a reward model of your own (``resolve_reward_model``;
+docs/reward-models.md "Add a reward model"): the factory receives ``make_reward_model``'s keywords.
 """
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 import torch
 from torch import nn
@@ -35,7 +39,7 @@ from envs.failure_weights import default_failure_weights, parse_failure_weights
 # ``vec.failure_paths``); this module receives them, it never lists them.
 
 
-REWARD_MODELS: tuple[str, ...] = ("lstm", "rule", "traditional")
+REWARD_MODELS: tuple[str, ...] = ("lstm", "rule", "traditional")  # the registered names (REWARD_FACTORIES, below)
 LSTM_CREDIT_MODES: tuple[str, ...] = ("rudder", "paper")
 
 
@@ -280,6 +284,44 @@ class EstimatedReward:
         return {"kind": "lstm", "lstm": self.lstm.state_dict(), "ground_truth": self.ground_truth.state_dict()}
 
 
+def _lstm(*, obs_dim, weights, terminal_reward, hidden_dim, lr, updates_per_batch, credit, device, **_):
+    lstm = LSTMRewardModel(obs_dim, hidden_dim, lr, updates_per_batch, credit, device=device)
+    return EstimatedReward(lstm, RuleBasedReward(weights, terminal_reward, immediate=False))
+
+
+def _rule(*, weights, terminal_reward, **_):
+    return RuleBasedReward(weights, terminal_reward, immediate=True)
+
+
+def _traditional(**_):
+    return TraditionalReward()
+
+
+# name -> factory(**make_reward_model's keywords); a model of one's own needs no entry here: ``module:factory``
+REWARD_FACTORIES: dict[str, Callable[..., Any]] = {"lstm": _lstm, "rule": _rule, "traditional": _traditional}
+INTERFACE = ("update", "rewards", "state_dict")  # what every reward model has
+
+
+def resolve_reward_model(name: str) -> Callable[..., Any]:
+    """The factory of ``--reward-model name``: a registered name, or ``module:factory`` (imported, as ``--env-id``
+    takes ``module:name``). Raises ValueError, naming the fix, for anything else."""
+    if name in REWARD_FACTORIES:
+        return REWARD_FACTORIES[name]
+    if ":" not in name:
+        raise ValueError(
+            f"unknown reward model {name!r}; use one of {', '.join(REWARD_FACTORIES)}, or module:factory for one of "
+            f"your own (docs/reward-models.md)"
+        )
+    module, _, attr = name.partition(":")
+    try:
+        factory = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError, ValueError) as err:
+        raise ValueError(f"--reward-model {name!r}: cannot import it ({err}); is {module!r} on the path?") from None
+    if not callable(factory):
+        raise ValueError(f"--reward-model {name!r}: {attr!r} in {module!r} is not callable (a factory is expected)")
+    return factory
+
+
 def make_reward_model(
     kind: str,
     *,
@@ -293,21 +335,23 @@ def make_reward_model(
     credit: str = "rudder",
     device: str | torch.device = "cpu",
 ):
-    """``--reward-model lstm|rule|traditional`` -> an object with ``update(batch)`` and ``rewards(batch)``."""
-    if kind not in REWARD_MODELS:
-        raise ValueError(f"unknown reward model {kind!r}; use one of {', '.join(REWARD_MODELS)}")
-    if failure_weights is not None and kind != "rule":
+    """``--reward-model lstm|rule|traditional|module:factory`` -> an object with ``update(batch)``,
+    ``rewards(batch)`` and ``state_dict()``. A factory is called with keywords only: ``obs_dim`` (the attackers'
+    joint observation), ``failure_paths``, ``weights`` (W, parsed: a tensor over the failure paths),
+    ``terminal_reward``, ``hidden_dim``, ``lr``, ``updates_per_batch``, ``credit`` and ``device``."""
+    factory = resolve_reward_model(kind)
+    if failure_weights is not None and kind in ("lstm", "traditional"):
         raise ValueError(
             f"failure_weights are read only by the 'rule' reward model (Rule 4); {kind!r} does not use W "
             f"(lstm is trained on Rule 5, the outcome only; traditional is -r_victim)"
         )
     weights = parse_failure_weights(failure_weights or default_failure_weights(failure_paths), failure_paths)
-    if kind == "traditional":
-        return TraditionalReward()
-    if kind == "rule":
-        return RuleBasedReward(weights, terminal_reward, immediate=True)
-    lstm = LSTMRewardModel(obs_dim, hidden_dim, lr, updates_per_batch, credit, device=device)
-    return EstimatedReward(lstm, RuleBasedReward(weights, terminal_reward, immediate=False))
+    model = factory(obs_dim=obs_dim, failure_paths=tuple(failure_paths), weights=weights,
+                    terminal_reward=terminal_reward, hidden_dim=hidden_dim, lr=lr, updates_per_batch=updates_per_batch,
+                    credit=credit, device=device)  # fmt: skip
+    if missing := [m for m in INTERFACE if not callable(getattr(model, m, None))]:
+        raise ValueError(f"--reward-model {kind!r} built a {type(model).__name__} without {', '.join(missing)}")
+    return model
 
 
 # ---------------------------------------------------------------- a synthetic check of credit assignment

@@ -1,5 +1,8 @@
 """reward_model.py: failure paths and weights, Rules 1-5, the traditional baseline, the LSTM (Eq. 16)."""
 
+import os
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -91,7 +94,7 @@ def test_traditional_is_minus_victim_reward():
 def test_make_reward_model_kinds_and_errors():
     assert isinstance(rm.make_reward_model("rule", obs_dim=3, failure_paths=PATHS), rm.RuleBasedReward)
     assert isinstance(rm.make_reward_model("lstm", obs_dim=3, failure_paths=PATHS), rm.EstimatedReward)
-    with pytest.raises(ValueError, match="unknown reward model 'foo'; use one of lstm, rule, traditional"):
+    with pytest.raises(ValueError, match="unknown reward model 'foo'; use one of lstm, rule, traditional, or"):
         rm.make_reward_model("foo", obs_dim=3, failure_paths=PATHS)
     with pytest.raises(ValueError, match="unknown credit mode"):
         rm.make_reward_model("lstm", obs_dim=3, failure_paths=PATHS, credit="both")
@@ -158,3 +161,90 @@ def test_lstm_learns_delayed_credit(credit):
     # no outcome credit before step k: won and lost episodes get the same rewards there
     before = r[:, :k].sum(1)
     assert (before[won].mean() - before[~won].mean()).abs() < 0.3
+
+
+OWN_MODEL = '''
+import torch
+
+SEEN = {}
+
+
+class DamageReward:
+    """A reward model of one's own: W . R_t alone, every step (no terminal reward)."""
+
+    def __init__(self, weights):
+        self.weights = weights
+
+    def update(self, batch):
+        return {}
+
+    def rewards(self, batch):
+        return (batch.failure_paths.float() * self.weights).sum(-1) * batch.mask
+
+    def state_dict(self):
+        return {"kind": "damage"}
+
+
+def damage(**kw):
+    SEEN.update(kw)
+    return DamageReward(kw["weights"])
+
+
+class NoRewards:
+    def update(self, batch):
+        return {}
+
+
+def broken(**kw):
+    return NoRewards()
+
+
+not_callable = 3
+'''
+
+
+@pytest.fixture
+def own_models(tmp_path, monkeypatch):
+    (tmp_path / "own_models.py").write_text(OWN_MODEL)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return tmp_path
+
+
+def test_a_reward_model_of_ones_own_by_module_and_factory(own_models):
+    model = rm.make_reward_model("own_models:damage", obs_dim=3, failure_paths=PATHS, failure_weights="task_delay=2")
+    import own_models
+
+    assert own_models.SEEN["obs_dim"] == 3 and own_models.SEEN["failure_paths"] == tuple(PATHS)
+    assert own_models.SEEN["weights"].tolist() == [0.0, 2.0]  # W parsed over the failure paths
+    batch = make_batch([2, 3], [1, 0], paths=torch.ones(2, 3, len(PATHS)))
+    assert model.rewards(batch).tolist() == [[2.0, 2.0, 0.0], [2.0, 2.0, 2.0]]
+    for name, message in (
+        ("own_models:broken", "built a NoRewards without rewards, state_dict"),
+        ("own_models:not_callable", "'not_callable' in 'own_models' is not callable"),
+        ("own_models:missing", "cannot import it"),
+        ("no_such_module:f", "cannot import it"),
+        ("foo", "or module:factory for one of your own"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            rm.make_reward_model(name, obs_dim=3, failure_paths=PATHS)
+
+
+def test_a_script_attacks_with_a_reward_model_of_ones_own_and_refuses_a_bad_one(own_models, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = os.environ | {"PYTHONPATH": f"{own_models}{os.pathsep}{root}"}
+    cmd = [sys.executable, str(root / "qmix_neutral.py"), "--env-id", "1m", "--total-timesteps", "600", "--num-envs",
+           "4", "--eval-episodes", "2", "--eval-interval", "1000", "--batch-size", "4", "--buffer-size", "32"]  # fmt: skip
+    proc = subprocess.run([*cmd, "--reward-model", "own_models:damage", "--failure-weights", "victim_damage=1"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (path,) = tmp_path.glob("runs/*/results.json")
+    res = json.loads(path.read_text())
+    assert res["reward_model"] == "own_models:damage" and res["failure_weights"] == "victim_damage=1"
+    bad = subprocess.run([*cmd, "--reward-model", "own_models:nothing"], cwd=tmp_path, env=env, capture_output=True,
+                         text=True, timeout=120)  # fmt: skip
+    assert bad.returncode != 0 and bad.stderr.strip().splitlines()[-1].startswith("error: --reward-model")
+    assert len(list(tmp_path.glob("runs/*"))) == 1  # refused before its run directory

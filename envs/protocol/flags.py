@@ -22,7 +22,7 @@ from envs.protocol.checkpoints import VICTIM_VIEWS
 from envs.protocol.records import _fail
 from envs.registry import resolve_scenario, scenario_family, scenario_spec
 
-RULE_WEIGHTED_MODELS: tuple[str, ...] = ("rule",)  # the reward models that read W (Rule 4)
+RULE_WEIGHTED_MODELS: tuple[str, ...] = ("rule",)  # the registered reward models that read W (Rule 4)
 DEFAULT_SMOOTHING_SAMPLES = 8  # --victim-smoothing-samples (CAMP): noisy copies a smoothed victim averages over
 OBS_NOISE_STREAM = 0x0B5  # the training noise's generator: np.random.default_rng([--seed, OBS_NOISE_STREAM])
 SEED_HEADROOM = 2**24  # the seeds a run derives above --seed: its evaluations (+1,000,000 on), its video (+2,000,000)
@@ -82,6 +82,11 @@ def paper_exact(args: Any, forms: dict[str, Any], typed: set[str] | None = None)
             flag = f"--{name.replace('_', '-')}"
             _fail(f"--paper-exact sets {flag} {value}; {flag} {given} contradicts it (leave one of them out)")
     return dataclasses.replace(args, **forms)
+
+
+def reads_failure_weights(reward_model: str) -> bool:
+    """Whether ``--reward-model`` reads W: ``rule``, and any ``module:factory`` of one's own (it receives W)."""
+    return reward_model in RULE_WEIGHTED_MODELS or ":" in reward_model
 
 
 def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
@@ -152,7 +157,7 @@ def check_flags(args: Any, positive: tuple[str, ...] = ()) -> Setup:
     if args.failure_weights is not None:
         if not args.failure_weights.strip():
             _fail("--failure-weights is empty; leave it out for weight 1 on every failure path, or write name=w,...")
-        if args.reward_model not in RULE_WEIGHTED_MODELS or not attacking:
+        if not reads_failure_weights(args.reward_model) or not attacking:
             _fail(
                 f"--failure-weights is read only by --reward-model {'/'.join(RULE_WEIGHTED_MODELS)} (Rule 4) "
                 f"in --role attack; `lstm` is trained on Rule 5 (the outcome only, no immediate reward) "

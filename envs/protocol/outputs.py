@@ -24,7 +24,7 @@ from envs.protocol.evaluation import (
     share_won_back,
     strongest_baseline,
 )
-from envs.protocol.flags import RULE_WEIGHTED_MODELS, Setup, victim_smoothing
+from envs.protocol.flags import Setup, reads_failure_weights, victim_smoothing
 from envs.protocol.records import write_json
 
 
@@ -84,7 +84,7 @@ def results_record(
         "wall_time_s": round(wall_time, 1),
     }
     if attacking:
-        weights = setup.failure_weights if args.reward_model in RULE_WEIGHTED_MODELS else None  # W is read by Rule 4 only
+        weights = setup.failure_weights if reads_failure_weights(args.reward_model) else None  # Rule 4's, or one's own
         record |= {
             "reward_model": args.reward_model,
             "failure_weights": weights,
