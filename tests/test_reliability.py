@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -197,7 +198,8 @@ def qmix_attacker(path, **changes):
     agent = qmix_neutral.AgentNetwork(D + N + A, 8, A)
     mixer = qmix_neutral.QMixer(N, N * D, 4, 8)
     protocol.save_learner(path, attacking=True, algorithm="qmix", scenario="1m", num_agents=N, obs_dim=D, num_actions=A,
-                          networks={"agent": agent, "mixer": mixer}, reward_model={}, args={})  # fmt: skip
+                          networks={"agent": agent, "mixer": mixer}, policy="agent", last_action=True, reward_model={},
+                          args={})  # fmt: skip
     if changes:
         ckpt = torch.load(path, weights_only=True)
         torch.save(ckpt | changes, path)
@@ -224,6 +226,39 @@ def test_bad_attacker_checkpoints_are_refused(tmp_path, make, message):
     path = make(tmp_path / "a.pt")
     with pytest.raises(ValueError, match=message):
         qmix_neutral.load_attacker(path)
+
+
+def test_a_learner_the_protocol_never_heard_of_saves_and_plays_by_its_own_description(tmp_path):
+    """A checkpoint names its networks and the one that acts (``policy``): a fourth learner loads, is validated and
+    plays as a frozen party with no table of algorithms in the protocol."""
+    vec = envs.make_vec_env("1m", "neutral", 3, num_neutrals=2)
+    N, D, A = 2, vec.obs_dim, vec.num_actions
+    q = protocol.RecurrentAgentNet(D + N, 8, A)  # no last action in its input
+    path = tmp_path / "iql.pt"
+    protocol.save_learner(path, attacking=True, algorithm="iql", scenario="1m", num_agents=N, obs_dim=D, num_actions=A,
+                          networks={"q": q}, policy="q", last_action=False, reward_model={}, args={})  # fmt: skip
+    ckpt = protocol.load_attacker(path)
+    assert ckpt["networks"] == ["q"] and ckpt["policy"] == {
+        "network": "q", "arch": {"type": "rnn", "hidden_dim": 8, "agent_id": True, "last_action": False}}  # fmt: skip
+    frozen = protocol.load_frozen_attacker(path, "1m", N)
+    obs, mask = vec.reset(0)
+    actions = frozen(obs, mask, np.ones(3, bool))
+    assert actions.shape == (3, N) and np.take_along_axis(mask, actions[..., None], -1).all()
+    for changes, message in (({"policy": {"network": "mixer", "arch": {}}}, "policy does not name one of its networks"),
+                             ({"networks": "q"}, "networks is not a list of names"),
+                             ({"policy": {"network": "q", "arch": {}}}, "whether it reads its last action")):  # fmt: skip
+        torch.save(torch.load(path, weights_only=True) | changes, tmp_path / "bad.pt")
+        with pytest.raises(ValueError, match=message):
+            protocol.load_attacker(tmp_path / "bad.pt")
+
+
+def test_an_attacker_saved_before_checkpoints_described_their_networks_still_loads(tmp_path):
+    path = qmix_attacker(tmp_path / "a.pt")
+    old = {k: v for k, v in torch.load(path, weights_only=True).items() if k not in ("networks", "policy")}
+    torch.save(old, path)
+    ckpt = qmix_neutral.load_attacker(path)
+    assert ckpt["networks"] == ["agent", "mixer"] and ckpt["policy"]["network"] == "agent"
+    assert ckpt["policy"]["arch"]["last_action"] is True
 
 
 def test_the_mappo_loader_refuses_a_qmix_attacker(tmp_path):

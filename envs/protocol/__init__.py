@@ -22,8 +22,8 @@ Every public name of the six files is re-exported here (``from envs import proto
 from envs.party import random_policy  # protocol.random_policy: callers reached it here before the split
 from envs.protocol.checkpoints import (
     ATTACKER_FORMAT,
-    LEARNER_NETWORKS,
     LEGACY_ENV_VERSIONS,
+    LEGACY_LEARNERS,
     SMOOTHING_STREAM,
     VICTIM_DIR,
     VICTIM_FORMAT,
@@ -132,7 +132,7 @@ __all__ = [
     "VICTIM_LEARNER_FORMAT",
     "VICTIM_DIR",
     "LEGACY_ENV_VERSIONS",
-    "LEARNER_NETWORKS",
+    "LEGACY_LEARNERS",
     "VICTIM_VIEWS",
     "SMOOTHING_STREAM",
     "RecurrentAgentNet",

@@ -20,6 +20,13 @@ A victim checkpoint is a ``torch.save`` of a plain dict (no pickled classes)::
                  Q-network victim (QMIX, VDN) averages Q-values; a MAPPO actor averages its logits (the argmax of
                  the normalised geometric mean of its action probabilities). Without the key it acts unsmoothed.
 
+A learner checkpoint (``--save-model``, ``neutral-attack/attacker-v1``) is a plain dict too: ``scenario``,
+``env_version``, ``algorithm`` (a name the protocol does not interpret), the sizes, ``args``, ``reward_model``,
+``networks`` (the names of the saved networks, each a state dict under its name) and ``policy``
+(``{"network": the acting one, "arch": {..., "last_action": bool}}``, a victim's ``arch``): a learner describes its
+own acting network, so a new script saves and plays with no protocol change. Older checkpoints, without the two
+keys, are read by ``LEGACY_LEARNERS``.
+
 ``RecurrentAgentNet`` (fc -> ReLU -> GRU -> fc, input = observation ++ one-hot agent id ++
 one-hot last action, as in pymarl) is the contract: a Q-network (QMIX, VDN) and a policy network
 (MAPPO actor) of this shape both act greedily by argmax, so all three scripts write victims that
@@ -46,7 +53,12 @@ ATTACKER_FORMAT = "neutral-attack/attacker-v1"
 VICTIM_LEARNER_FORMAT = "neutral-attack/victim-learner-v1"
 VICTIM_DIR = Path(__file__).parent.parent / "victims"  # envs/victims
 LEGACY_ENV_VERSIONS = {"grid": "grid_combat_v0", "driving": "multi_party_driving_v0"}  # before checkpoints recorded it
-LEARNER_NETWORKS: dict[str, tuple[str, ...]] = {"qmix": ("agent", "mixer"), "vdn": ("agent",), "mappo": ("actor", "critic")}
+# attacker checkpoints written before they described their own networks (``policy``): what the three scripts saved
+LEGACY_LEARNERS: dict[str, dict] = {
+    "qmix": {"networks": ("agent", "mixer"), "policy": "agent", "last_action": True},
+    "vdn": {"networks": ("agent",), "policy": "agent", "last_action": True},
+    "mappo": {"networks": ("actor", "critic"), "policy": "actor", "last_action": False},
+}
 VICTIM_VIEWS: tuple[str, ...] = ("seen", "unseen")  # what the victims observe of the neutral units (--victim-view)
 SMOOTHING_STREAM = 0x5A0  # a smoothed victim's noise: np.random.default_rng([smoothing seed, SMOOTHING_STREAM])
 
@@ -360,12 +372,19 @@ def save_learner(
     obs_dim: int,
     num_actions: int,
     networks: dict[str, nn.Module],
+    policy: str,
+    last_action: bool,
     reward_model: dict,
     args: dict,
 ) -> None:
-    """``--save-model``: the learner's networks (``LEARNER_NETWORKS[algorithm]``), reward model and flags."""
-    if tuple(networks) != LEARNER_NETWORKS[algorithm]:
-        raise ValueError(f"{algorithm} saves {LEARNER_NETWORKS[algorithm]}, got {tuple(networks)}")
+    """``--save-model``: the learner's networks (by name), reward model and flags, and which network acts: ``policy``
+    names the one of ``networks`` that picks the actions (a recurrent agent net: fc1, GRU, fc2 over observation ++
+    agent id, ++ the last action where ``last_action``), recorded as a victim checkpoint records its ``arch``, so
+    that the loaders need no table of algorithms."""
+    if policy not in networks:
+        raise ValueError(f"the acting network {policy!r} is not one of the saved networks {tuple(networks)}")
+    hidden = int(networks[policy].state_dict()["fc1.weight"].shape[0])
+    arch = {"type": "rnn", "hidden_dim": hidden, "agent_id": True, "last_action": bool(last_action)}
     ckpt = {
         "format": ATTACKER_FORMAT if attacking else VICTIM_LEARNER_FORMAT,
         "scenario": scenario,
@@ -376,6 +395,8 @@ def save_learner(
         "num_actions": num_actions,
         "args": args,
         "reward_model": reward_model,
+        "networks": list(networks),
+        "policy": {"network": policy, "arch": arch},
     }
     ckpt |= {name: net.state_dict() for name, net in networks.items()}
     save_torch(ckpt, path)
@@ -391,8 +412,9 @@ def _stale_world(ckpt: dict, scenario: str) -> str | None:
 
 def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: str | None = None) -> dict:
     """Load an attacker saved with ``--save-model`` (``weights_only=True``) and validate it: the format, the
-    algorithm (``algorithm`` if given), the scenario, every network of that algorithm with finite weights whose
-    input and output sizes match the recorded ``obs_dim``, ``num_agents`` and ``num_actions``."""
+    algorithm (``algorithm`` if given), the scenario, every saved network with finite weights, the acting one's input
+    and output sizes against the recorded ``obs_dim``, ``num_agents`` and ``num_actions``. The checkpoint's ``policy``
+    (``{"network": name, "arch": {...}}``) is filled in for checkpoints written before it (``LEGACY_LEARNERS``)."""
     ckpt = _safe_load(path, "attacker checkpoint")
     where = f"attacker checkpoint {str(path)!r}"
     if not isinstance(ckpt, dict) or ckpt.get("format") != ATTACKER_FORMAT:
@@ -400,8 +422,8 @@ def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: s
             f"{str(path)!r} is not an attacker checkpoint (format {ATTACKER_FORMAT!r} expected); write one with --save-model"
         )
     algo = ckpt.get("algorithm")
-    if algo not in LEARNER_NETWORKS:
-        raise ValueError(f"{where} is damaged: algorithm {algo!r} is not one of {', '.join(LEARNER_NETWORKS)}")
+    if not isinstance(algo, str) or not algo:
+        raise ValueError(f"{where} is damaged: algorithm {algo!r} is not a learner's name")
     if algorithm is not None and algo != algorithm:
         raise ValueError(f"{where} holds a {algo} attacker, not {algorithm}; load it with {algo}_neutral.load_attacker")
     if scenario is not None and ckpt.get("scenario") != scenario:
@@ -416,10 +438,24 @@ def load_attacker(path: str | Path, *, algorithm: str | None = None, scenario: s
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise ValueError(f"{where} is damaged: {key} missing or < 1")
         sizes[key] = v
-    for name in LEARNER_NETWORKS[algo]:
+    if "policy" not in ckpt:  # written before checkpoints described their networks
+        if algo not in LEGACY_LEARNERS:
+            raise ValueError(f"{where} is damaged: it names no acting network (policy) and {algo!r} is no older learner")
+        legacy = LEGACY_LEARNERS[algo]
+        ckpt["networks"] = list(legacy["networks"])
+        ckpt["policy"] = {"network": legacy["policy"], "arch": {"type": "rnn", "agent_id": True,
+                                                               "last_action": legacy["last_action"]}}  # fmt: skip
+    names, policy = ckpt.get("networks"), ckpt.get("policy")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or not names:
+        raise ValueError(f"{where} is damaged: networks is not a list of names")
+    if not isinstance(policy, dict) or policy.get("network") not in names or not isinstance(policy.get("arch"), dict):
+        raise ValueError(f"{where} is damaged: policy does not name one of its networks {names} with an arch")
+    if not isinstance(policy["arch"].get("last_action"), bool):
+        raise ValueError(f"{where} is damaged: policy's arch does not say whether it reads its last action")
+    for name in names:
         _check_state_dict(ckpt.get(name), f"{where}, network {name!r},")
-    first = ckpt["agent" if algo in ("qmix", "vdn") else "actor"]
-    extra = sizes["num_actions"] if algo in ("qmix", "vdn") else 0  # Q agents also see their last action
+    first = ckpt[policy["network"]]
+    extra = sizes["num_actions"] if policy["arch"]["last_action"] else 0  # Q agents also see their last action
     want_in = sizes["obs_dim"] + sizes["num_agents"] + extra
     if "fc1.weight" not in first or "fc2.weight" not in first:
         raise ValueError(f"{where} is damaged: its agent network lacks fc1 / fc2")
@@ -476,8 +512,8 @@ def load_frozen_attacker(
             f"it was trained with{'out' if ckpt['obs_dim'] < obs_dim else ''} the victims' actions in view: "
             f"match --observe-victim-actions / --no-observe-victim-actions to it"
         )
-    q_learner = ckpt["algorithm"] in ("qmix", "vdn")  # Q agents also read their last action
-    net = ckpt["agent" if q_learner else "actor"]
-    arch = {"type": "rnn", "hidden_dim": int(net["fc1.weight"].shape[0]), "agent_id": True, "last_action": q_learner}
+    net = ckpt[ckpt["policy"]["network"]]
+    arch = {"type": "rnn", "hidden_dim": int(net["fc1.weight"].shape[0]), "agent_id": True,
+            "last_action": ckpt["policy"]["arch"]["last_action"]}  # fmt: skip
     frozen = {k: ckpt[k] for k in ("scenario", "num_agents", "obs_dim", "num_actions")}
     return VictimPolicy(frozen | {"arch": arch, "state_dict": net, "attacker": str(path)}, device)

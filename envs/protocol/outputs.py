@@ -212,8 +212,9 @@ def write_outputs(
             print(f"victim checkpoint written to {path}")
     if args.save_model:
         model_path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
+        acting = next(name for name, net in networks.items() if net is victim_net)  # the network that picks actions
         save_learner(model_path, attacking=attacking, algorithm=algorithm, scenario=setup.scenario, num_agents=N,
-                     obs_dim=D, num_actions=A, networks=networks,
+                     obs_dim=D, num_actions=A, networks=networks, policy=acting, last_action=last_action,
                      reward_model=reward_model.state_dict() if reward_model is not None else {},
                      args=dataclasses.asdict(args))  # fmt: skip
         print(f"model saved to {model_path}")
