@@ -700,7 +700,7 @@ if __name__ == "__main__":
         episodes = last_target_sync = len(demos)
         global_step = int(demo_buffer.data["mask"].sum())  # the script's env steps count in the budget
         warm_start |= {"bystander": args.warm_start, "episodes": episodes, "env_steps": global_step,
-                       "victim_win_rate": 1.0 - float(demo_buffer.data["victim_failed"].mean())}  # fmt: skip
+                       "victim_win_rate": round(1.0 - float(demo_buffer.data["victim_failed"].mean()), 4)}  # fmt: skip
         print(
             f"warm start: {args.warm_start} cloned from {episodes} episodes ({global_step} env steps, victims won "
             f"{warm_start['victim_win_rate']:.2f}); held-out agreement {warm_start['accuracy_heldout']:.3f}"
