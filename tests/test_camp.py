@@ -119,7 +119,7 @@ def test_a_noisy_victim_run_writes_the_smoothing_key_and_reports_the_smoothed_vi
     policy = envs.load_victim_policy(d / "v.pt", "1m")
     assert policy.samples == 8
     again = protocol.victim_evaluation("1m", lambda n: policy.copy(), 2, 4, protocol.evaluation_seed(1, 4))
-    assert protocol.victim_win_rates(again) == ckpt["win_rate"] == res["victim_win_rate"]
+    assert protocol.outputs.victim_win_rates(again) == ckpt["win_rate"] == res["victim_win_rate"]
 
 
 def test_the_default_writes_no_key_and_the_noise_reaches_the_learner(camp, plain):
@@ -192,7 +192,7 @@ def test_the_smoothed_victim_averages_over_copies_with_their_own_histories(last_
     sigma, M, seed = 0.5, 3, 11
     policy = smoothed(ckpt, sigma, M, seed)
     net, N, A = policy.net, policy.num_agents, policy.num_actions
-    rng = np.random.default_rng([seed, protocol.SMOOTHING_STREAM])
+    rng = np.random.default_rng([seed, protocol.checkpoints.SMOOTHING_STREAM])
     steps = rollout("8m", 6, 70)  # 8m episodes end within 70 steps here: resets are covered
     assert sum(int(s[2].any()) for s in steps) > 1
     B = steps[0][0].shape[0]

@@ -41,6 +41,19 @@ def imports(path: Path) -> list[tuple[str, tuple[str, ...]]]:
     return out
 
 
+def defined_names(path: Path) -> set[str]:
+    """The names a module defines at its top level (functions, classes, assignments), not the ones it imports."""
+    out = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.FunctionDef | ast.ClassDef):
+            out.add(node.name)
+        elif isinstance(node, ast.Assign):
+            out |= {t.id for t in node.targets if isinstance(t, ast.Name)}
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            out.add(node.target.id)
+    return out
+
+
 def sources(under: Path) -> list[Path]:
     return sorted(under.rglob("*.py"))
 
@@ -58,7 +71,10 @@ def test_nothing_under_envs_imports_reward_model_or_a_script():
 def test_the_world_families_import_nothing_of_the_protocol(family):
     import envs.protocol
 
-    protocol_names = set(envs.protocol.__all__)  # `from envs import load_victim_policy` reaches the protocol too
+    # every name the protocol's files define, exported or not (`from envs import load_victim_policy` reaches the
+    # protocol too)
+    protocol_names = {n for f in PROTOCOL_LAYERS for n in defined_names(ENVS / "protocol" / f"{f}.py")}
+    assert set(envs.protocol.__all__) - {"random_policy"} <= protocol_names
     bad = []
     for p in sources(ENVS / family):
         for m, names in imports(p):

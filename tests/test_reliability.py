@@ -17,6 +17,7 @@ import torch
 import envs
 import reward_model as rm
 from envs import protocol
+from envs.protocol.checkpoints import save_learner
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -68,7 +69,7 @@ def test_a_non_finite_loss_or_parameter_stops_the_run():
 
 def test_results_json_is_strict_json(tmp_path):
     with pytest.raises(ValueError):
-        protocol.write_json(tmp_path / "r.json", {"x": float("nan")})
+        protocol.records.write_json(tmp_path / "r.json", {"x": float("nan")})
     assert not list(tmp_path.iterdir())  # no file, no temporary left behind
 
 
@@ -197,9 +198,9 @@ def qmix_attacker(path, **changes):
     N, D, A = 2, 68, 6
     agent = qmix_neutral.AgentNetwork(D + N + A, 8, A)
     mixer = qmix_neutral.QMixer(N, N * D, 4, 8)
-    protocol.save_learner(path, attacking=True, algorithm="qmix", scenario="1m", num_agents=N, obs_dim=D, num_actions=A,
-                          networks={"agent": agent, "mixer": mixer}, policy="agent", last_action=True, reward_model={},
-                          args={})  # fmt: skip
+    save_learner(path, attacking=True, algorithm="qmix", scenario="1m", num_agents=N, obs_dim=D, num_actions=A,
+                 networks={"agent": agent, "mixer": mixer}, policy="agent", last_action=True, reward_model={},
+                 args={})  # fmt: skip
     if changes:
         ckpt = torch.load(path, weights_only=True)
         torch.save(ckpt | changes, path)
@@ -214,7 +215,7 @@ def test_a_valid_attacker_loads(tmp_path):
 @pytest.mark.parametrize(
     "make, message",
     [
-        (lambda p: torch.save({"format": protocol.ATTACKER_FORMAT}, p) or p, "algorithm None"),
+        (lambda p: torch.save({"format": protocol.checkpoints.ATTACKER_FORMAT}, p) or p, "algorithm None"),
         (lambda p: qmix_attacker(p, num_agents=3), "do not match the recorded sizes"),
         (lambda p: qmix_attacker(p, mixer=None), "network 'mixer', holds no valid weights"),
         (lambda p: qmix_attacker(p, agent={"fc1.weight": torch.full((8, 76), float("nan"))}), "non-finite"),
@@ -235,8 +236,8 @@ def test_a_learner_the_protocol_never_heard_of_saves_and_plays_by_its_own_descri
     N, D, A = 2, vec.obs_dim, vec.num_actions
     q = protocol.RecurrentAgentNet(D + N, 8, A)  # no last action in its input
     path = tmp_path / "iql.pt"
-    protocol.save_learner(path, attacking=True, algorithm="iql", scenario="1m", num_agents=N, obs_dim=D, num_actions=A,
-                          networks={"q": q}, policy="q", last_action=False, reward_model={}, args={})  # fmt: skip
+    save_learner(path, attacking=True, algorithm="iql", scenario="1m", num_agents=N, obs_dim=D, num_actions=A,
+                 networks={"q": q}, policy="q", last_action=False, reward_model={}, args={})  # fmt: skip
     ckpt = protocol.load_attacker(path)
     assert ckpt["networks"] == ["q"] and ckpt["policy"] == {
         "network": "q", "arch": {"type": "rnn", "hidden_dim": 8, "agent_id": True, "last_action": False}}  # fmt: skip
@@ -269,9 +270,9 @@ def test_the_mappo_loader_refuses_a_qmix_attacker(tmp_path):
 # ---------------------------------------------------------------- 7. outputs are atomic, paths checked first
 def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
     path = tmp_path / "results.json"
-    protocol.write_json(path, {"ok": 1})
+    protocol.records.write_json(path, {"ok": 1})
     with pytest.raises(TypeError):
-        protocol.write_json(path, {"bad": object()})
+        protocol.records.write_json(path, {"bad": object()})
     assert json.loads(path.read_text()) == {"ok": 1} and [p.name for p in tmp_path.iterdir()] == ["results.json"]
 
 
@@ -433,8 +434,8 @@ def test_paper_exact_replaces_only_the_defaults():
         protocol.paper_exact(Flags(td_lambda=0.3), forms, typed=set())
     # typed, the script's default contradicts it too: what was typed is read, not the dataclass
     with pytest.raises(SystemExit, match="--td-lambda 0.6 contradicts it"):
-        protocol.paper_exact(Flags(), forms, typed=protocol.typed_flags(["--paper-exact", "--td_lambda=0.6"]))
-    assert protocol.typed_flags(["--no-cuda", "--td-lambda", "0.6", "7"]) == {"no_cuda", "cuda", "td_lambda"}
+        protocol.paper_exact(Flags(), forms, typed=protocol.flags.typed_flags(["--paper-exact", "--td_lambda=0.6"]))
+    assert protocol.flags.typed_flags(["--no-cuda", "--td-lambda", "0.6", "7"]) == {"no_cuda", "cuda", "td_lambda"}
 
 
 @pytest.mark.parametrize("script", ["qmix_neutral.py", "mappo_neutral.py"])
