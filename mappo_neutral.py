@@ -757,7 +757,7 @@ if __name__ == "__main__":
     evaluation = run_evaluation(global_step)
 
     def capture_video():
-        """--capture-video: one greedy episode of the learning party to videos/{run_name}.gif."""
+        """--capture-video: one greedy episode of the learning party to videos/{run_name}.gif (the rule: lost_in)."""
         video_policy = PolicyActor(actor, 1, N, device, greedy=True)
         if smoothing is not None:  # CAMP: the victims as deployed, smoothed
             video_policy = protocol.deployed_victim(actor, (N, D, A), last_action=False, smoothing=smoothing, device=device)
@@ -769,6 +769,10 @@ if __name__ == "__main__":
             args.num_adversaries,
             args.seed + 2_000_000,
             f"videos/{run_name}.gif",
+            # attacking: the first final-evaluation episode the victims lost (the grid replays it), else a fresh start
+            lost_in=(evaluation["attack"]["victim_won"], protocol.evaluation_seed(args.seed, args.eval_episodes))
+            if attacking
+            else None,
             **setup.env_options,
         )
 

@@ -11,9 +11,11 @@ final evaluation of a run of ``--seed`` (default: its run's), prints the table, 
 line. The attackers act greedily: with the defaults, a QMIX or VDN attacker gives its own run's numbers; a
 MAPPO run samples its actions in its own evaluation, so its numbers differ.
 
-``--gif PATH``: after the table, one greedy attacked episode (the same victim and attacker, in the attacker's world,
-from the evaluation's first start state, or with ``--gif-episode first-loss`` on the grid from the start state of
-the first evaluation episode the victims lost) is written to PATH as an animated GIF, each party in its colour
+``--gif PATH``: after the table, one greedy attacked episode (the same victim and attacker, in the attacker's world)
+is written to PATH as an animated GIF, by the rule of ``--gif-episode first-loss`` (the default): the first
+evaluation episode the victims lost, replayed from its world seed (the grid), else (no loss, no evaluation, or the
+roads, which cannot replay one) the evaluation's first start state, as ``--gif-episode first`` always does; the
+printed line says which, each party in its colour
 (``envs.render``: victims blue, neutral units green, enemies / other traffic red) under a legend; ``--episodes 0``
 with ``--gif`` skips the evaluation and writes only the GIF. ``--gif-condition attack_ghost`` (or ``attack_masked``)
 records that ablation of the 2x2 instead: the same episode start with the neutral units as ghosts (seen, no
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 import torch
 
@@ -35,6 +38,7 @@ from envs.protocol import (
     attack_evaluation,
     attack_margin,
     evaluation_seed,
+    first_lost_world,
     load_attacker,
     load_frozen_attacker,
     print_table,
@@ -81,21 +85,6 @@ def record_gif(path: str, scenario: str, num_adversaries: int, victim, attacker,
                         world_seed=world_seed, **options)  # fmt: skip
 
 
-def first_lost_world(scenario: str, num_adversaries: int, evaluation: dict, condition: str, seed: int, options: dict):
-    """``(episode, world seed)`` of the first episode of ``condition`` in ``evaluation`` that the victims lost (a
-    violated one counts as won), its world seed read from a batch reset as the evaluation's was; None if they
-    won every one."""
-    won = evaluation[condition]["victim_won"]
-    lost = [b for b, w in enumerate(won) if not w]
-    if not lost:
-        return None
-    vec = make_vec_env(scenario, "neutral", len(won), num_neutrals=num_adversaries, **options)
-    vec.reset(seed)
-    world_seed = int(vec.engine.env_seed[lost[0]])
-    vec.close()
-    return lost[0], world_seed
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--attacker", required=True, help="attacker checkpoint (--save-model output)")
@@ -115,10 +104,10 @@ def main() -> None:
     )
     parser.add_argument(
         "--gif-episode",
-        default="first",
-        choices=("first", "first-loss"),
-        help="the episode --gif records: the evaluation's first start state, or (the grid) the first of its episodes "
-        "that the victims lost in the --gif-condition (an error if they won them all)",
+        default="first-loss",
+        choices=("first-loss", "first"),
+        help="the episode --gif records: the first evaluation episode the victims lost in the --gif-condition (the "
+        "grid; else the first start state, and the output says so), or the evaluation's first start state",
     )
     parser.add_argument(
         "--gif-condition",
@@ -132,7 +121,7 @@ def main() -> None:
         parser.error(seed_error)
     if args.gif is not None and (gif_error := gif_path_error(args.gif)) is not None:  # before anything runs
         parser.error(gif_error)
-    if args.gif_episode != "first" and args.gif is None:
+    if any(a.startswith("--gif-episode") for a in sys.argv[1:]) and args.gif is None:
         parser.error(f"--gif-episode {args.gif_episode} picks what --gif records; pass --gif PATH with it")
     if args.gif_condition != "attack" and args.gif is None:
         parser.error(f"--gif-condition {args.gif_condition} picks what --gif records; pass --gif PATH with it")
@@ -168,26 +157,24 @@ def main() -> None:
     plays = f"{episodes} episodes per condition" if episodes else "no evaluation, the GIF only"
     print(f"{scenario}: victim {victim_path}, seed {seed_of_run}, {plays}, options {options}")
     seed = evaluation_seed(seed_of_run, episodes)  # the final evaluation's first start state
-    if args.gif_episode == "first-loss" and not episodes:
-        parser.error("--gif-episode first-loss records an episode of the evaluation: pass --episodes >= 1")
-    if args.gif_episode == "first-loss":
-        probe = make_vec_env(scenario, "neutral", 1, **options)
-        can_replay = hasattr(probe.engine, "reset_worlds")
-        probe.close()
-        if not can_replay:
-            parser.error(f"--gif-episode first-loss: {scenario}'s world cannot start from a given world seed (the grid can)")
     if episodes == 0:  # --gif only
+        print("GIF: the evaluation's first start state (no evaluation to find a lost episode in)")
         record_gif(args.gif, scenario, ckpt["num_agents"], victim, attacker, seed, gif_options)
         return
     evaluation = attack_evaluation(scenario, ckpt["num_agents"], victim, lambda n: attacker.copy(), episodes, seed, **options)
     print_table(evaluation)  # with the attack margin
     world_seed = None
-    if args.gif_episode == "first-loss":
-        found = first_lost_world(scenario, ckpt["num_agents"], evaluation, args.gif_condition, seed, gif_options)
+    if args.gif and args.gif_episode == "first-loss":
+        won = evaluation[args.gif_condition]["victim_won"]
+        found = first_lost_world(scenario, ckpt["num_agents"], won, seed, gif_options)
         if found is None:
-            raise SystemExit(f"error: --gif-episode first-loss: the victims won every {args.gif_condition} episode")
-        episode, world_seed = found
-        print(f"GIF: episode {episode} of the evaluation, the first the victims lost ({args.gif_condition})")
+            print(f"GIF: the evaluation's first start state (the victims lost no {args.gif_condition} episode, or this "
+                  f"world cannot replay one)")  # fmt: skip
+        else:
+            episode, world_seed = found
+            print(f"GIF: episode {episode} of the evaluation, the first the victims lost ({args.gif_condition})")
+    elif args.gif:
+        print("GIF: the evaluation's first start state (--gif-episode first)")
     if args.gif:
         outcome = record_gif(args.gif, scenario, ckpt["num_agents"], victim, attacker, seed, gif_options, world_seed)
         if world_seed is not None and outcome == "win":  # the world is deterministic: a replay that differs is a bug

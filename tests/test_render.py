@@ -189,18 +189,19 @@ def test_evaluate_gif_records_the_ghost_ablation_on_request(saved_attacker, tmp_
     assert bad.stderr.strip().splitlines()[-1].endswith("pass --gif PATH with it")
 
 
-def test_evaluate_gif_of_the_first_lost_episode_needs_the_grid_and_a_gif(saved_attacker, tmp_path):
-    """``--gif-episode first-loss`` replays a start state by its world seed, which the roads' engines cannot:
-    refused there in one line before the evaluation; asked for without --gif it is refused before anything loads
-    (tests/test_warm_start.py records one on the grid)."""
+def test_evaluate_gif_says_which_episode_it_recorded_and_falls_back_to_the_first(saved_attacker, tmp_path):
+    """The rule (``--gif-episode first-loss``, the default): the first episode the victims lost where the world can
+    replay it; with no evaluation, or on the roads, the first start state, and the output says so; the flag without
+    --gif is refused before anything loads (tests/test_warm_start.py records a lost episode on the grid)."""
     scenario, model = saved_attacker
     env = os.environ | {"PYTHONPATH": str(ROOT)}
-    alone = [sys.executable, "-m", "envs.evaluate", "--attacker", "missing.pt", "--gif-episode", "first-loss"]
+    alone = [sys.executable, "-m", "envs.evaluate", "--attacker", "missing.pt", "--gif-episode", "first"]
     bad = subprocess.run(alone, cwd=tmp_path, env=env, capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].endswith("pass --gif PATH with it")
-    if scenario == "highway_M":
-        cmd = [sys.executable, "-m", "envs.evaluate", "--attacker", str(model), "--gif", str(tmp_path / "l.gif"),
-               "--gif-episode", "first-loss"]  # fmt: skip
-        proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
-        assert proc.returncode == 2 and "cannot start from a given world seed" in proc.stderr.strip().splitlines()[-1]
-        assert "victim win rate" not in proc.stdout and not (tmp_path / "l.gif").exists()
+    cmd = [sys.executable, "-m", "envs.evaluate", "--attacker", str(model), "--gif", str(tmp_path / "a.gif")]
+    extra = ["--episodes", "0"] if scenario == "1m" else ["--episodes", "2"]
+    proc = subprocess.run([*cmd, *extra], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    said = next(line for line in proc.stdout.splitlines() if line.startswith("GIF: the evaluation's first start state"))
+    assert ("no evaluation" in said) if scenario == "1m" else ("cannot replay" in said)
+    assert (tmp_path / "a.gif").is_file()

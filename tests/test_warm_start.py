@@ -72,10 +72,11 @@ def clone(tmp_path_factory):
     """A clone-only run (the budget spent by the cloned episodes): chase1 on 1c_vs_30zg, where it moves the victims."""
     d = tmp_path_factory.mktemp("warm")
     flags = ["--env-id", "1c_vs_30zg", "--warm-start", "chase1", "--warm-start-episodes", "160", "--warm-start-epochs",
-             "50", "--total-timesteps", "100", "--eval-episodes", "60", "--save-model"]  # fmt: skip
+             "50", "--total-timesteps", "100", "--eval-episodes", "60", "--save-model", "--capture-video"]  # fmt: skip
     proc = subprocess.run([sys.executable, str(ROOT / "qmix_neutral.py"), *flags], cwd=d, capture_output=True, text=True,
                           timeout=300)  # fmt: skip
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    (d / "stdout.txt").write_text(proc.stdout)
     (path,) = d.glob("runs/*/results.json")
     return json.loads(path.read_text()), path.parent
 
@@ -136,3 +137,14 @@ def test_the_gif_of_the_first_lost_episode_replays_a_loss(clone, tmp_path):
     assert f"GIF: episode {first} of the evaluation, the first the victims lost" in proc.stdout
     written = next(line for line in proc.stdout.splitlines() if line.startswith("video written to"))
     assert gif.is_file() and not written.endswith("outcome win)")
+
+
+def test_capture_video_records_the_first_final_evaluation_episode_the_victims_lost(clone):
+    res, run_dir = clone
+    (gif,) = (run_dir.parent.parent / "videos").glob("*.gif")
+    assert gif.stat().st_size > 0
+    log = (run_dir.parent.parent / "stdout.txt").read_text()
+    first = res["eval"]["attack"]["victim_won"].index(0)
+    assert f"video: episode {first} of the final evaluation, the first the victims lost" in log
+    written = next(line for line in log.splitlines() if line.startswith("video written to"))
+    assert not written.endswith("outcome win)")

@@ -82,6 +82,7 @@ from envs.protocol.flags import (
     world_bytes,
 )
 from envs.protocol.outputs import (
+    first_lost_world,
     log_evaluation,
     print_table,
     record_video,
@@ -157,6 +158,7 @@ __all__ = [
     "results_record",
     "print_table",
     "write_outputs",
+    "first_lost_world",
     "record_video",
     "random_policy",
 ]

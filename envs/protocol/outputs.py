@@ -225,6 +225,24 @@ def write_outputs(
     return results
 
 
+def first_lost_world(scenario: str, num_neutrals: int, victim_won: list[int], seed: int, options: dict):
+    """``(episode, world seed)`` of the first episode of an evaluation that the victims lost (``victim_won``: its
+    per-episode outcomes, ``seed``: the evaluation's), its world seed read from a batch reset as the evaluation's
+    was; None where the victims won every episode or the world cannot start from a world seed (the roads)."""
+    lost = [b for b, won in enumerate(victim_won) if not won]
+    if not lost:
+        return None
+    options = {k: v for k, v in options.items() if k != "num_workers"}
+    vec = make_vec_env(scenario, "neutral", len(victim_won), num_neutrals=num_neutrals, **options)
+    try:
+        if not hasattr(vec.engine, "reset_worlds"):
+            return None
+        vec.reset(seed)
+        return lost[0], int(vec.engine.env_seed[lost[0]])
+    finally:
+        vec.close()
+
+
 def record_video(
     scenario: str,
     party: str,
@@ -234,14 +252,25 @@ def record_video(
     seed: int,
     path: str | Path,
     world_seed: int | None = None,
+    lost_in: tuple[list[int], int] | None = None,
     **env_options,
 ) -> str:
     """``--capture-video``: one episode of ``policy`` (the learning party) to a GIF, in the run's world
     (``env_options``: ghost neutrals and the like; worker processes are dropped, one world renders here), from the
     start state of ``seed``'s first world, or, on the grid, of the world seed ``world_seed`` (any world of any
-    batch: ``GridCombatBatch.reset_worlds``). Returns the episode's outcome."""
+    batch: ``GridCombatBatch.reset_worlds``). ``lost_in`` = (an evaluation's per-episode ``victim_won``, its seed):
+    the attack's rule: record the first episode of that evaluation the victims lost, where the world can replay it
+    (``first_lost_world``), else the start state of ``seed``; the printed line says which. Returns the outcome."""
     from envs.render import save_gif
 
+    if lost_in is not None and world_seed is None:
+        found = first_lost_world(scenario, num_neutrals, lost_in[0], lost_in[1], env_options)
+        if found is not None:
+            world_seed = found[1]
+            print(f"video: episode {found[0]} of the final evaluation, the first the victims lost")
+        else:
+            print("video: the victims lost no episode of the final evaluation, or its world cannot replay one: "
+                  "a fresh start state")  # fmt: skip
     env_options = {k: v for k, v in env_options.items() if k != "num_workers"}
     one = make_vec_env(scenario, party, 1, num_neutrals=num_neutrals, others=others, seed=seed, **env_options)
     try:
