@@ -6,6 +6,7 @@ states, scores like the script there.
 """
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -148,3 +149,29 @@ def test_capture_video_records_the_first_final_evaluation_episode_the_victims_lo
     assert f"video: episode {first} of the final evaluation, the first the victims lost" in log
     written = next(line for line in log.splitlines() if line.startswith("video written to"))
     assert not written.endswith("outcome win)")
+
+
+def test_the_runs_table_lists_the_finished_run_and_names_the_others(clone, tmp_path, capsys):
+    """``python -m envs.runs``: one line per finished run (its attack, margin, verdict), the rest named below."""
+    import shutil
+
+    from envs import runs
+
+    res, run_dir = clone
+    folder = tmp_path / "runs"
+    shutil.copytree(run_dir, folder / run_dir.name)
+    (folder / "8m__qmix_neutral__1__9999999999").mkdir()  # unfinished: no results.json
+    (folder / "8m__qmix_neutral__2__9999999999").mkdir()
+    (folder / "8m__qmix_neutral__2__9999999999" / "results.json").write_text("{}")
+    runs.main([str(folder)])
+    out = capsys.readouterr().out.splitlines()
+    (line,) = [x for x in out if x.startswith(run_dir.name)]
+    cells = re.split(r"\s{2,}", line)
+    significant = protocol.attack_significant(res["eval"])
+    verdict = "too few episodes" if significant is None else "attack" if significant else "no attack"
+    how = [protocol.ablation_verdict(res["eval"])] if protocol.ablation_verdict(res["eval"]) else []
+    assert cells[4:] == ["lstm +warm chase1", f"{res['total_timesteps']:,}", f"{res['victim_win_rate']['attack']:.2f}",
+                         f"{protocol.strongest_baseline(res['eval'])} "
+                         f"{res['victim_win_rate'][protocol.strongest_baseline(res['eval'])]:.2f}",
+                         f"{res['attack_margin']:+.2f}", verdict, *how]  # fmt: skip
+    assert any("not a finished run's record" in x for x in out) and any("1 run folder(s) without" in x for x in out)
