@@ -14,7 +14,7 @@ likely ran: ``qmix.yaml`` / ``default.yaml``) does differently, on ``8m`` (``--m
 - ``rule``, ``traditional``: the other reward models at the defaults;
 - ``warm_follow1``, ``warm_chase1``: a warm start (``--warm-start follow1``: the scripted bystander cloned into the
   attackers), then the attack's RL with epsilon at its floor: does the learner keep the script's attack, improve on
-  it, or lose it?
+  it, or lose it? ``eps_floor``, epsilon at its floor from the first step with no clone, is their control.
 
 Every cell pins its result-deciding settings on its own command line (a flag newer than a finished cell's record is
 pinned only by the settings that change it) (budget, evaluation, neutral units, the
@@ -73,6 +73,7 @@ SETTINGS: dict[str, dict[str, str]] = {
 # 1.0 would play the clone's first episodes at random)
 WARM = {"--warm-start-episodes": "640", "--warm-start-epochs": "100", "--warm-start-lr": "0.002", "--start-e": "0.05"}
 SETTINGS |= {f"warm_{name}": {"--warm-start": name} | WARM for name in ("follow1", "chase1")}
+SETTINGS["eps_floor"] = {"--start-e": "0.05"}  # the warm start's exploration without its clone: the control
 CURVE = "attack/victim_win_rate_attack"
 
 
