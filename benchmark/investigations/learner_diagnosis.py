@@ -110,6 +110,7 @@ def aggregate(runs: list[Run], out: str | Path, results_dir: Path, allow_fewer: 
         "change against `default`, same seeds | wall time per run |"
     )
     rows = [head, "|---|---|---|---|---|---|---|---|"]
+    missing: list[str] = []  # cells of this grid with no finished run: named below the table
     for env_id in dict.fromkeys(r.env_id for r in runs):
         base = {
             r.seed: res for r in runs if r.env_id == env_id and r.exp_name == exp_name("default") and (res := records.get(r))
@@ -118,7 +119,7 @@ def aggregate(runs: list[Run], out: str | Path, results_dir: Path, allow_fewer: 
             done = {r.seed: res for r in runs if (r.env_id, r.exp_name) == (env_id, exp) and (res := records.get(r))}
             setting = exp.removeprefix("diag_").rsplit("_", 1)[0]
             if not done:
-                rows.append(f"| `{env_id}` | `{setting}` | 0 | not run yet | | | | |")
+                missing.append(f"`{env_id}` `{setting}`")
                 continue
             attack = {s: res["victim_win_rate"]["attack"] for s, res in sorted(done.items())}
             strongest = [min(v for c, v in res["victim_win_rate"].items() if c.endswith("_neutrals")) for res in done.values()]
@@ -133,7 +134,7 @@ def aggregate(runs: list[Run], out: str | Path, results_dir: Path, allow_fewer: 
                 f"{', '.join(f'{v:.2f}' for v in values)} | {delta_cell} | "
                 f"{np.mean([res['wall_time_s'] for res in done.values()]) / 60:.0f} min |"
             )
-    text = "\n".join(rows) + "\n"
+    text = "\n".join(rows) + "\n" + (f"\nNot run yet: {', '.join(missing)}.\n" if missing else "")
     publish(results_dir / "learner_diagnosis.md", text, records.count(runs), records, runs, allow_fewer)
     curves = {
         f"{env_id} {exp.removeprefix('diag_').rsplit('_', 1)[0]}": [
