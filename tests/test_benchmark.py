@@ -165,7 +165,10 @@ def test_rq3_adversaries_quick_runs_one_unit_and_shares_the_grid_tables_cells(tm
     assert re.search(r"\| `1m` \| 1 \| 1 \| [01]\.\d\d ± 0\.00 \|", table)  # one finished run, its numbers
     listed = subprocess.run(cmd[:-3] + ["--print-commands"], capture_output=True, text=True, timeout=60).stdout
     assert listed.count("qmix_neutral.py") == 36  # 4 maps x 3 counts x 3 seeds
-    assert listed.count("--exp-name grid_attack_2adv --num-adversaries 2 --num-envs 16") == 12  # grid_attacks.py's runs
+    two = [line for line in listed.splitlines() if "--exp-name grid_attack_2adv " in line]
+    grid_cmd = [sys.executable, str(BENCHMARK / "paper" / "grid_attacks.py"), "--print-commands"]
+    grid = subprocess.run(grid_cmd, capture_output=True, text=True, timeout=60).stdout.splitlines()
+    assert len(two) == 12 and set(two) <= set(grid)  # grid_attacks.py's runs: the same commands, so the same cells
 
 
 def test_rq5_camp_quick_trains_a_smoothed_victim_and_attacks_it(tmp_path):
