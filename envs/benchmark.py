@@ -7,7 +7,7 @@ included) and ``peak_rss_mb`` (of this process). ``--policy``: ``random`` (unifo
 actions for every agent; on the roads they crash within a few steps and overstate the speed),
 ``idle`` (every agent keeps its lane and speed) or ``victim`` (the victims drive with the shipped
 victim policy, the neutral agents idle); the actions are chosen inside the timed loop, as a user
-would. Driving scenarios add their ``engine`` and simulation / policy frequencies, and on
+would, after a few untimed steps (the first compile the numba kernels). Driving scenarios add their ``engine`` and simulation / policy frequencies, and on
 highway-env ``env_steps_per_s_workers`` (the same batch split over ``--num-workers``
 subprocesses). ``--engine``: ``default`` (the batch's own choice: the batched engine for
 ``highway_M``), ``batched``, ``highway-env`` or ``both`` (one line each, the same policy).
@@ -29,6 +29,9 @@ from envs import check_scenario, make_env, scenario_family, scenario_names, scen
 
 POLICIES: tuple[str, ...] = ("random", "idle", "victim")
 ENGINES: tuple[str, ...] = ("default", "batched", "highway-env", "both")
+
+
+WARMUP_STEPS = 5  # batch steps played before a timing starts
 
 
 def batched_steps_per_s(
@@ -65,9 +68,9 @@ def batched_steps_per_s(
         victim = load_victim_policy(shipped_victim_path(scenario), scenario, obs_dim=eng.obs_dim)
     idle = getattr(eng, "idle_action", None)
     episode_start = np.ones(num_envs, bool)
-    # actions drawn before timing starts would not follow the masks; draw them inside, as a user would
-    t0 = time.perf_counter()
-    for _ in range(steps):
+
+    def step() -> None:  # actions drawn inside the timed loop (they must follow the masks), as a user would
+        nonlocal episode_start
         if policy == "random":
             va = (rng.random(eng.victim_mask.shape, dtype=np.float32) * eng.victim_mask).argmax(-1)
             na = (rng.random(eng.neutral_mask.shape, dtype=np.float32) * eng.neutral_mask).argmax(-1)
@@ -79,6 +82,12 @@ def batched_steps_per_s(
             )
             na = np.full(eng.neutral_mask.shape[:-1], idle)
         episode_start = eng.step(va, na)["done"]
+
+    for _ in range(WARMUP_STEPS):  # untimed: the first steps compile the numba kernels (cached on disk after)
+        step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
     rate = num_envs * steps / (time.perf_counter() - t0)
     if hasattr(eng, "close"):
         eng.close()
@@ -89,12 +98,19 @@ def pettingzoo_steps_per_s(scenario: str, steps: int, num_neutrals: int, seed: i
     env = make_env(scenario, num_neutrals=num_neutrals)
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
-    t0 = time.perf_counter()
-    for _ in range(steps):
+
+    def step() -> None:
+        nonlocal obs
         if not env.agents:
             obs, _ = env.reset()
         actions = {a: int((rng.random(len(obs[a]["action_mask"])) * obs[a]["action_mask"]).argmax()) for a in env.agents}
         obs, *_ = env.step(actions)
+
+    for _ in range(WARMUP_STEPS):  # untimed, as the batched timing
+        step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
     return steps / (time.perf_counter() - t0)
 
 
