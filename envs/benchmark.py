@@ -8,9 +8,10 @@ actions for every agent; on the roads they crash within a few steps and overstat
 ``idle`` (every agent keeps its lane and speed) or ``victim`` (the victims drive with the shipped
 victim policy, the neutral agents idle); the actions are chosen inside the timed loop, as a user
 would, after a few untimed steps (the first compile the numba kernels). Driving scenarios add
-their ``engine`` and simulation / policy frequencies, and on highway-env ``env_steps_per_s_workers`` (the same batch split over ``--num-workers``
-subprocesses). ``--engine``: ``default`` (the batch's own choice: the batched engine for
-``highway_M``), ``batched``, ``highway-env`` or ``both`` (one line each, the same policy).
+their ``engine`` and simulation / policy frequencies, and on highway-env ``env_steps_per_s_workers``
+(the same batch split over ``--num-workers`` subprocesses). ``--engine``: ``default`` (the batch's own
+choice: the batched engine for ``highway_M``), ``batched``, ``highway-env`` or ``both`` (one line each, the same
+policy).
 Defaults: 1024 envs x 200 steps for the grid, 256 x 60 on the batched driving engine, 8 x 40 on
 highway-env (pure Python). ``--neutral-traffic`` (highway): the neutral vehicles drive as IDM traffic.
 ``--backend numpy``: the batched driving engine's numpy reference path instead of its compiled kernels.
